@@ -1,0 +1,250 @@
+//! Writing episodes: one MCAP file per episode, zstd-compressed chunks, explicit `finish()`.
+
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::{BufWriter, Seek, Write};
+use std::path::{Path, PathBuf};
+
+use super::error::EpisodeError;
+use super::metadata;
+use crate::payload::{
+    Action, Camera, EpisodeMeta, EpisodeOutcome, Frame, GRID_COLS, GRID_ROWS, JointState, MonotonicClock, RgbImage,
+    SensorReading, Side, Timestamp,
+};
+use crate::schema::{self, JointVectorMsg, Stream, TactileFieldMsg};
+
+/// Knobs of the MCAP writer.
+#[derive(Clone, Debug, PartialEq)]
+pub struct WriterConfig {
+    /// zstd level (1 = fastest; 3 = zstd's default).
+    pub zstd_level: u32,
+    /// Target uncompressed chunk size in bytes.
+    pub chunk_size_bytes: u64,
+}
+
+impl Default for WriterConfig {
+    fn default() -> Self {
+        Self { zstd_level: 1, chunk_size_bytes: 4 << 20 }
+    }
+}
+
+/// Writes one episode. Every sample goes through the same validation as the reader's; call
+/// [`EpisodeWriter::finish`] at the end, which writes the outcome and the summary. A file-backed
+/// writer writes to `<name>.partial` and renames it into place only in `finish`, so an
+/// interrupted recording never looks like a complete episode.
+pub struct EpisodeWriter<W: Write + Seek> {
+    name: PathBuf,
+    rename_to: Option<(PathBuf, PathBuf)>,
+    mcap: mcap::Writer<W>,
+    meta: EpisodeMeta,
+    channel_ids: [u16; Stream::ALL.len()],
+    clocks: Vec<MonotonicClock>,
+    counts: [u64; Stream::ALL.len()],
+    first_ns: Option<u64>,
+    scratch: Vec<u8>,
+}
+
+impl EpisodeWriter<BufWriter<File>> {
+    /// Creates `path` (written as `path.partial` until [`EpisodeWriter::finish`]).
+    pub fn create(path: impl AsRef<Path>, meta: EpisodeMeta, config: &WriterConfig) -> Result<Self, EpisodeError> {
+        let path = path.as_ref().to_path_buf();
+        let mut partial = path.clone().into_os_string();
+        partial.push(".partial");
+        let partial = PathBuf::from(partial);
+        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|source| EpisodeError::Io {
+                path: dir.to_path_buf(),
+                op: "creating the episode folder",
+                source,
+            })?;
+        }
+        let file = File::create(&partial).map_err(|source| EpisodeError::Io {
+            path: partial.clone(),
+            op: "creating the episode file",
+            source,
+        })?;
+        let mut w = Self::new(BufWriter::with_capacity(1 << 20, file), &path, meta, config)?;
+        w.rename_to = Some((partial, path));
+        Ok(w)
+    }
+}
+
+impl<W: Write + Seek> EpisodeWriter<W> {
+    /// Writes an episode into any seekable sink (e.g. `Cursor<Vec<u8>>`); `name` is used in errors.
+    pub fn new(
+        sink: W,
+        name: impl AsRef<Path>,
+        meta: EpisodeMeta,
+        config: &WriterConfig,
+    ) -> Result<Self, EpisodeError> {
+        let name = name.as_ref().to_path_buf();
+        meta.validate().map_err(|source| EpisodeError::InvalidInput {
+            path: name.clone(),
+            topic: schema::EPISODE_METADATA.into(),
+            source,
+        })?;
+        let werr = |what: &str, e: mcap::McapError| EpisodeError::Write {
+            path: name.clone(),
+            what: what.into(),
+            detail: e.to_string(),
+        };
+        let mut mcap = mcap::WriteOptions::new()
+            .profile(schema::PROFILE)
+            .library(concat!("tacwam tactile-io ", env!("CARGO_PKG_VERSION")))
+            .compression(Some(mcap::Compression::Zstd))
+            .compression_level(config.zstd_level)
+            .chunk_size(Some(config.chunk_size_bytes))
+            .create(sink)
+            .map_err(|e| werr("the MCAP header", e))?;
+        let mut channel_ids = [0u16; Stream::ALL.len()];
+        let mut schema_ids: BTreeMap<&'static str, u16> = BTreeMap::new();
+        for (i, stream) in Stream::ALL.into_iter().enumerate() {
+            let schema_id = match schema_ids.get(stream.schema_name()) {
+                Some(id) => *id,
+                None => {
+                    let id = mcap
+                        .add_schema(stream.schema_name(), schema::SCHEMA_ENCODING, &stream.schema_data())
+                        .map_err(|e| werr(stream.schema_name(), e))?;
+                    schema_ids.insert(stream.schema_name(), id);
+                    id
+                }
+            };
+            let mut chan_meta = BTreeMap::new();
+            if matches!(stream, Stream::JointState | Stream::Action) {
+                chan_meta.insert("joint_names".to_string(), schema::JOINT_NAMES.join(","));
+                chan_meta.insert("units".to_string(), "rad x6, m (gripper opening)".to_string());
+            }
+            if let Stream::TactileField(side) = stream {
+                chan_meta.insert("sensor".to_string(), meta.sensors[side.index()].clone());
+                chan_meta.insert("units".to_string(), "force N, flow mm, wrench N and N*m".to_string());
+            }
+            channel_ids[i] = mcap
+                .add_channel(schema_id, stream.topic(), schema::MESSAGE_ENCODING, &chan_meta)
+                .map_err(|e| werr(stream.topic(), e))?;
+        }
+        Ok(Self {
+            name,
+            rename_to: None,
+            mcap,
+            meta,
+            channel_ids,
+            clocks: Stream::ALL.iter().map(|s| MonotonicClock::new(s.topic())).collect(),
+            counts: [0; Stream::ALL.len()],
+            first_ns: None,
+            scratch: Vec::with_capacity(64 << 10),
+        })
+    }
+
+    /// The episode's metadata.
+    pub fn meta(&self) -> &EpisodeMeta {
+        &self.meta
+    }
+
+    /// Messages written so far on `stream`.
+    pub fn count(&self, stream: Stream) -> u64 {
+        self.counts[stream.index()]
+    }
+
+    fn put(&mut self, stream: Stream, t: Timestamp, msg: &impl prost::Message) -> Result<(), EpisodeError> {
+        let i = stream.index();
+        self.clocks[i].accept(t).map_err(|source| EpisodeError::InvalidInput {
+            path: self.name.clone(),
+            topic: stream.topic().into(),
+            source,
+        })?;
+        self.scratch.clear();
+        msg.encode(&mut self.scratch).map_err(|e| EpisodeError::Write {
+            path: self.name.clone(),
+            what: stream.topic().into(),
+            detail: e.to_string(),
+        })?;
+        let header = mcap::records::MessageHeader {
+            channel_id: self.channel_ids[i],
+            sequence: self.counts[i] as u32,
+            log_time: t.0,
+            publish_time: t.0,
+        };
+        self.mcap.write_to_known_channel(&header, &self.scratch).map_err(|e| EpisodeError::Write {
+            path: self.name.clone(),
+            what: format!("{} message {}", stream.topic(), self.counts[i]),
+            detail: e.to_string(),
+        })?;
+        self.counts[i] += 1;
+        self.first_ns = Some(self.first_ns.map_or(t.0, |f| f.min(t.0)));
+        Ok(())
+    }
+
+    /// One camera image.
+    pub fn write_camera(&mut self, camera: Camera, t: Timestamp, image: &RgbImage) -> Result<(), EpisodeError> {
+        let stream = Stream::CameraImage(camera);
+        self.put(stream, t, &schema::raw_image_msg(t.0, stream.frame_id(), image))
+    }
+
+    /// One tactile sensor's reading (its image and its fields, both at `t`).
+    pub fn write_tactile(&mut self, side: Side, t: Timestamp, reading: &SensorReading) -> Result<(), EpisodeError> {
+        let image_stream = Stream::TactileImage(side);
+        self.put(image_stream, t, &schema::raw_image_msg(t.0, image_stream.frame_id(), &reading.image))?;
+        let field_stream = Stream::TactileField(side);
+        let msg = TactileFieldMsg {
+            timestamp_ns: t.0,
+            frame_id: field_stream.frame_id().into(),
+            rows: GRID_ROWS as u32,
+            cols: GRID_COLS as u32,
+            force: reading.force.as_slice().to_vec(),
+            flow: reading.flow.as_slice().to_vec(),
+            wrench: reading.wrench.values().to_vec(),
+        };
+        self.put(field_stream, t, &msg)
+    }
+
+    /// Measured joints.
+    pub fn write_joints(&mut self, t: Timestamp, joints: &JointState) -> Result<(), EpisodeError> {
+        let msg = JointVectorMsg { timestamp_ns: t.0, position: joints.position().to_vec() };
+        self.put(Stream::JointState, t, &msg)
+    }
+
+    /// Commanded joint targets.
+    pub fn write_action(&mut self, t: Timestamp, action: &Action) -> Result<(), EpisodeError> {
+        let msg = JointVectorMsg { timestamp_ns: t.0, position: action.target().to_vec() };
+        self.put(Stream::Action, t, &msg)
+    }
+
+    /// Every stream of a synchronized frame, all stamped with `frame.time`.
+    pub fn write_frame(&mut self, frame: &Frame) -> Result<(), EpisodeError> {
+        for camera in Camera::BOTH {
+            self.write_camera(camera, frame.time, frame.cameras.image(camera))?;
+        }
+        for side in Side::BOTH {
+            self.write_tactile(side, frame.time, frame.tactile.sensor(side))?;
+        }
+        self.write_joints(frame.time, &frame.joints)?;
+        self.write_action(frame.time, &frame.action)
+    }
+
+    /// Writes the episode metadata (with `outcome`) and the summary, and closes the file.
+    /// Returns the sink (for in-memory writers); a file-backed writer has renamed its file into place.
+    pub fn finish(mut self, outcome: &EpisodeOutcome) -> Result<W, EpisodeError> {
+        let n_frames = self.counts.iter().copied().max().unwrap_or(0);
+        let record = metadata::to_record(&self.meta, outcome, self.first_ns.unwrap_or(0), n_frames);
+        self.mcap.write_metadata(&record).map_err(|e| EpisodeError::Write {
+            path: self.name.clone(),
+            what: "episode metadata".into(),
+            detail: e.to_string(),
+        })?;
+        self.mcap.finish().map_err(|e| EpisodeError::Write {
+            path: self.name.clone(),
+            what: "the MCAP summary".into(),
+            detail: e.to_string(),
+        })?;
+        let mut sink = self.mcap.into_inner();
+        sink.flush().map_err(|source| EpisodeError::Io { path: self.name.clone(), op: "flushing", source })?;
+        if let Some((from, to)) = self.rename_to.take() {
+            std::fs::rename(&from, &to).map_err(|source| EpisodeError::Io {
+                path: to.clone(),
+                op: "moving the finished episode into place",
+                source,
+            })?;
+        }
+        Ok(sink)
+    }
+}

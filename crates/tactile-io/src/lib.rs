@@ -1,0 +1,41 @@
+//! `tactile-io`: the bottom layer of TacWAM. Payload types every other crate uses, MCAP episode
+//! files (writer, validating streaming reader, 30 Hz synchronization, index), and dataset
+//! statistics. Hardware drivers and the synthetic sensor join it in later work.
+//!
+//! Main design decision: **validate at the boundary, once.** Every payload type checks shape and
+//! finiteness in its constructor, the writer refuses what the reader would refuse, and the
+//! reader checks checksums, channel layout, schemas and every decoded value, returning an
+//! [`episode::EpisodeError`] that names the file, the channel and the frame. Nothing downstream
+//! re-checks, and nothing here panics on external input. Episodes use Foxglove's well-known
+//! `RawImage` for images and small embedded protobuf schemas for the rest, so a recording opens
+//! in Foxglove as it is (see `docs/data-format.md`).
+//!
+//! ```
+//! use tactile_io::demo::DemoConfig;
+//! use tactile_io::episode::{EpisodeReader, EpisodeWriter, SyncConfig, WriterConfig};
+//! use tactile_io::payload::EpisodeOutcome;
+//!
+//! # fn main() -> Result<(), Box<dyn std::error::Error>> {
+//! let demo = DemoConfig { n_frames: 10, ..DemoConfig::tiny() };
+//! let dir = tempfile::tempdir()?;
+//! let path = dir.path().join("episode.mcap");
+//! let mut writer = EpisodeWriter::create(&path, demo.meta(), &WriterConfig::default())?;
+//! for frame in demo.frames() {
+//!     writer.write_frame(&frame)?;
+//! }
+//! writer.finish(&EpisodeOutcome { success: Some(true), failure_reason: None })?;
+//!
+//! let reader = EpisodeReader::open(&path)?;
+//! assert_eq!(reader.index().meta.task, "format_demo");
+//! let frames: Vec<_> = reader.frames(SyncConfig::default())?.collect::<Result<_, _>>()?;
+//! assert_eq!(frames.len(), 10);
+//! assert_eq!(frames[3], demo.frame(3));
+//! # Ok(()) }
+//! ```
+
+pub mod corpus;
+pub mod demo;
+pub mod episode;
+pub mod payload;
+pub mod schema;
+pub mod stats;

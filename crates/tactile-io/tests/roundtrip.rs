@@ -1,0 +1,94 @@
+//! Round trip: a 300-frame episode with every stream, written and read back bit for bit.
+
+use tactile_io::demo::DemoConfig;
+use tactile_io::episode::{EpisodeIndex, EpisodeReader, EpisodeWriter, SyncConfig, WriterConfig};
+use tactile_io::payload::{EpisodeOutcome, Frame};
+use tactile_io::schema::Stream;
+
+/// Every float compared by its bits, every byte by value.
+fn bits(f: &Frame) -> Vec<u32> {
+    let mut out = vec![f.index, (f.time.0 >> 32) as u32, f.time.0 as u32];
+    for img in [&f.cameras.overhead, &f.cameras.wrist] {
+        out.extend([img.width(), img.height()]);
+        out.extend(img.data().iter().map(|&b| u32::from(b)));
+    }
+    for s in f.tactile.sensors() {
+        out.extend([s.image.width(), s.image.height()]);
+        out.extend(s.image.data().iter().map(|&b| u32::from(b)));
+        out.extend(s.force.as_slice().iter().map(|v| v.to_bits()));
+        out.extend(s.flow.as_slice().iter().map(|v| v.to_bits()));
+        out.extend(s.wrench.values().iter().map(|v| v.to_bits()));
+    }
+    out.extend(f.joints.position().iter().map(|v| v.to_bits()));
+    out.extend(f.action.target().iter().map(|v| v.to_bits()));
+    out
+}
+
+#[test]
+fn three_hundred_frames_round_trip_bit_for_bit() {
+    let demo = DemoConfig { seed: 11, ..DemoConfig::tiny() };
+    assert_eq!(demo.n_frames, 300);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ep.mcap");
+    let mut w = EpisodeWriter::create(&path, demo.meta(), &WriterConfig::default()).unwrap();
+    let written: Vec<Frame> = demo.frames().collect();
+    for f in &written {
+        w.write_frame(f).unwrap();
+    }
+    // Nothing is visible under the final name until finish().
+    assert!(!path.exists());
+    let outcome = EpisodeOutcome { success: Some(false), failure_reason: Some("timeout".into()) };
+    w.finish(&outcome).unwrap();
+    assert!(path.exists());
+
+    let reader = EpisodeReader::open(&path).unwrap();
+    let mut frames = reader.frames(SyncConfig::default()).unwrap();
+    let read: Vec<Frame> = frames.by_ref().collect::<Result<_, _>>().unwrap();
+    assert_eq!(read.len(), written.len());
+    for (a, b) in written.iter().zip(&read) {
+        assert_eq!(bits(a), bits(b), "frame {} differs", a.index);
+    }
+    let report = frames.report();
+    assert_eq!((report.n_slots, report.n_frames), (300, 300));
+    assert!(report.gaps.is_empty() && report.unmatched.iter().all(|&n| n == 0));
+
+    // The index, from the summary alone, agrees with the full reader.
+    let index = EpisodeIndex::read(&path).unwrap();
+    assert_eq!(&index, reader.index());
+    assert_eq!(index.meta, demo.meta());
+    assert_eq!(index.outcome, outcome);
+    assert_eq!(index.n_frames, 300);
+    assert_eq!(index.start_ns, demo.time_of(0).0);
+    assert!((index.duration_s() - 299.0 / 30.0).abs() < 1e-6);
+    for stream in Stream::ALL {
+        let s = index.streams.iter().find(|s| s.topic == stream.topic()).unwrap();
+        assert_eq!((s.message_count, s.schema.as_str()), (300, stream.schema_name()));
+    }
+}
+
+#[test]
+fn writer_refuses_what_the_reader_would_refuse() {
+    let demo = DemoConfig { n_frames: 3, ..DemoConfig::tiny() };
+    let mut w = EpisodeWriter::new(std::io::Cursor::new(Vec::new()), "mem.mcap", demo.meta(), &WriterConfig::default())
+        .unwrap();
+    let f = demo.frame(1);
+    w.write_frame(&f).unwrap();
+    let err = w.write_joints(demo.time_of(0), &f.joints).unwrap_err();
+    assert!(err.to_string().contains("/joint_state") && err.to_string().contains("does not follow"), "{err}");
+
+    let mut meta = demo.meta();
+    meta.fps = 0.0;
+    assert!(EpisodeWriter::new(std::io::Cursor::new(Vec::new()), "mem.mcap", meta, &WriterConfig::default()).is_err());
+}
+
+#[test]
+fn unfinished_recording_is_left_as_partial() {
+    let demo = DemoConfig { n_frames: 2, ..DemoConfig::tiny() };
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ep.mcap");
+    let mut w = EpisodeWriter::create(&path, demo.meta(), &WriterConfig::default()).unwrap();
+    w.write_frame(&demo.frame(0)).unwrap();
+    drop(w);
+    assert!(!path.exists());
+    assert!(dir.path().join("ep.mcap.partial").exists());
+}

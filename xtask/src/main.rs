@@ -1,0 +1,44 @@
+//! `cargo xtask`: the project's commands. Each subcommand is one file and stays thin: the logic
+//! it runs lives in the library crates, where it is tested (matklad's xtask pattern).
+
+mod ci;
+mod demo_episode;
+mod gen_broken_corpus;
+mod info;
+
+use clap::{Parser, Subcommand};
+
+#[derive(Parser)]
+#[command(name = "cargo xtask", about = "TacWAM project commands")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Format check, clippy with warnings denied, and the full test suite (what CI runs).
+    Ci(ci::Args),
+    /// Write a procedurally generated demo episode to MCAP, read it back, print its index,
+    /// synchronization report and statistics.
+    DemoEpisode(demo_episode::Args),
+    /// Regenerate the corpus of broken episodes under fixtures/broken-episodes/.
+    GenBrokenCorpus(gen_broken_corpus::Args),
+    /// Show the compute device a run would use, and check it with a small computation.
+    Info(info::Args),
+}
+
+fn main() -> anyhow::Result<()> {
+    match Cli::parse().command {
+        Command::Ci(args) => ci::run(&args),
+        Command::DemoEpisode(args) => demo_episode::run(&args),
+        Command::GenBrokenCorpus(args) => gen_broken_corpus::run(&args),
+        Command::Info(args) => info::run(&args),
+    }
+}
+
+/// The workspace root (xtask lives one level below it).
+fn workspace_root() -> std::path::PathBuf {
+    let here = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
+    here.parent().unwrap_or(here).to_path_buf()
+}
