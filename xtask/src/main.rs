@@ -5,6 +5,7 @@ mod ci;
 mod demo_episode;
 mod gen_broken_corpus;
 mod info;
+mod show_mask;
 
 use clap::{Parser, Subcommand};
 
@@ -24,6 +25,8 @@ enum Command {
     DemoEpisode(demo_episode::Args),
     /// Regenerate the corpus of broken episodes under fixtures/broken-episodes/.
     GenBrokenCorpus(gen_broken_corpus::Args),
+    /// Print a mask variant's visibility matrix (rows = queries, 1 = may read).
+    ShowMask(show_mask::Args),
     /// Show the compute device a run would use, and check it with a small computation.
     Info(info::Args),
 }
@@ -34,6 +37,7 @@ fn main() -> anyhow::Result<()> {
         Command::DemoEpisode(args) => demo_episode::run(&args),
         Command::GenBrokenCorpus(args) => gen_broken_corpus::run(&args),
         Command::Info(args) => info::run(&args),
+        Command::ShowMask(args) => show_mask::run(&args),
     }
 }
 

@@ -154,7 +154,7 @@ mod tests {
         let loss = (x.clone() * x.clone()).sum();
         let grads = loss.backward();
         let g = x.grad(&grads).expect("x is a leaf that requires grad");
-        let g: Vec<f32> = g.into_data().to_vec().unwrap();
+        let g: Vec<f32> = g.into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(g, vec![2.0, -4.0, 6.0]);
     }
 }

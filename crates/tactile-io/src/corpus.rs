@@ -27,13 +27,16 @@ pub struct BrokenEpisode {
     pub mentions: Vec<&'static str>,
 }
 
+/// Frame index and the change made to its left tactile field message.
+type FieldTweak = (u32, fn(&mut TactileFieldMsg));
+
 #[derive(Default)]
 struct Tweaks {
     skip: Option<Stream>,
     /// Register this stream's channel with another stream's schema.
     schema_of: Option<(Stream, Stream)>,
     /// Change the left tactile field message of this frame.
-    left_field: Option<(u32, fn(&mut TactileFieldMsg))>,
+    left_field: Option<FieldTweak>,
     /// Stamp the joint state of this frame with the time of frame 0.
     joint_time_reset_at: Option<u32>,
     no_metadata: bool,

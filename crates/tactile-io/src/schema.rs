@@ -82,7 +82,16 @@ impl Stream {
 
     /// Position in [`Stream::ALL`].
     pub fn index(self) -> usize {
-        Stream::ALL.iter().position(|s| *s == self).unwrap_or(0)
+        match self {
+            Stream::CameraImage(Camera::Overhead) => 0,
+            Stream::CameraImage(Camera::Wrist) => 1,
+            Stream::TactileImage(Side::Left) => 2,
+            Stream::TactileField(Side::Left) => 3,
+            Stream::TactileImage(Side::Right) => 4,
+            Stream::TactileField(Side::Right) => 5,
+            Stream::JointState => 6,
+            Stream::Action => 7,
+        }
     }
 
     /// The `frame_id` written into messages (sensor frame names).

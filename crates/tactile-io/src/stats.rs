@@ -72,7 +72,7 @@ impl Quantity {
 pub enum StatsError {
     /// Reading an episode failed.
     #[error(transparent)]
-    Episode(#[from] EpisodeError),
+    Episode(Box<EpisodeError>),
     /// A file operation failed.
     #[error("{path}: {op}: {source}")]
     Io {
@@ -106,6 +106,12 @@ pub enum StatsError {
     },
 }
 
+impl From<EpisodeError> for StatsError {
+    fn from(e: EpisodeError) -> Self {
+        StatsError::Episode(Box::new(e))
+    }
+}
+
 /// Welford accumulator over vectors of a fixed dimension (channels innermost).
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunningStats {
@@ -123,7 +129,7 @@ impl RunningStats {
     /// Adds every `dim`-vector of `values` (`values.len()` must be a multiple of `dim`).
     pub fn push(&mut self, values: &[f32]) {
         let dim = self.mean.len();
-        debug_assert_eq!(values.len() % dim, 0);
+        debug_assert!(values.len().is_multiple_of(dim));
         for v in values.chunks_exact(dim) {
             self.count += 1;
             let n = self.count as f64;
@@ -283,6 +289,33 @@ impl DatasetStats {
         acc.finish(clip_sigma)
     }
 
+    /// Computes the statistics of every `*.mcap` episode in `dataset_dir` (sorted by name) and
+    /// saves them to [`DatasetStats::path_for`] that folder.
+    pub fn compute_dataset(
+        dataset_dir: impl AsRef<Path>,
+        sync: SyncConfig,
+        clip_sigma: f32,
+    ) -> Result<Self, StatsError> {
+        let dir = dataset_dir.as_ref();
+        let entries = std::fs::read_dir(dir).map_err(|source| StatsError::Io {
+            path: dir.to_path_buf(),
+            op: "listing",
+            source,
+        })?;
+        let mut episodes = Vec::new();
+        for entry in entries {
+            let entry = entry.map_err(|source| StatsError::Io { path: dir.to_path_buf(), op: "listing", source })?;
+            let path = entry.path();
+            if path.extension().is_some_and(|e| e == "mcap") {
+                episodes.push(path);
+            }
+        }
+        episodes.sort();
+        let stats = Self::compute(&episodes, sync, clip_sigma)?;
+        stats.save(Self::path_for(dir))?;
+        Ok(stats)
+    }
+
     /// Where a dataset folder keeps its statistics.
     pub fn path_for(dataset_dir: impl AsRef<Path>) -> PathBuf {
         dataset_dir.as_ref().join(STATS_FILE)
@@ -303,7 +336,7 @@ impl DatasetStats {
     pub fn normalize(&self, q: Quantity, values: &mut [f32]) -> Result<(), StatsError> {
         let s = self.get(q);
         let dim = s.mean.len();
-        if values.len() % dim != 0 {
+        if !values.len().is_multiple_of(dim) {
             return Err(StatsError::Shape { quantity: q.name(), len: values.len(), dim });
         }
         let clip = if q.is_clipped() { self.clip_sigma } else { f32::INFINITY };
@@ -319,7 +352,7 @@ impl DatasetStats {
     pub fn denormalize(&self, q: Quantity, values: &mut [f32]) -> Result<(), StatsError> {
         let s = self.get(q);
         let dim = s.mean.len();
-        if values.len() % dim != 0 {
+        if !values.len().is_multiple_of(dim) {
             return Err(StatsError::Shape { quantity: q.name(), len: values.len(), dim });
         }
         for v in values.chunks_exact_mut(dim) {

@@ -92,3 +92,32 @@ fn unfinished_recording_is_left_as_partial() {
     assert!(!path.exists());
     assert!(dir.path().join("ep.mcap.partial").exists());
 }
+
+#[test]
+fn dataset_statistics_are_computed_saved_and_loaded_next_to_the_episodes() {
+    use tactile_io::stats::{DatasetStats, Quantity};
+    let dir = tempfile::tempdir().unwrap();
+    let mut all = Vec::new();
+    for seed in 0..2 {
+        let demo = DemoConfig { n_frames: 20, seed, ..DemoConfig::tiny() };
+        let mut w =
+            EpisodeWriter::create(dir.path().join(format!("ep{seed}.mcap")), demo.meta(), &WriterConfig::default())
+                .unwrap();
+        for f in demo.frames() {
+            w.write_frame(&f).unwrap();
+            all.push(f);
+        }
+        w.finish(&EpisodeOutcome::default()).unwrap();
+    }
+    let stats = DatasetStats::compute_dataset(dir.path(), SyncConfig::default(), 5.0).unwrap();
+    assert_eq!((stats.n_episodes, stats.n_frames), (2, 40));
+    assert_eq!(DatasetStats::load(DatasetStats::path_for(dir.path())).unwrap(), stats);
+    // Joint 0's mean and std agree with a direct two-pass computation over the same frames.
+    let q0: Vec<f64> = all.iter().map(|f| f64::from(f.joints.position()[0])).collect();
+    let mean = q0.iter().sum::<f64>() / q0.len() as f64;
+    let std = (q0.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / q0.len() as f64).sqrt();
+    let got = stats.get(Quantity::Joints);
+    assert!((f64::from(got.mean[0]) - mean).abs() < 1e-6 && (f64::from(got.std[0]) - std).abs() < 1e-6);
+    // Force statistics count every node of both sensors: 40 frames x 2 sensors x 700 nodes.
+    assert_eq!(stats.force.count, 40 * 2 * 700);
+}

@@ -138,3 +138,18 @@ fn tolerance_must_stay_below_half_a_period() {
     let bad = SyncConfig { tolerance_ns: 17_000_000, ..SyncConfig::default() };
     assert_eq!(reader.frames(bad).err().map(|e| e.kind()), Some(ErrorKind::Config));
 }
+
+#[test]
+fn a_stream_that_stops_early_becomes_gaps() {
+    let demo = DemoConfig { n_frames: 90, ..DemoConfig::tiny() };
+    let dropped = (30..90).map(|k| (Stream::CameraImage(Camera::Wrist), k)).collect();
+    let bytes = record(&demo, &Plan { jitter_ns: 3_000_000, dropped, shifted: vec![] });
+    let reader = EpisodeReader::from_bytes("dead_wrist.mcap", bytes).unwrap();
+    let mut frames = reader.frames(SyncConfig::default()).unwrap();
+    let got: Vec<_> = frames.by_ref().collect::<Result<_, _>>().unwrap();
+    assert_eq!(got.iter().map(|f| f.index).collect::<Vec<_>>(), (0..30).collect::<Vec<_>>());
+    let report = frames.report();
+    assert_eq!(report.gaps.len(), 60);
+    assert!(report.gaps.iter().all(|g| g.missing == vec![Stream::CameraImage(Camera::Wrist)]));
+    assert_eq!(report.n_slots, 90);
+}

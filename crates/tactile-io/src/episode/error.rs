@@ -87,16 +87,14 @@ pub enum EpisodeError {
         detail: String,
     },
     /// A channel whose schema or encoding is not the one the layout requires.
-    #[error("{path}: channel {topic} has schema `{got}` ({got_encoding}), expected `{expected}` ({expected_encoding})")]
+    #[error("{path}: channel {topic} has schema `{got}` ({got_encoding}), expected `{expected}` (protobuf)")]
     WrongSchema {
         /// The file.
         path: PathBuf,
         /// The channel.
         topic: String,
-        /// Required schema name.
+        /// Required schema name (protobuf schema and message encodings).
         expected: &'static str,
-        /// Required encoding.
-        expected_encoding: &'static str,
         /// Schema name found.
         got: String,
         /// Encoding found.
@@ -116,7 +114,7 @@ pub enum EpisodeError {
         /// The file.
         path: PathBuf,
         /// Channel and frame.
-        at: Location,
+        at: Box<Location>,
         /// What was wrong.
         source: PayloadError,
     },
@@ -126,7 +124,7 @@ pub enum EpisodeError {
         /// The file.
         path: PathBuf,
         /// Channel and frame.
-        at: Location,
+        at: Box<Location>,
         /// The schema.
         schema: &'static str,
         /// Decoder's message.

@@ -49,12 +49,12 @@ impl EpisodeIndex {
         let io = |op: &'static str| move |source| EpisodeError::Io { path: path.to_path_buf(), op, source };
         let mut file = File::open(path).map_err(io("opening"))?;
         let len = file.metadata().map_err(io("reading the file size"))?.len();
-        check_end_magic(path, len, |buf| {
-            file.seek(SeekFrom::Start(len - buf.len() as u64))?;
-            file.read_exact(buf)
-        })
-        .map_err(io("reading the file end"))??;
-        file.seek(SeekFrom::Start(0)).map_err(io("seeking"))?;
+        let mut tail = [0u8; 8];
+        if len >= tail.len() as u64 {
+            file.seek(SeekFrom::Start(len - tail.len() as u64)).map_err(io("seeking to the file end"))?;
+            file.read_exact(&mut tail).map_err(io("reading the file end"))?;
+        }
+        check_end_magic(path, len, &tail)?;
         let summary = read_summary(path, &mut file, len)?;
         let stored = read_episode_metadata(path, &summary, |offset, buf| {
             file.seek(SeekFrom::Start(offset))?;
@@ -113,22 +113,12 @@ pub(crate) fn check_start_magic(path: &Path, head: &[u8]) -> Result<(), EpisodeE
     Ok(())
 }
 
-/// Checks that the file ends with the MCAP end magic; `read_tail` fills a buffer with the last bytes.
-pub(crate) fn check_end_magic(
-    path: &Path,
-    len: u64,
-    read_tail: impl FnOnce(&mut [u8]) -> std::io::Result<()>,
-) -> std::io::Result<Result<(), EpisodeError>> {
-    // Header magic + header record + footer record + end magic is far more than 2 x 8 bytes.
-    if len < 2 * MAGIC.len() as u64 {
-        return Ok(Err(EpisodeError::Truncated { path: path.to_path_buf(), len }));
+/// Checks that a file of `len` bytes whose last 8 bytes are `tail` ends with the MCAP end magic.
+pub(crate) fn check_end_magic(path: &Path, len: u64, tail: &[u8]) -> Result<(), EpisodeError> {
+    if len < 2 * MAGIC.len() as u64 || tail != MAGIC {
+        return Err(EpisodeError::Truncated { path: path.to_path_buf(), len });
     }
-    let mut tail = [0u8; 8];
-    read_tail(&mut tail)?;
-    if &tail != MAGIC {
-        return Ok(Err(EpisodeError::Truncated { path: path.to_path_buf(), len }));
-    }
-    Ok(Ok(()))
+    Ok(())
 }
 
 /// Drives mcap's sans-io summary reader over any seekable source.

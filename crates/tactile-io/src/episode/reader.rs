@@ -54,11 +54,16 @@ pub struct SyncConfig {
     pub tolerance_ns: u64,
     /// What a gap does.
     pub on_gap: GapPolicy,
+    /// How far out of time order messages of different streams may be in the file. A slot is
+    /// decided once every stream has a sample past its window, or once any message is this much
+    /// later than the window: a stream that stops early becomes gaps instead of making the reader
+    /// buffer the rest of the file. A sample arriving later than this is counted as unmatched.
+    pub reorder_window_ns: u64,
 }
 
 impl Default for SyncConfig {
     fn default() -> Self {
-        Self { tolerance_ns: 10_000_000, on_gap: GapPolicy::Skip }
+        Self { tolerance_ns: 10_000_000, on_gap: GapPolicy::Skip, reorder_window_ns: 1_000_000_000 }
     }
 }
 
@@ -114,12 +119,7 @@ impl EpisodeReader {
         let path = name.as_ref().to_path_buf();
         index::check_start_magic(&path, &bytes)?;
         let len = bytes.len() as u64;
-        index::check_end_magic(&path, len, |buf| {
-            let n = buf.len();
-            buf.copy_from_slice(&bytes[bytes.len() - n..]);
-            Ok(())
-        })
-        .map_err(|source| EpisodeError::Io { path: path.clone(), op: "reading the file end", source })??;
+        index::check_end_magic(&path, len, &bytes[bytes.len().saturating_sub(8)..])?;
         let summary = index::read_summary(&path, &mut Cursor::new(&bytes), len)?;
         let stored = index::read_episode_metadata(&path, &summary, |offset, buf| {
             let start = usize::try_from(offset).unwrap_or(usize::MAX);
@@ -146,7 +146,6 @@ impl EpisodeReader {
                     path: path.clone(),
                     topic: stream.topic().into(),
                     expected: stream.schema_name(),
-                    expected_encoding: schema::MESSAGE_ENCODING,
                     got: schema_name.into(),
                     got_encoding: format!("schema {schema_encoding}, messages {}", channel.message_encoding),
                 });
@@ -205,6 +204,7 @@ impl EpisodeReader {
             next_slot: 0,
             queues: Default::default(),
             exhausted: false,
+            latest_ns: 0,
             report: SyncReport { n_slots, ..Default::default() },
             failed: false,
         })
@@ -315,27 +315,32 @@ pub struct Samples<'a> {
     pending: Option<EpisodeError>,
     clocks: Vec<MonotonicClock>,
     counts: [u64; Stream::ALL.len()],
-    last: Option<Location>,
+    /// The last good message: (stream, index on its channel, log time).
+    last: Option<(Stream, u64, u64)>,
 }
 
 impl Samples<'_> {
     fn decode(&mut self, stream: Stream, log_time: u64, data: &[u8]) -> Result<Sample, EpisodeError> {
         let i = stream.index();
-        let at = Location {
-            topic: stream.topic().into(),
-            message_idx: self.counts[i],
-            log_time_ns: log_time,
-            slot: self.reader.slot_of(log_time),
-        };
+        let message_idx = self.counts[i];
         self.counts[i] += 1;
+        // Built only on the error path: the hot path allocates nothing for locations.
+        let at = || {
+            Box::new(Location {
+                topic: stream.topic().into(),
+                message_idx,
+                log_time_ns: log_time,
+                slot: self.reader.slot_of(log_time),
+            })
+        };
         let path = &self.reader.path;
         let decode_err = |schema: &'static str, detail: String| EpisodeError::Decode {
             path: path.clone(),
-            at: at.clone(),
+            at: at(),
             schema,
             detail,
         };
-        let payload_err = |source: PayloadError| EpisodeError::Payload { path: path.clone(), at: at.clone(), source };
+        let payload_err = |source: PayloadError| EpisodeError::Payload { path: path.clone(), at: at(), source };
         self.clocks[i].accept(Timestamp(log_time)).map_err(payload_err)?;
         let header_time_mismatch = |header_ns: u64| PayloadError::Shape {
             what: "message timestamp",
@@ -393,7 +398,7 @@ impl Samples<'_> {
                 }
             }
         };
-        self.last = Some(at);
+        self.last = Some((stream, message_idx, log_time));
         Ok(sample)
     }
 }
@@ -416,7 +421,13 @@ impl Iterator for Samples<'_> {
                 Some(Err(e)) => {
                     // Nothing after a framing or checksum error can be trusted: stop here.
                     self.stream = None;
-                    return Some(Err(self.reader.corrupt(self.last.as_ref(), e)));
+                    let after = self.last.map(|(stream, message_idx, log_time_ns)| Location {
+                        topic: stream.topic().into(),
+                        message_idx,
+                        log_time_ns,
+                        slot: self.reader.slot_of(log_time_ns),
+                    });
+                    return Some(Err(self.reader.corrupt(after.as_ref(), e)));
                 }
             };
             let Some(&stream) = self.reader.channels.get(&msg.header.channel_id) else {
@@ -437,6 +448,7 @@ pub struct Frames<'a> {
     next_slot: u64,
     queues: [VecDeque<(u64, Sample)>; Stream::ALL.len()],
     exhausted: bool,
+    latest_ns: u64,
     report: SyncReport,
     failed: bool,
 }
@@ -451,10 +463,13 @@ impl Frames<'_> {
         self.start_ns + (slot as f64 * self.period_ns).round() as u64
     }
 
-    /// True once every stream has a sample past the slot's window, or the file is exhausted.
+    /// True once every stream has a sample past the slot's window, a message is past the
+    /// reorder window, or the file is exhausted.
     fn decidable(&self, slot_ns: u64) -> bool {
+        let window_end = slot_ns + self.config.tolerance_ns;
         self.exhausted
-            || self.queues.iter().all(|q| q.back().is_some_and(|(t, _)| *t > slot_ns + self.config.tolerance_ns))
+            || self.latest_ns > window_end.saturating_add(self.config.reorder_window_ns)
+            || self.queues.iter().all(|q| q.back().is_some_and(|(t, _)| *t > window_end))
     }
 
     fn take_slot(&mut self, slot_ns: u64) -> [Option<Sample>; Stream::ALL.len()] {
@@ -525,7 +540,10 @@ impl Iterator for Frames<'_> {
             while !self.decidable(slot_ns) {
                 match self.samples.next() {
                     None => self.exhausted = true,
-                    Some(Ok((stream, t, sample))) => self.queues[stream.index()].push_back((t.0, sample)),
+                    Some(Ok((stream, t, sample))) => {
+                        self.latest_ns = self.latest_ns.max(t.0);
+                        self.queues[stream.index()].push_back((t.0, sample));
+                    }
                     Some(Err(e)) => {
                         self.failed = true;
                         return Some(Err(e));
