@@ -11,7 +11,7 @@ use prost::Message as _;
 
 use crate::demo::DemoConfig;
 use crate::episode::ErrorKind;
-use crate::payload::{Camera, EpisodeOutcome, GRID_COLS, GRID_ROWS, Side};
+use crate::payload::{Camera, EpisodeOutcome, Side};
 use crate::schema::{self, JointVectorMsg, Stream, TactileFieldMsg};
 
 /// One broken file and what reading it must report.
@@ -89,16 +89,7 @@ fn craft(tw: &Tweaks) -> Vec<u8> {
                     schema::raw_image_msg(t, stream.frame_id(), &frame.tactile.sensor(s).image).encode_to_vec()
                 }
                 Stream::TactileField(s) => {
-                    let r = frame.tactile.sensor(s);
-                    let mut msg = TactileFieldMsg {
-                        timestamp_ns: t,
-                        frame_id: stream.frame_id().into(),
-                        rows: GRID_ROWS as u32,
-                        cols: GRID_COLS as u32,
-                        force: r.force.as_slice().to_vec(),
-                        flow: r.flow.as_slice().to_vec(),
-                        wrench: r.wrench.values().to_vec(),
-                    };
+                    let mut msg = schema::tactile_field_msg(t, s, frame.tactile.sensor(s));
                     if let (Side::Left, Some((at, f))) = (s, tw.left_field)
                         && at == k
                     {

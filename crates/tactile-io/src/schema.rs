@@ -231,6 +231,19 @@ pub fn raw_image_msg(t_ns: u64, frame_id: &str, image: &crate::payload::RgbImage
     }
 }
 
+/// Builds a `tacwam.TactileField` message for one sensor's reading.
+pub fn tactile_field_msg(t_ns: u64, side: Side, reading: &crate::payload::SensorReading) -> TactileFieldMsg {
+    TactileFieldMsg {
+        timestamp_ns: t_ns,
+        frame_id: Stream::TactileField(side).frame_id().into(),
+        rows: crate::payload::GRID_ROWS as u32,
+        cols: crate::payload::GRID_COLS as u32,
+        force: reading.force.as_slice().to_vec(),
+        flow: reading.flow.as_slice().to_vec(),
+        wrench: reading.wrench.values().to_vec(),
+    }
+}
+
 /// Nanoseconds of a Foxglove timestamp.
 pub fn foxglove_ns(t: &foxglove::messages::Timestamp) -> u64 {
     t.sec() as u64 * 1_000_000_000 + t.nsec() as u64

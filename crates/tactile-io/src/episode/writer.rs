@@ -8,10 +8,10 @@ use std::path::{Path, PathBuf};
 use super::error::EpisodeError;
 use super::metadata;
 use crate::payload::{
-    Action, Camera, EpisodeMeta, EpisodeOutcome, Frame, GRID_COLS, GRID_ROWS, JointState, MonotonicClock, RgbImage,
-    SensorReading, Side, Timestamp,
+    Action, Camera, EpisodeMeta, EpisodeOutcome, Frame, JointState, MonotonicClock, RgbImage, SensorReading, Side,
+    Timestamp,
 };
-use crate::schema::{self, JointVectorMsg, Stream, TactileFieldMsg};
+use crate::schema::{self, JointVectorMsg, Stream};
 
 /// Knobs of the MCAP writer.
 #[derive(Clone, Debug, PartialEq)]
@@ -184,17 +184,7 @@ impl<W: Write + Seek> EpisodeWriter<W> {
     pub fn write_tactile(&mut self, side: Side, t: Timestamp, reading: &SensorReading) -> Result<(), EpisodeError> {
         let image_stream = Stream::TactileImage(side);
         self.put(image_stream, t, &schema::raw_image_msg(t.0, image_stream.frame_id(), &reading.image))?;
-        let field_stream = Stream::TactileField(side);
-        let msg = TactileFieldMsg {
-            timestamp_ns: t.0,
-            frame_id: field_stream.frame_id().into(),
-            rows: GRID_ROWS as u32,
-            cols: GRID_COLS as u32,
-            force: reading.force.as_slice().to_vec(),
-            flow: reading.flow.as_slice().to_vec(),
-            wrench: reading.wrench.values().to_vec(),
-        };
-        self.put(field_stream, t, &msg)
+        self.put(Stream::TactileField(side), t, &schema::tactile_field_msg(t.0, side, reading))
     }
 
     /// Measured joints.
