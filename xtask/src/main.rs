@@ -5,7 +5,9 @@ mod ci;
 mod demo_episode;
 mod gen_broken_corpus;
 mod info;
+mod sensor_probe;
 mod show_mask;
+mod sim_snapshot;
 
 use clap::{Parser, Subcommand};
 
@@ -25,6 +27,10 @@ enum Command {
     DemoEpisode(demo_episode::Args),
     /// Regenerate the corpus of broken episodes under fixtures/broken-episodes/.
     GenBrokenCorpus(gen_broken_corpus::Args),
+    /// Press one synthetic tactile pad at its centre and print the contact result as JSON.
+    SensorProbe(sensor_probe::Args),
+    /// Render the overhead, wrist and tactile views of a cherry grasp to PNG (docs/images).
+    SimSnapshot(sim_snapshot::Args),
     /// Print a mask variant's visibility matrix (rows = queries, 1 = may read).
     ShowMask(show_mask::Args),
     /// Show the compute device a run would use, and check it with a small computation.
@@ -38,6 +44,8 @@ fn main() -> anyhow::Result<()> {
         Command::GenBrokenCorpus(args) => gen_broken_corpus::run(&args),
         Command::Info(args) => info::run(&args),
         Command::ShowMask(args) => show_mask::run(&args),
+        Command::SensorProbe(args) => sensor_probe::run(&args),
+        Command::SimSnapshot(args) => sim_snapshot::run(&args),
     }
 }
 

@@ -1,9 +1,23 @@
-//! `sim`: the embedded default world: Piper kinematics with joint-position control, synthetic
-//! visuotactile pads, ray-cast cameras, and the four contact-rich tasks with scripted experts and
-//! success checks (SPEC 6).
+//! `sim`: the embedded default world. The Agilex Piper with joint-position control
+//! ([`piper`]), its gripper carrying two synthetic visuotactile pads and its cameras ([`rig`]),
+//! and a ray-cast renderer for the overhead and wrist views ([`render`]). The four contact-rich
+//! tasks with scripted experts and success checks build on these.
 //!
-//! **Status: not implemented yet.** This crate is a placeholder of the workspace layout; it
-//! exports nothing.
+//! Main design decision: the world is deterministic and closed-form where it can be (DH
+//! kinematics, first-order joint tracking, analytic ray-primitive hits, the thin-layer tactile
+//! model of `tactile-io`), so a seed fixes an episode and every model can be checked against a
+//! formula. It imports `tactile-io` (payload types, synthetic pad) and no model crate: the world
+//! knows no policy.
 //!
-//! May depend on: `tactile-io` (payload types, synthetic pad). Must not depend on any model
-//! crate: the world knows no policy.
+//! ```
+//! use sim::piper::forward_kinematics;
+//! let flange = forward_kinematics(&[0.0; 6]);
+//! let p = flange.translation.vector;
+//! assert!((p.x - 56.128).abs() < 0.01 && p.y.abs() < 0.01 && (p.z - 213.266).abs() < 0.01);
+//! ```
+
+pub mod demo_scene;
+pub mod piper;
+pub mod render;
+pub mod rig;
+pub mod snapshot;

@@ -1,6 +1,7 @@
 //! `tactile-io`: the bottom layer of TacWAM. Payload types every other crate uses, MCAP episode
 //! files (writer, validating streaming reader, 30 Hz synchronization, index), and dataset
-//! statistics. Hardware drivers and the synthetic sensor join it in later work.
+//! statistics, the `TactileSource` trait and the synthetic visuotactile sensor. Hardware drivers
+//! join it in later work.
 //!
 //! Main design decision: **validate at the boundary, once.** Every payload type checks shape and
 //! finiteness in its constructor, the writer refuses what the reader would refuse, and the
@@ -38,4 +39,6 @@ pub mod demo;
 pub mod episode;
 pub mod payload;
 pub mod schema;
+pub mod source;
 pub mod stats;
+pub mod synthetic;

@@ -1,0 +1,241 @@
+//! The Agilex Piper arm: modified-DH forward kinematics (HARDWARE.md, firmware >= S-V1.6-3
+//! offsets), joint limits, damped-least-squares inverse kinematics, and joint-position control
+//! with speed limits and a first-order tracking lag. Lengths in mm, angles in rad; the gripper
+//! opening (joint 7 of the action) in m, like the recorded joint state.
+
+use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+
+/// One row of the modified (Craig) DH table: `T_i = RotX(alpha) TransX(a) RotZ(theta + offset) TransZ(d)`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DhRow {
+    /// `alpha_{i-1}`, rad.
+    pub alpha: f64,
+    /// `a_{i-1}`, mm.
+    pub a: f64,
+    /// `d_i`, mm.
+    pub d: f64,
+    /// Joint offset, rad.
+    pub offset: f64,
+}
+
+const FRAC_PI_2: f64 = std::f64::consts::FRAC_PI_2;
+
+/// The Piper's DH table (HARDWARE.md, from agilexrobotics/piper_sdk).
+pub const PIPER_DH: [DhRow; 6] = [
+    DhRow { alpha: 0.0, a: 0.0, d: 123.0, offset: 0.0 },
+    DhRow { alpha: -FRAC_PI_2, a: 0.0, d: 0.0, offset: -172.22 * std::f64::consts::PI / 180.0 },
+    DhRow { alpha: 0.0, a: 285.03, d: 0.0, offset: -102.78 * std::f64::consts::PI / 180.0 },
+    DhRow { alpha: FRAC_PI_2, a: -21.98, d: 250.75, offset: 0.0 },
+    DhRow { alpha: -FRAC_PI_2, a: 0.0, d: 0.0, offset: 0.0 },
+    DhRow { alpha: FRAC_PI_2, a: 0.0, d: 91.0, offset: 0.0 },
+];
+
+/// Distance from the flange (link 6) to the finger origin and the pad centres along link 6's z, mm.
+pub const FINGER_ORIGIN_MM: f64 = 135.03;
+/// Largest gripper opening, m (each finger travels 0..35 mm of its 38 mm joint).
+pub const GRIPPER_MAX_M: f64 = 0.070;
+
+fn deg(d: f64) -> f64 {
+    d.to_radians()
+}
+
+/// Joint limits: 6 arm joints (rad) and the gripper opening (m).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct JointLimits {
+    /// Lower bounds.
+    pub lower: [f64; 7],
+    /// Upper bounds.
+    pub upper: [f64; 7],
+}
+
+impl Default for JointLimits {
+    /// The SDK's limits: J1 +-150, J2 0..180, J3 -170..0, J4 +-100, J5 +-70, J6 +-120 deg; gripper 0..70 mm.
+    fn default() -> Self {
+        Self {
+            lower: [deg(-150.0), 0.0, deg(-170.0), deg(-100.0), deg(-70.0), deg(-120.0), 0.0],
+            upper: [deg(150.0), deg(180.0), 0.0, deg(100.0), deg(70.0), deg(120.0), GRIPPER_MAX_M],
+        }
+    }
+}
+
+impl JointLimits {
+    /// Clamps `q` into the limits; returns the indices that were outside.
+    pub fn clamp(&self, q: &mut [f64; 7]) -> Vec<usize> {
+        let mut clamped = Vec::new();
+        for (i, (v, (lo, hi))) in q.iter_mut().zip(self.lower.iter().zip(&self.upper)).enumerate() {
+            let c = v.clamp(*lo, *hi);
+            if c != *v || !v.is_finite() {
+                clamped.push(i);
+            }
+            // NaN stays NaN through clamp: put it at the value nearest zero inside the limits.
+            *v = if c.is_finite() { c } else { lo.max(0.0).min(*hi) };
+        }
+        clamped
+    }
+}
+
+/// Base-from-link transforms of links 1..6 (index 0 = link 1), mm.
+pub fn link_poses(q: &[f64; 6]) -> [Isometry3<f64>; 6] {
+    let mut t = Isometry3::identity();
+    let mut out = [Isometry3::identity(); 6];
+    for (i, row) in PIPER_DH.iter().enumerate() {
+        t *= UnitQuaternion::from_axis_angle(&Vector3::x_axis(), row.alpha)
+            * Translation3::new(row.a, 0.0, 0.0)
+            * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[i] + row.offset)
+            * Translation3::new(0.0, 0.0, row.d);
+        out[i] = t;
+    }
+    out
+}
+
+/// Base-from-flange (link 6) transform, mm.
+pub fn forward_kinematics(q: &[f64; 6]) -> Isometry3<f64> {
+    link_poses(q)[5]
+}
+
+/// Base-from-TCP: the point between the finger pads, on link 6's z axis.
+pub fn tcp_pose(q: &[f64; 6]) -> Isometry3<f64> {
+    forward_kinematics(q) * Translation3::new(0.0, 0.0, FINGER_ORIGIN_MM)
+}
+
+/// Why inverse kinematics failed.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum IkError {
+    /// The solver stopped before reaching the tolerance (target out of reach or at a limit).
+    #[error(
+        "IK did not converge after {iters} iterations: position error {pos_err_mm:.3} mm, rotation error {rot_err_rad:.4} rad"
+    )]
+    NoConvergence {
+        /// Iterations run.
+        iters: usize,
+        /// Remaining position error, mm.
+        pos_err_mm: f64,
+        /// Remaining rotation error, rad.
+        rot_err_rad: f64,
+    },
+}
+
+/// Damped-least-squares IK on the flange pose, within the joint limits.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IkSolver {
+    /// Iteration cap.
+    pub max_iters: usize,
+    /// Damping (lambda) of `J^T (J J^T + lambda^2 I)^-1`.
+    pub damping: f64,
+    /// Position tolerance, mm.
+    pub tol_mm: f64,
+    /// Rotation tolerance, rad.
+    pub tol_rad: f64,
+    /// How many mm one radian of rotation error counts as.
+    pub rot_weight_mm: f64,
+}
+
+impl Default for IkSolver {
+    fn default() -> Self {
+        Self { max_iters: 300, damping: 5.0, tol_mm: 0.05, tol_rad: 1e-3, rot_weight_mm: 200.0 }
+    }
+}
+
+impl IkSolver {
+    /// Joint angles whose `frame(q)` equals `target`, starting from `q0`. `frame` is
+    /// [`forward_kinematics`] or [`tcp_pose`].
+    pub fn solve(
+        &self,
+        target: &Isometry3<f64>,
+        q0: &[f64; 6],
+        frame: fn(&[f64; 6]) -> Isometry3<f64>,
+    ) -> Result<[f64; 6], IkError> {
+        let limits = JointLimits::default();
+        let mut q = *q0;
+        let error = |q: &[f64; 6]| -> Vector6<f64> {
+            let cur = frame(q);
+            let dp = target.translation.vector - cur.translation.vector;
+            let dr = (target.rotation * cur.rotation.inverse()).scaled_axis() * self.rot_weight_mm;
+            Vector6::new(dp.x, dp.y, dp.z, dr.x, dr.y, dr.z)
+        };
+        let mut iters = 0;
+        loop {
+            let e = error(&q);
+            let (pos, rot) = (e.fixed_rows::<3>(0).norm(), e.fixed_rows::<3>(3).norm() / self.rot_weight_mm);
+            if pos <= self.tol_mm && rot <= self.tol_rad {
+                return Ok(q);
+            }
+            if iters >= self.max_iters {
+                return Err(IkError::NoConvergence { iters, pos_err_mm: pos, rot_err_rad: rot });
+            }
+            // Numerical Jacobian of the weighted pose error.
+            let mut j = Matrix6::zeros();
+            let h = 1e-6;
+            for k in 0..6 {
+                let mut qp = q;
+                qp[k] += h;
+                let col = (e - error(&qp)) / h;
+                j.set_column(k, &col);
+            }
+            let jjt = j * j.transpose() + Matrix6::identity() * self.damping * self.damping;
+            let Some(inv) = jjt.try_inverse() else {
+                return Err(IkError::NoConvergence { iters, pos_err_mm: pos, rot_err_rad: rot });
+            };
+            let dq = j.transpose() * inv * e;
+            for k in 0..6 {
+                q[k] = (q[k] + dq[k]).clamp(limits.lower[k], limits.upper[k]);
+            }
+            iters += 1;
+        }
+    }
+}
+
+/// What one control step did besides tracking.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ControlReport {
+    /// Target components outside the joint limits (clamped), by index.
+    pub clamped: Vec<usize>,
+    /// Joints whose motion this step was cut by the speed limit.
+    pub speed_limited: Vec<usize>,
+}
+
+/// Joint-position control: the commanded targets (the action) are clamped to the limits, then
+/// tracked by a first-order lag with time constant `tau_s`, each joint's step capped by its
+/// maximum speed.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ArmController {
+    /// Current joints and gripper opening.
+    pub q: [f64; 7],
+    /// Limits.
+    pub limits: JointLimits,
+    /// Maximum speed per joint (rad/s; gripper m/s).
+    pub max_speed: [f64; 7],
+    /// Tracking time constant, s.
+    pub tau_s: f64,
+}
+
+impl ArmController {
+    /// A controller at `q` with default limits, speeds (3 rad/s for J1-3, 4 rad/s for J4-6,
+    /// 0.1 m/s for the gripper; est. from the SDK demos) and lag (tau = 50 ms, est.).
+    pub fn new(q: [f64; 7]) -> Self {
+        Self { q, limits: JointLimits::default(), max_speed: [3.0, 3.0, 3.0, 4.0, 4.0, 4.0, 0.1], tau_s: 0.05 }
+    }
+
+    /// Advances by `dt_s` toward `target`.
+    pub fn step(&mut self, target: &[f64; 7], dt_s: f64) -> ControlReport {
+        let mut t = *target;
+        let clamped = self.limits.clamp(&mut t);
+        let alpha = 1.0 - (-dt_s / self.tau_s.max(1e-9)).exp();
+        let mut speed_limited = Vec::new();
+        for (i, ((q, target), max_speed)) in self.q.iter_mut().zip(&t).zip(&self.max_speed).enumerate() {
+            let want = alpha * (target - *q);
+            let cap = max_speed * dt_s;
+            let step = want.clamp(-cap, cap);
+            if step != want {
+                speed_limited.push(i);
+            }
+            *q += step;
+        }
+        ControlReport { clamped, speed_limited }
+    }
+
+    /// The six arm joints.
+    pub fn arm(&self) -> [f64; 6] {
+        [self.q[0], self.q[1], self.q[2], self.q[3], self.q[4], self.q[5]]
+    }
+}

@@ -1,0 +1,109 @@
+//! The simulated rig: the Piper with its two-finger gripper, the two tactile pads on the inner
+//! finger faces, and the overhead and wrist cameras.
+
+use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use tactile_io::payload::Side;
+use tactile_io::synthetic::Indenter;
+
+use crate::piper::{ArmController, FINGER_ORIGIN_MM, link_poses, tcp_pose};
+use crate::render::{Camera, Object, Shape};
+
+/// Finger half extents (x, y = thickness, z = length) in link-6 axes, mm (est.).
+pub const FINGER_HALF_MM: [f64; 3] = [10.0, 4.0, 22.0];
+/// Wrist camera position in the flange frame, mm (est.: above the gripper, looking along the tool axis).
+pub const WRIST_CAMERA_MM: [f64; 3] = [-70.0, 0.0, 70.0];
+
+/// The arm, gripper and cameras in one place.
+#[derive(Clone, Debug)]
+pub struct Rig {
+    /// Joint control and state.
+    pub arm: ArmController,
+}
+
+impl Rig {
+    /// A rig at joint state `q` (6 joints in rad + gripper opening in m).
+    pub fn new(q: [f64; 7]) -> Self {
+        Self { arm: ArmController::new(q) }
+    }
+
+    /// Gripper opening, mm.
+    pub fn opening_mm(&self) -> f64 {
+        self.arm.q[6] * 1000.0
+    }
+
+    /// World-from-pad pose of one tactile pad: origin at the centre of its undeformed surface,
+    /// `z` its normal (towards the other finger), `y` along the finger (the pad's long side).
+    pub fn pad_pose(&self, side: Side) -> Isometry3<f64> {
+        let tcp = tcp_pose(&self.arm.arm());
+        let half = self.opening_mm() / 2.0;
+        // Link-6 axes: the fingers open along y; the left one sits at +y.
+        let (offset, rot) = match side {
+            Side::Left => (half, UnitQuaternion::from_basis_unchecked(&[Vector3::x(), Vector3::z(), -Vector3::y()])),
+            Side::Right => (-half, UnitQuaternion::from_basis_unchecked(&[-Vector3::x(), Vector3::z(), Vector3::y()])),
+        };
+        tcp * Isometry3::from_parts(Translation3::new(0.0, offset, 0.0), rot)
+    }
+
+    /// A world-frame sphere as an indenter in one pad's frame.
+    pub fn sphere_on_pad(&self, side: Side, center: &Point3<f64>, radius: f64) -> Indenter {
+        let c = self.pad_pose(side).inverse_transform_point(center);
+        Indenter::Sphere { center: [c.x, c.y, c.z], radius }
+    }
+
+    /// Arm links (capsules between joint origins) and fingers (boxes), for the cameras.
+    pub fn objects(&self) -> Vec<Object> {
+        let links = link_poses(&self.arm.arm());
+        let mut pts = vec![Point3::origin()];
+        pts.extend(links.iter().map(|t| Point3::from(t.translation.vector)));
+        let grey = [0.78, 0.78, 0.8];
+        let mut out: Vec<Object> = pts
+            .windows(2)
+            .filter(|w| (w[1] - w[0]).norm() > 1.0)
+            .map(|w| Object { shape: Shape::Capsule { a: w[0], b: w[1], radius: 28.0 }, colour: grey })
+            .collect();
+        let flange = links[5];
+        out.push(Object {
+            shape: Shape::Capsule {
+                a: Point3::from(flange.translation.vector),
+                // The rounded end stops where the fingers begin.
+                b: flange * Point3::new(0.0, 0.0, FINGER_ORIGIN_MM - FINGER_HALF_MM[2] - 30.0),
+                radius: 30.0,
+            },
+            colour: [0.25, 0.25, 0.28],
+        });
+        for side in Side::BOTH {
+            // The finger body sits behind its pad.
+            let pad = self.pad_pose(side);
+            let pose = pad * Translation3::new(0.0, 0.0, -FINGER_HALF_MM[1]);
+            out.push(Object {
+                shape: Shape::Cuboid {
+                    pose,
+                    half: Vector3::new(FINGER_HALF_MM[0], FINGER_HALF_MM[2], FINGER_HALF_MM[1]),
+                },
+                colour: [0.15, 0.15, 0.17],
+            });
+        }
+        out
+    }
+
+    /// The fixed overhead camera (est.: 0.42 m above the table, in front of and beside the arm, looking at the workspace).
+    pub fn overhead_camera(width: u32, height: u32) -> Camera {
+        Camera::look_at(
+            Point3::new(560.0, -300.0, 420.0),
+            Point3::new(230.0, 0.0, 40.0),
+            Vector3::z(),
+            60.0,
+            width,
+            height,
+        )
+    }
+
+    /// The wrist camera on link 6, looking along the tool axis between the fingers.
+    pub fn wrist_camera(&self, width: u32, height: u32) -> Camera {
+        let flange = link_poses(&self.arm.arm())[5];
+        let eye = flange * Point3::new(WRIST_CAMERA_MM[0], WRIST_CAMERA_MM[1], WRIST_CAMERA_MM[2]);
+        let target = flange * Point3::new(0.0, 0.0, FINGER_ORIGIN_MM + 25.0);
+        let up = flange.transform_vector(&-Vector3::x());
+        Camera::look_at(eye, target, up, 75.0, width, height)
+    }
+}

@@ -1,0 +1,38 @@
+//! The `TactileSource` trait: what the simulator's synthetic sensor and a hardware driver both are.
+
+use crate::payload::{PayloadError, SensorReading, Side, Timestamp};
+
+/// Why a tactile source could not produce a reading.
+#[derive(Debug, thiserror::Error)]
+pub enum TactileSourceError {
+    /// The sensor produced a reading that fails validation (wrong shape, NaN, ...).
+    #[error("{sensor}: invalid frame: {source}")]
+    InvalidFrame {
+        /// The sensor.
+        sensor: String,
+        /// What was wrong.
+        source: PayloadError,
+    },
+    /// The sensor stopped delivering frames.
+    #[error("{sensor}: stream stalled: {detail}")]
+    Stalled {
+        /// The sensor.
+        sensor: String,
+        /// Since when, why.
+        detail: String,
+    },
+}
+
+/// A source of visuotactile readings for one side of the gripper: the synthetic pad in
+/// [`crate::synthetic`], or a hardware driver (the Xense bridge). Each call returns the next
+/// reading with its time.
+pub trait TactileSource {
+    /// Which side this sensor is mounted on.
+    fn side(&self) -> Side;
+
+    /// A human-readable identifier (serial number, `synthetic-left`, ...).
+    fn name(&self) -> &str;
+
+    /// The next reading, stamped with its sample time.
+    fn next_reading(&mut self, now: Timestamp) -> Result<(Timestamp, SensorReading), TactileSourceError>;
+}

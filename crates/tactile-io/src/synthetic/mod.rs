@@ -1,0 +1,193 @@
+//! A synthetic Xense-like visuotactile sensor: the simulator's stand-in for the hardware,
+//! behind the same [`TactileSource`](crate::source::TactileSource) trait.
+//!
+//! The pad is a thin elastomer layer (33 x 19 mm, 35 x 20 nodes) on a rigid backing. Given the
+//! contacting objects in the pad frame ([`Indenter`]) and their sliding since the last frame
+//! ([`Slide`]), it computes per node the penetration, the normal pressure of the thin-layer
+//! (Winkler) model, stick-slip shear capped by Coulomb friction, and the surface displacement;
+//! sums them into the resultant wrench; and renders the rectified image from the deformed height
+//! map. Formulas and parameter sources: [`mechanics`], [`optics`], `docs/sim.md`.
+//!
+//! ```
+//! use tactile_io::synthetic::{Indenter, PadParams, Slide, SyntheticSensor};
+//! use tactile_io::payload::Side;
+//! let mut sensor = SyntheticSensor::new(Side::Left, PadParams::default(), Default::default(), (64, 112), 7);
+//! let ball = Indenter::Sphere { center: [0.0, 0.0, 10.0 - 0.5], radius: 10.0 }; // 0.5 mm deep
+//! let out = sensor.step(&[ball], Slide::default());
+//! let k = PadParams::default().normal_stiffness();
+//! let closed_form = std::f64::consts::PI * k * 10.0 * 0.5 * 0.5; // F = pi k R d^2
+//! assert!((out.mechanics.wrench[2] - closed_form).abs() / closed_form < 0.05);
+//! ```
+
+pub mod indenter;
+pub mod mechanics;
+pub mod optics;
+
+pub use indenter::Indenter;
+pub use mechanics::{PadMechanics, PadState, Slide};
+pub use optics::OpticsParams;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+
+use crate::payload::{GRID_COLS, GRID_ROWS, NodeField, PayloadError, RgbImage, SensorReading, Side, Timestamp, Wrench};
+use crate::source::{TactileSource, TactileSourceError};
+
+/// Mechanical parameters of the pad. Defaults: HARDWARE.md (Xense GS-PS class gel; E, nu and h
+/// inside the published ranges, friction an estimate).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct PadParams {
+    /// Young's modulus, MPa (0.1-0.3 for silicone gels; default 0.2).
+    pub e_mpa: f64,
+    /// Poisson ratio (nearly incompressible: 0.48).
+    pub nu: f64,
+    /// Gel thickness, mm (2-5; default 3).
+    pub thickness_mm: f64,
+    /// Active area along the long side (rows), mm (33, est. from 623 mm^2).
+    pub long_mm: f64,
+    /// Active area along the short side (columns), mm (19).
+    pub short_mm: f64,
+    /// Coulomb friction coefficient between gel and object (est. 0.8 for silicone).
+    pub friction: f64,
+    /// Sub-samples per node side used to integrate pressure over a node's cell.
+    pub subsamples: usize,
+}
+
+impl Default for PadParams {
+    fn default() -> Self {
+        Self { e_mpa: 0.2, nu: 0.48, thickness_mm: 3.0, long_mm: 33.0, short_mm: 19.0, friction: 0.8, subsamples: 8 }
+    }
+}
+
+impl PadParams {
+    /// Thin-layer normal stiffness per area `k = E / ((1 - nu^2) h)`, N/mm^3.
+    pub fn normal_stiffness(&self) -> f64 {
+        self.e_mpa / ((1.0 - self.nu * self.nu) * self.thickness_mm)
+    }
+
+    /// Thin-layer shear stiffness per area `k_t = E / (2 (1 + nu) h)`, N/mm^3.
+    pub fn shear_stiffness(&self) -> f64 {
+        self.e_mpa / (2.0 * (1.0 + self.nu) * self.thickness_mm)
+    }
+
+    /// Node pitch (along columns, along rows), mm.
+    pub fn pitch_mm(&self) -> (f64, f64) {
+        (self.short_mm / GRID_COLS as f64, self.long_mm / GRID_ROWS as f64)
+    }
+
+    /// Checks the parameters are physical.
+    pub fn validate(&self) -> Result<(), PayloadError> {
+        let ok = self.e_mpa > 0.0
+            && (0.0..0.5).contains(&self.nu)
+            && self.thickness_mm > 0.0
+            && self.long_mm > 0.0
+            && self.short_mm > 0.0
+            && self.friction >= 0.0
+            && self.subsamples >= 1;
+        if ok {
+            Ok(())
+        } else {
+            Err(PayloadError::Shape {
+                what: "pad parameters",
+                expected: "E > 0, 0 <= nu < 0.5, h > 0, pad size > 0, friction >= 0, subsamples >= 1".into(),
+                got: format!("{self:?}"),
+            })
+        }
+    }
+}
+
+/// What one step of the synthetic sensor produced.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SyntheticFrame {
+    /// The reading in payload form (what a hardware driver would deliver).
+    pub reading: SensorReading,
+    /// The mechanics behind it (f64 wrench, contact area, peak pressure, slipping nodes).
+    pub mechanics: PadMechanics,
+}
+
+/// One synthetic sensor: pad mechanics, optics, noise, and the contact set by the simulator.
+#[derive(Clone, Debug)]
+pub struct SyntheticSensor {
+    side: Side,
+    name: String,
+    pad: PadState,
+    optics: OpticsParams,
+    image_wh: (usize, usize),
+    rng: ChaCha8Rng,
+    contact: (Vec<Indenter>, Slide),
+}
+
+impl SyntheticSensor {
+    /// A sensor on `side` rendering `image_wh` = (width, height) images; `seed` drives the noise.
+    pub fn new(side: Side, pad: PadParams, optics: OpticsParams, image_wh: (u32, u32), seed: u64) -> Self {
+        Self {
+            side,
+            name: format!("synthetic-{}", side.name()),
+            pad: PadState::new(pad),
+            optics,
+            image_wh: (image_wh.0.max(1) as usize, image_wh.1.max(1) as usize),
+            rng: ChaCha8Rng::seed_from_u64(seed ^ (side.index() as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)),
+            contact: (Vec::new(), Slide::default()),
+        }
+    }
+
+    /// The pad parameters.
+    pub fn pad(&self) -> &PadParams {
+        self.pad.params()
+    }
+
+    /// Sets the objects touching the pad and their slide since the last reading (used by
+    /// [`TactileSource::next_reading`]).
+    pub fn set_contact(&mut self, indenters: Vec<Indenter>, slide: Slide) {
+        self.contact = (indenters, slide);
+    }
+
+    /// Advances the pad and renders one reading.
+    pub fn step(&mut self, indenters: &[Indenter], slide: Slide) -> SyntheticFrame {
+        let mechanics = self.pad.step(indenters, slide);
+        let (w, h) = self.image_wh;
+        let rng = &mut self.rng;
+        let mut spare: Option<f64> = None;
+        let mut normal = || {
+            // Box-Muller: two standard normals from two uniforms; the second is kept for the next call.
+            if let Some(z) = spare.take() {
+                return z;
+            }
+            let u1: f64 = rng.random::<f64>().max(f64::MIN_POSITIVE);
+            let u2: f64 = rng.random::<f64>();
+            let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+            let r = (-2.0 * u1.ln()).sqrt();
+            spare = Some(r * s);
+            r * c
+        };
+        let pixels = optics::render(self.pad.params(), &self.optics, indenters, w, h, &mut normal);
+        let w6 = mechanics.wrench.map(|v| v as f32);
+        // The model only produces finite values from finite inputs; a NaN pose would surface here.
+        let reading = SensorReading {
+            image: RgbImage::new(w as u32, h as u32, pixels).unwrap_or_else(|e| unreachable!("{e}")),
+            force: NodeField::new("synthetic force", mechanics.force.clone()).unwrap_or_else(|_| NodeField::zeros()),
+            flow: NodeField::new("synthetic flow", mechanics.flow.clone()).unwrap_or_else(|_| NodeField::zeros()),
+            wrench: Wrench::new(w6).unwrap_or_default(),
+        };
+        SyntheticFrame { reading, mechanics }
+    }
+}
+
+impl TactileSource for SyntheticSensor {
+    fn side(&self) -> Side {
+        self.side
+    }
+
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn next_reading(&mut self, now: Timestamp) -> Result<(Timestamp, SensorReading), TactileSourceError> {
+        let (indenters, slide) = std::mem::take(&mut self.contact);
+        let frame = self.step(&indenters, slide);
+        // The objects stay where they are until the simulator moves them; the slide was consumed.
+        self.contact = (indenters, Slide::default());
+        Ok((now, frame.reading))
+    }
+}
