@@ -4,9 +4,11 @@
 mod ci;
 mod demo_episode;
 mod gen_broken_corpus;
+mod gen_demos;
 mod info;
 mod sensor_probe;
 mod show_mask;
+mod sim_check;
 mod sim_snapshot;
 
 use clap::{Parser, Subcommand};
@@ -25,10 +27,14 @@ enum Command {
     /// Write a procedurally generated demo episode to MCAP, read it back, print its index,
     /// synchronization report and statistics.
     DemoEpisode(demo_episode::Args),
+    /// Record expert demonstrations in the simulator (MCAP episodes + stats.json).
+    GenDemos(gen_demos::Args),
     /// Regenerate the corpus of broken episodes under fixtures/broken-episodes/.
     GenBrokenCorpus(gen_broken_corpus::Args),
     /// Press one synthetic tactile pad at its centre and print the contact result as JSON.
     SensorProbe(sensor_probe::Args),
+    /// Run a scripted controller (expert or open-loop) on seeded trials; one JSON line per task.
+    SimCheck(sim_check::Args),
     /// Render the overhead, wrist and tactile views of a cherry grasp to PNG (docs/images).
     SimSnapshot(sim_snapshot::Args),
     /// Print a mask variant's visibility matrix (rows = queries, 1 = may read).
@@ -42,10 +48,12 @@ fn main() -> anyhow::Result<()> {
         Command::Ci(args) => ci::run(&args),
         Command::DemoEpisode(args) => demo_episode::run(&args),
         Command::GenBrokenCorpus(args) => gen_broken_corpus::run(&args),
+        Command::GenDemos(args) => gen_demos::run(&args),
         Command::Info(args) => info::run(&args),
         Command::ShowMask(args) => show_mask::run(&args),
         Command::SensorProbe(args) => sensor_probe::run(&args),
         Command::SimSnapshot(args) => sim_snapshot::run(&args),
+        Command::SimCheck(args) => sim_check::run(&args),
     }
 }
 

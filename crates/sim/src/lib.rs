@@ -17,7 +17,13 @@
 //! ```
 
 pub mod demo_scene;
+pub mod demos;
+pub mod env;
+pub mod expert;
+pub mod grip;
 pub mod piper;
 pub mod render;
 pub mod rig;
 pub mod snapshot;
+pub mod tasks;
+pub mod trial;

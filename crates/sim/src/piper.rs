@@ -112,6 +112,8 @@ pub enum IkError {
         pos_err_mm: f64,
         /// Remaining rotation error, rad.
         rot_err_rad: f64,
+        /// The joints of the closest pose reached.
+        best: [f64; 6],
     },
 }
 
@@ -161,7 +163,7 @@ impl IkSolver {
                 return Ok(q);
             }
             if iters >= self.max_iters {
-                return Err(IkError::NoConvergence { iters, pos_err_mm: pos, rot_err_rad: rot });
+                return Err(IkError::NoConvergence { iters, pos_err_mm: pos, rot_err_rad: rot, best: q });
             }
             // Numerical Jacobian of the weighted pose error.
             let mut j = Matrix6::zeros();
@@ -174,7 +176,7 @@ impl IkSolver {
             }
             let jjt = j * j.transpose() + Matrix6::identity() * self.damping * self.damping;
             let Some(inv) = jjt.try_inverse() else {
-                return Err(IkError::NoConvergence { iters, pos_err_mm: pos, rot_err_rad: rot });
+                return Err(IkError::NoConvergence { iters, pos_err_mm: pos, rot_err_rad: rot, best: q });
             };
             let dq = j.transpose() * inv * e;
             for k in 0..6 {

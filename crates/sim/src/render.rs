@@ -85,8 +85,26 @@ pub struct Hit {
 const EPS: f64 = 1e-9;
 
 impl Shape {
+    /// A sphere enclosing a bounded shape (`None` for the plane).
+    fn bounds(&self) -> Option<(Point3<f64>, f64)> {
+        match self {
+            Shape::Plane { .. } => None,
+            Shape::Sphere { center, radius } => Some((*center, *radius)),
+            Shape::Cuboid { pose, half } => Some((Point3::from(pose.translation.vector), half.norm())),
+            Shape::Capsule { a, b, radius } => Some((nalgebra::center(a, b), (b - a).norm() / 2.0 + radius)),
+        }
+    }
+
     /// First intersection of the ray `origin + t dir` (unit `dir`) with `t > EPS`.
     pub fn intersect(&self, origin: &Point3<f64>, dir: &Vector3<f64>) -> Option<Hit> {
+        // Cheap rejection: rays that pass outside the bounding sphere miss the shape.
+        if let Some((c, r)) = self.bounds() {
+            let oc = c - origin;
+            let along = oc.dot(dir);
+            if oc.norm_squared() - along * along > r * r || (along < -r && oc.norm_squared() > r * r) {
+                return None;
+            }
+        }
         match self {
             Shape::Plane { point, normal } => {
                 let denom = dir.dot(normal);

@@ -464,6 +464,21 @@ pub struct Frame {
     pub action: Action,
 }
 
+/// What a robot (real or simulated) reports each 30 Hz step: every observation stream of SPEC 2.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Observation {
+    /// Sample time.
+    pub time: Timestamp,
+    /// Camera images.
+    pub cameras: CameraFrame,
+    /// Both tactile sensors.
+    pub tactile: TactileFrame,
+    /// Measured joints.
+    pub joints: JointState,
+    /// Contact flag under the default threshold.
+    pub contact: bool,
+}
+
 /// Outcome of an episode, known when it ends.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub struct EpisodeOutcome {

@@ -58,7 +58,7 @@ impl Indenter {
                 (rho2 < radius * radius).then(|| center[2] - (radius * radius - rho2).sqrt())
             }
             Indenter::Prism { center, half, yaw, bottom_z } => {
-                let (s, c) = yaw.sin_cos();
+                let (s, c) = if yaw == 0.0 { (0.0, 1.0) } else { yaw.sin_cos() };
                 let (dx, dy) = (x - center[0], y - center[1]);
                 let (u, v) = (c * dx + s * dy, -s * dx + c * dy);
                 (u.abs() <= half[0] && v.abs() <= half[1]).then_some(bottom_z)
@@ -68,7 +68,7 @@ impl Indenter {
                 (rho2 <= radius * radius).then_some(bottom_z)
             }
             Indenter::Cylinder { point, axis_angle, radius } => {
-                let (s, c) = axis_angle.sin_cos();
+                let (s, c) = if axis_angle == 0.0 { (0.0, 1.0) } else { axis_angle.sin_cos() };
                 // Distance from the axis, measured in the pad plane perpendicular to it.
                 let perp = -s * (x - point[0]) + c * (y - point[1]);
                 (perp.abs() < radius).then(|| point[2] - (radius * radius - perp * perp).sqrt())

@@ -115,19 +115,27 @@ pub struct SyntheticSensor {
     optics: OpticsParams,
     image_wh: (usize, usize),
     rng: ChaCha8Rng,
+    /// Standard normals drawn once from the seed; each frame reads them from a random offset.
+    noise: Vec<f32>,
     contact: (Vec<Indenter>, Slide),
 }
+
+/// Length of the per-sensor noise table (a power of two).
+const NOISE_TABLE: usize = 1 << 16;
 
 impl SyntheticSensor {
     /// A sensor on `side` rendering `image_wh` = (width, height) images; `seed` drives the noise.
     pub fn new(side: Side, pad: PadParams, optics: OpticsParams, image_wh: (u32, u32), seed: u64) -> Self {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed ^ (side.index() as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15));
+        let noise = if optics.noise_std > 0.0 { normal_table(&mut rng, NOISE_TABLE) } else { Vec::new() };
         Self {
             side,
             name: format!("synthetic-{}", side.name()),
             pad: PadState::new(pad),
             optics,
             image_wh: (image_wh.0.max(1) as usize, image_wh.1.max(1) as usize),
-            rng: ChaCha8Rng::seed_from_u64(seed ^ (side.index() as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15)),
+            rng,
+            noise,
             contact: (Vec::new(), Slide::default()),
         }
     }
@@ -147,19 +155,13 @@ impl SyntheticSensor {
     pub fn step(&mut self, indenters: &[Indenter], slide: Slide) -> SyntheticFrame {
         let mechanics = self.pad.step(indenters, slide);
         let (w, h) = self.image_wh;
-        let rng = &mut self.rng;
-        let mut spare: Option<f64> = None;
+        // Pixel noise: consecutive entries of the seeded normal table from a random offset (and a
+        // random odd stride), so frames get different, reproducible noise at table-lookup cost.
+        let (mut at, stride) = (self.rng.random::<u32>() as usize, (self.rng.random::<u32>() as usize) | 1);
+        let table = &self.noise;
         let mut normal = || {
-            // Box-Muller: two standard normals from two uniforms; the second is kept for the next call.
-            if let Some(z) = spare.take() {
-                return z;
-            }
-            let u1: f64 = rng.random::<f64>().max(f64::MIN_POSITIVE);
-            let u2: f64 = rng.random::<f64>();
-            let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
-            let r = (-2.0 * u1.ln()).sqrt();
-            spare = Some(r * s);
-            r * c
+            at = at.wrapping_add(stride);
+            table.get(at & (NOISE_TABLE - 1)).map_or(0.0, |&z| f64::from(z))
         };
         let pixels = optics::render(self.pad.params(), &self.optics, indenters, w, h, &mut normal);
         let w6 = mechanics.wrench.map(|v| v as f32);
@@ -172,6 +174,21 @@ impl SyntheticSensor {
         };
         SyntheticFrame { reading, mechanics }
     }
+}
+
+/// `n` standard normals (Box-Muller, both outputs used).
+fn normal_table(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(n);
+    while out.len() < n {
+        let u1: f64 = rng.random::<f64>().max(f64::MIN_POSITIVE);
+        let u2: f64 = rng.random::<f64>();
+        let (s, c) = (std::f64::consts::TAU * u2).sin_cos();
+        let r = (-2.0 * u1.ln()).sqrt();
+        out.push((r * c) as f32);
+        out.push((r * s) as f32);
+    }
+    out.truncate(n);
+    out
 }
 
 impl TactileSource for SyntheticSensor {

@@ -111,6 +111,11 @@ pub(crate) fn render(
     out
 }
 
+/// `x^alpha`, by repeated multiplication when `alpha` is a small integer (5 by default).
+fn spec_pow(x: f64, alpha: f64) -> f64 {
+    if alpha.fract() == 0.0 && (0.0..=16.0).contains(&alpha) { x.powi(alpha as i32) } else { x.powf(alpha) }
+}
+
 fn shade(o: &OpticsParams, lights: &[[f64; 3]], n: [f64; 3]) -> [f64; 3] {
     let mut rgb = [o.ka * o.background[0], o.ka * o.background[1], o.ka * o.background[2]];
     for (l, colour) in lights.iter().zip(&o.light_colours) {
@@ -118,7 +123,7 @@ fn shade(o: &OpticsParams, lights: &[[f64; 3]], n: [f64; 3]) -> [f64; 3] {
         let diffuse = o.kd * ndl.max(0.0);
         // Reflection of the light about the normal, seen from straight above (V = z).
         let rz = 2.0 * ndl * n[2] - l[2];
-        let spec = if ndl > 0.0 { o.ks * rz.max(0.0).powf(o.alpha) } else { 0.0 };
+        let spec = if ndl > 0.0 { o.ks * spec_pow(rz.max(0.0), o.alpha) } else { 0.0 };
         for ch in 0..3 {
             rgb[ch] += colour[ch] * (diffuse + spec);
         }

@@ -1,0 +1,74 @@
+//! Recording demonstrations: one seeded expert trial written as an MCAP episode.
+
+use std::path::Path;
+
+use tactile_io::episode::{EpisodeError, EpisodeWriter, WriterConfig};
+use tactile_io::payload::{EpisodeMeta, EpisodeOutcome, Frame};
+
+use crate::env::{EnvConfig, EnvError};
+use crate::expert::Policy;
+use crate::tasks::TaskKind;
+use crate::trial::{TrialResult, run_trial};
+
+/// Why a demonstration could not be recorded.
+#[derive(Debug, thiserror::Error)]
+pub enum DemoError {
+    /// The environment refused a step.
+    #[error(transparent)]
+    Env(#[from] EnvError),
+    /// Writing the episode failed.
+    #[error(transparent)]
+    Episode(#[from] EpisodeError),
+}
+
+/// Metadata of a simulated episode.
+pub fn episode_meta(task: TaskKind, seed: u64) -> EpisodeMeta {
+    EpisodeMeta {
+        task: task.name().into(),
+        prompt: task.prompt().into(),
+        seed,
+        robot: "sim-piper".into(),
+        sensors: ["synthetic-left".into(), "synthetic-right".into()],
+        fps: 30.0,
+    }
+}
+
+/// Runs `policy` on `task` trial `seed` and writes every frame (observation `o_t` with the action
+/// `a_t` taken from it) to `path`. Same seed, same config: byte-identical file.
+pub fn record_demo(
+    task: TaskKind,
+    policy: Policy,
+    seed: u64,
+    config: EnvConfig,
+    path: &Path,
+) -> Result<TrialResult, DemoError> {
+    let mut writer = EpisodeWriter::create(path, episode_meta(task, seed), &WriterConfig::default())?;
+    let mut write_err: Option<EpisodeError> = None;
+    let mut index = 0u32;
+    let result = run_trial(task, policy, seed, config, |obs, action| {
+        if write_err.is_some() {
+            return;
+        }
+        let frame = Frame {
+            index,
+            time: obs.time,
+            cameras: obs.cameras.clone(),
+            tactile: obs.tactile.clone(),
+            joints: obs.joints,
+            action: *action,
+        };
+        index += 1;
+        if let Err(e) = writer.write_frame(&frame) {
+            write_err = Some(e);
+        }
+    })?;
+    if let Some(e) = write_err {
+        return Err(e.into());
+    }
+    let outcome = EpisodeOutcome {
+        success: Some(result.outcome.is_ok()),
+        failure_reason: result.outcome.err().map(|r| r.name().to_string()),
+    };
+    writer.finish(&outcome)?;
+    Ok(result)
+}

@@ -1,0 +1,72 @@
+//! `cargo xtask gen-demos`: expert demonstrations from the simulator, one MCAP episode each,
+//! plus the dataset statistics file. Same seed, same files.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use indicatif::{ProgressBar, ProgressStyle};
+use sim::demos::record_demo;
+use sim::env::EnvConfig;
+use sim::expert::Policy;
+use sim::trial::Tally;
+use tactile_io::episode::SyncConfig;
+use tactile_io::stats::DatasetStats;
+
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// Task name, or `all`.
+    #[arg(long, default_value = "all")]
+    task: String,
+    /// Episodes per task.
+    #[arg(long, default_value_t = 4)]
+    episodes: u32,
+    /// Output folder (episodes and stats.json).
+    #[arg(long, default_value = "runs/demos")]
+    out: PathBuf,
+    /// Seed of the first episode of each task (episode i uses seed + i).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Sensor geometry: tiny (64 px cameras, 112 x 64 tactile) or paper (224 px, 224 x 128).
+    #[arg(long, default_value = "tiny")]
+    preset: String,
+}
+
+pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
+    let config = match args.preset.as_str() {
+        "tiny" => EnvConfig::tiny(),
+        "paper" => EnvConfig::paper(),
+        other => anyhow::bail!("--preset `{other}`: expected tiny or paper"),
+    };
+    let tasks = crate::sim_check::tasks(&args.task)?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let total = tasks.len() as u64 * u64::from(args.episodes);
+    let bar = ProgressBar::new(total);
+    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed_precise} (eta {eta})  {msg}")?);
+    let started = std::time::Instant::now();
+    let mut paths = Vec::new();
+    for task in &tasks {
+        let mut tally = Tally::default();
+        for i in 0..args.episodes {
+            let seed = args.seed + u64::from(i);
+            let path = args.out.join(format!("{}_{seed:05}.mcap", task.name()));
+            bar.set_message(format!("{} seed {seed}", task.name()));
+            let r = record_demo(*task, Policy::Expert, seed, config, &path)?;
+            tally.add(&r);
+            paths.push(path);
+            bar.inc(1);
+        }
+        bar.suspend(|| println!("{:9} {}/{} expert successes", task.name(), tally.successes, tally.trials));
+    }
+    bar.finish_and_clear();
+    let stats = DatasetStats::compute(&paths, SyncConfig::default(), DatasetStats::DEFAULT_CLIP_SIGMA)?;
+    let stats_path = DatasetStats::path_for(&args.out);
+    stats.save(&stats_path)?;
+    println!(
+        "wrote {} episodes ({} frames) and {} in {:.1?}",
+        paths.len(),
+        stats.n_frames,
+        stats_path.display(),
+        started.elapsed()
+    );
+    Ok(())
+}

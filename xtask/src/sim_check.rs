@@ -1,0 +1,50 @@
+//! `cargo xtask sim-check`: runs a scripted controller on seeded trials and prints one JSON line
+//! per task (`task`, `trials`, `successes`, `success_rate`, `failures`).
+
+use sim::env::EnvConfig;
+use sim::expert::Policy;
+use sim::tasks::TaskKind;
+use sim::trial::{Tally, run_trial_headless};
+
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// Task name, or `all`.
+    #[arg(long, default_value = "all")]
+    task: String,
+    /// Trials per task.
+    #[arg(long, default_value_t = 20)]
+    trials: u32,
+    /// Controller: expert or open-loop.
+    #[arg(long, default_value = "expert")]
+    policy: Policy,
+    /// Seed of the first trial (trial i uses seed + i).
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+/// Parses `all` or one task name.
+pub(crate) fn tasks(arg: &str) -> anyhow::Result<Vec<TaskKind>> {
+    if arg == "all" {
+        return Ok(TaskKind::ALL.to_vec());
+    }
+    Ok(vec![arg.parse::<TaskKind>()?])
+}
+
+pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
+    for task in tasks(&args.task)? {
+        let mut tally = Tally::default();
+        for i in 0..args.trials {
+            let r = run_trial_headless(task, args.policy, args.seed + u64::from(i), EnvConfig::tiny())?;
+            tally.add(&r);
+        }
+        let line = serde_json::json!({
+            "task": task.name(),
+            "trials": tally.trials,
+            "successes": tally.successes,
+            "success_rate": tally.rate(),
+            "failures": tally.failures,
+        });
+        println!("{line}");
+    }
+    Ok(())
+}
