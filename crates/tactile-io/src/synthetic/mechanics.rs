@@ -117,6 +117,20 @@ impl PadState {
                 }
                 let mut sum = 0.0;
                 let mut n_in = 0.0;
+                // Fast path: with one object, a cell whose corners and centre share one depth lies
+                // inside a flat, convex face (prism, disc, flat face): integrate it exactly
+                // without sub-samples. (Curved shapes never give five equal depths.)
+                let corners = [(-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5), (0.0, 0.0)]
+                    .map(|(a, b)| depth(indenters, x0 + a * px, y0 + b * py));
+                if indenters.len() == 1 && corners[0] > 0.0 && corners.iter().all(|&d| d == corners[0]) {
+                    let n = r * GRID_COLS + c;
+                    let count = (s * s) as f64;
+                    area += count * sub_area;
+                    mean_depth[n] = corners[0];
+                    fz[n] = k * corners[0] * count * sub_area;
+                    node_area[n] = count * sub_area;
+                    continue;
+                }
                 for i in 0..s {
                     for j in 0..s {
                         let x = x0 + ((j as f64 + 0.5) / s as f64 - 0.5) * px;
