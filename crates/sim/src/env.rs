@@ -156,6 +156,24 @@ impl Env {
 
     /// Applies `action` (7 joint targets: `a_t = q_{t+1}^target`) for one frame.
     pub fn step(&mut self, action: &Action) -> Result<StepResult, EnvError> {
+        let (outcome, control) = self.advance(action)?;
+        Ok(StepResult { obs: self.observe(), done: self.done, outcome, control })
+    }
+
+    /// [`Env::step`] without rendering the observation (for success-rate runs and tests, where
+    /// the controller reads privileged state). Returns the outcome once decided.
+    pub fn step_headless(
+        &mut self,
+        action: &Action,
+    ) -> Result<Option<Result<(), crate::tasks::FailureReason>>, EnvError> {
+        Ok(self.advance(action)?.0)
+    }
+
+    /// Control, physics and the episode clock for one frame.
+    fn advance(
+        &mut self,
+        action: &Action,
+    ) -> Result<(Option<Result<(), crate::tasks::FailureReason>>, ControlReport), EnvError> {
         if self.done {
             return Err(EnvError::Ended);
         }
@@ -169,29 +187,7 @@ impl Env {
             outcome = Some(self.trial.finish());
         }
         self.done = outcome.is_some();
-        Ok(StepResult { obs: self.observe(), done: self.done, outcome, control })
-    }
-
-    /// [`Env::step`] without rendering the observation (for success-rate runs and tests, where
-    /// the controller reads privileged state). Returns the outcome once decided.
-    pub fn step_headless(
-        &mut self,
-        action: &Action,
-    ) -> Result<Option<Result<(), crate::tasks::FailureReason>>, EnvError> {
-        if self.done {
-            return Err(EnvError::Ended);
-        }
-        let target = action.target().map(f64::from);
-        let q6_before = self.rig.arm.q[5];
-        self.rig.arm.step(&target, DT);
-        self.frame += 1;
-        self.update_physics(self.rig.arm.q[5] - q6_before);
-        let mut outcome = self.trial.state.outcome;
-        if outcome.is_none() && self.frame >= self.trial.task.episode_frames() {
-            outcome = Some(self.trial.finish());
-        }
-        self.done = outcome.is_some();
-        Ok(outcome)
+        Ok((outcome, control))
     }
 
     fn update_physics(&mut self, dq6: f64) {
