@@ -1,5 +1,6 @@
 //! Simulated frames per second with sensing and rendering (both cameras and both tactile pads)
-//! at the `tiny` preset, one thread: 60 expert steps of the cherry task from reset.
+//! at the `tiny` preset, one thread: whole expert episodes (approach, contact, transport), so
+//! contact and no-contact frames are counted in their real proportions.
 //!
 //! Run: `cargo bench -p sim --bench env_step`. Real time is 30 frames/s.
 
@@ -10,21 +11,25 @@ use sim::tasks::TaskKind;
 
 fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("sim_frames");
-    const STEPS: u64 = 60;
-    group.throughput(Throughput::Elements(STEPS));
-    for task in [TaskKind::Cherry, TaskKind::Wiping] {
-        group.bench_function(format!("{}_tiny_rendered", task.name()), |b| {
+    group.sample_size(10);
+    for task in TaskKind::ALL {
+        // Frames of this seed's whole episode (the throughput unit).
+        let frames = sim::trial::run_trial_headless(task, Policy::Expert, 3, EnvConfig::tiny()).expect("trial").frames;
+        group.throughput(Throughput::Elements(u64::from(frames)));
+        group.bench_function(format!("{}_tiny_episode", task.name()), |b| {
             b.iter(|| {
                 let mut env = Env::new(task, EnvConfig::tiny());
                 env.reset(3);
                 let mut ctrl = Scripted::new(Policy::Expert, &env, 3);
                 let mut contacts = 0;
-                for _ in 0..STEPS {
+                loop {
                     let a = ctrl.act(&env);
                     let step = env.step(&a).expect("step");
                     contacts += usize::from(step.obs.contact);
+                    if step.done {
+                        break contacts;
+                    }
                 }
-                contacts
             })
         });
     }

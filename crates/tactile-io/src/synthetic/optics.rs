@@ -97,8 +97,12 @@ pub(crate) fn render(
                 let (ru, rd) = (r.saturating_sub(1), r + 1);
                 let dhdx = (at(r, cr) - at(r, cl)) / (((cr.min(width - 1) - cl) as f64).max(1.0) * mm_x);
                 let dhdy = (at(rd, c) - at(ru, c)) / (((rd.min(height - 1) - ru) as f64).max(1.0) * mm_y);
-                let norm = (dhdx * dhdx + dhdy * dhdy + 1.0).sqrt();
-                shade(optics, &lights, [-dhdx / norm, -dhdy / norm, 1.0 / norm])
+                if dhdx == 0.0 && dhdy == 0.0 {
+                    flat // undeformed (or uniformly pressed) gel: the precomputed flat shade
+                } else {
+                    let norm = (dhdx * dhdx + dhdy * dhdy + 1.0).sqrt();
+                    shade(optics, &lights, [-dhdx / norm, -dhdy / norm, 1.0 / norm])
+                }
             } else {
                 flat
             };
