@@ -216,7 +216,21 @@ impl Scene {
 
     /// Colour seen along a ray.
     pub fn shade(&self, origin: &Point3<f64>, dir: &Vector3<f64>) -> [f64; 3] {
-        match self.cast(origin, dir) {
+        let all: Vec<&Object> = self.objects.iter().collect();
+        self.shade_among(&all, origin, dir)
+    }
+
+    /// Colour seen along a ray, considering only `objects` (a culled subset of the scene).
+    fn shade_among(&self, objects: &[&Object], origin: &Point3<f64>, dir: &Vector3<f64>) -> [f64; 3] {
+        let mut best: Option<(Hit, &Object)> = None;
+        for o in objects {
+            if let Some(h) = o.shape.intersect(origin, dir)
+                && best.is_none_or(|(b, _)| h.t < b.t)
+            {
+                best = Some((h, *o));
+            }
+        }
+        match best {
             None => self.sky,
             Some((hit, obj)) => {
                 let lambert = hit.normal.dot(&self.light_dir).max(0.0);
@@ -264,19 +278,45 @@ impl Camera {
         0.5 * f64::from(self.width) / (0.5 * self.fov_x_rad).tan()
     }
 
+    /// The pixel box `[u0, u1) x [v0, v1)` outside which a bounded shape cannot appear (its
+    /// bounding sphere's projection, padded by a pixel), or the whole image when unbounded or
+    /// near the camera.
+    fn screen_box(&self, shape: &Shape) -> [usize; 4] {
+        let (w, h) = (self.width as usize, self.height as usize);
+        let all = [0, w, 0, h];
+        let Some((c, r)) = shape.bounds() else { return all };
+        let p = self.pose.inverse_transform_point(&c);
+        if p.z <= r * 1.05 {
+            return all;
+        }
+        let f = self.focal_px();
+        // The projected circle's radius, enlarged for the sphere's perspective bulge.
+        let rp = f * r / (p.z * p.z - r * r).sqrt() + 1.0;
+        let (cu, cv) = (f * p.x / p.z + w as f64 / 2.0, f * p.y / p.z + h as f64 / 2.0);
+        let clamp = |x: f64, hi: usize| x.clamp(0.0, hi as f64) as usize;
+        [clamp(cu - rp, w), clamp(cu + rp + 1.0, w), clamp(cv - rp, h), clamp(cv + rp + 1.0, h)]
+    }
+
     /// Renders the scene.
     pub fn render(&self, scene: &Scene) -> RgbImage {
         let (w, h) = (self.width as usize, self.height as usize);
         let f = self.focal_px();
         let origin = Point3::from(self.pose.translation.vector);
+        let boxes: Vec<[usize; 4]> = scene.objects.iter().map(|o| self.screen_box(&o.shape)).collect();
+        let mut candidates: Vec<&Object> = Vec::with_capacity(scene.objects.len());
         let mut data = Vec::with_capacity(w * h * 3);
         for v in 0..h {
             for u in 0..w {
+                // Only objects whose projection covers this pixel can be hit by its ray.
+                candidates.clear();
+                let covers = |b: &&[usize; 4]| u >= b[0] && u < b[1] && v >= b[2] && v < b[3];
+                candidates.extend(scene.objects.iter().zip(&boxes).filter(|(_, b)| covers(b)).map(|(o, _)| o));
                 let d_cam =
                     Vector3::new((u as f64 + 0.5 - w as f64 / 2.0) / f, (v as f64 + 0.5 - h as f64 / 2.0) / f, 1.0);
                 let dir = (self.pose.rotation * d_cam).normalize();
-                for c in scene.shade(&origin, &dir) {
-                    data.push((c * 255.0).round() as u8);
+                for c in scene.shade_among(&candidates, &origin, &dir) {
+                    // Shades are clamped to [0, 1]: + 0.5 and truncation is `round` here.
+                    data.push((c * 255.0 + 0.5) as u8);
                 }
             }
         }

@@ -81,3 +81,22 @@ fn rig_cameras_see_the_rig() {
     let dark = wrist.data().chunks(3).filter(|p| p.iter().all(|&c| c < 60)).count();
     assert!(dark > 20, "{dark} dark pixels");
 }
+
+#[test]
+fn culling_by_screen_boxes_changes_no_pixel() {
+    let grasp = sim::demo_scene::cherry_grasp().unwrap();
+    for cam in [Rig::overhead_camera(48, 40), grasp.rig.wrist_camera(40, 48)] {
+        let fast = cam.render(&grasp.scene);
+        let (w, h, f) = (cam.width as usize, cam.height as usize, cam.focal_px());
+        let origin = Point3::from(cam.pose.translation.vector);
+        let mut slow = Vec::new();
+        for v in 0..h {
+            for u in 0..w {
+                let d = Vector3::new((u as f64 + 0.5 - w as f64 / 2.0) / f, (v as f64 + 0.5 - h as f64 / 2.0) / f, 1.0);
+                let dir = (cam.pose.rotation * d).normalize();
+                slow.extend(grasp.scene.shade(&origin, &dir).map(|c| (c * 255.0).round() as u8));
+            }
+        }
+        assert_eq!(fast.data(), slow.as_slice());
+    }
+}

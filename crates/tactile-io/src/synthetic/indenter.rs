@@ -87,13 +87,20 @@ impl Indenter {
                 let r = if center[2] > 0.0 { (radius * radius - center[2] * center[2]).sqrt() } else { radius };
                 [center[0] - r, center[0] + r, center[1] - r, center[1] + r]
             }),
-            Indenter::Prism { center, half, bottom_z, .. } => (bottom_z < 0.0).then(|| {
-                let r = (half[0] * half[0] + half[1] * half[1]).sqrt();
-                [center[0] - r, center[0] + r, center[1] - r, center[1] + r]
+            Indenter::Prism { center, half, yaw, bottom_z } => (bottom_z < 0.0).then(|| {
+                // The rotated rectangle's exact axis-aligned box.
+                let (s, c) = yaw.sin_cos();
+                let hx = c.abs() * half[0] + s.abs() * half[1];
+                let hy = s.abs() * half[0] + c.abs() * half[1];
+                [center[0] - hx, center[0] + hx, center[1] - hy, center[1] + hy]
             }),
             Indenter::Disc { center, radius, bottom_z } => (bottom_z < 0.0)
                 .then(|| [center[0] - radius, center[0] + radius, center[1] - radius, center[1] + radius]),
-            Indenter::Cylinder { point, radius, .. } => (point[2] < radius).then_some(ALL),
+            Indenter::Cylinder { point, axis_angle, radius } => (point[2] < radius).then(|| {
+                // Half-width of the band the cylinder presses, perpendicular to its axis.
+                let w = if point[2] > 0.0 { (radius * radius - point[2] * point[2]).sqrt() } else { radius };
+                if axis_angle == 0.0 { [f64::NEG_INFINITY, f64::INFINITY, point[1] - w, point[1] + w] } else { ALL }
+            }),
             Indenter::FlatFace { bottom_z } => (bottom_z < 0.0).then_some(ALL),
         }
     }

@@ -88,10 +88,13 @@ pub(crate) fn render(
         })
         .collect();
     let flat = shade(optics, &lights, [0.0, 0.0, 1.0]);
+    // Rows whose height map and both neighbours are flat shade flat: skip their gradients.
+    let flat_row: Vec<bool> = (0..height).map(|r| h[r * width..(r + 1) * width].iter().all(|&x| x == 0.0)).collect();
     let mut out = Vec::with_capacity(width * height * 3);
     for r in 0..height {
+        let row_flat = flat_row[r] && flat_row[r.saturating_sub(1)] && flat_row[(r + 1).min(height - 1)];
         for c in 0..width {
-            let rgb = if any {
+            let rgb = if any && !row_flat {
                 let at = |rr: usize, cc: usize| h[rr.min(height - 1) * width + cc.min(width - 1)];
                 let (cl, cr) = (c.saturating_sub(1), c + 1);
                 let (ru, rd) = (r.saturating_sub(1), r + 1);
@@ -108,7 +111,8 @@ pub(crate) fn render(
             };
             for v in rgb {
                 let n = if optics.noise_std > 0.0 { optics.noise_std * noise() } else { 0.0 };
-                out.push((v * 255.0 + n).round().clamp(0.0, 255.0) as u8);
+                // Clamped to [0, 255] first, so adding 0.5 and truncating rounds half up like `round`.
+                out.push(((v * 255.0 + n).clamp(0.0, 255.0) + 0.5) as u8);
             }
         }
     }
@@ -146,7 +150,13 @@ pub(crate) fn blur(v: &[f64], w: usize, h: usize, sigma: [f64; 2]) -> Vec<f64> {
     let (kx, ky) = (kernel(sigma[0].max(1e-3)), kernel(sigma[1].max(1e-3)));
     let (rx, ry) = ((kx.len() / 2) as i64, (ky.len() / 2) as i64);
     let mut tmp = vec![0.0; v.len()];
+    // Rows that are all zero stay zero through the horizontal pass; the vertical pass skips output
+    // rows whose whole kernel window is such rows. (A contact rarely covers every row.)
+    let zero_row: Vec<bool> = (0..h).map(|r| v[r * w..(r + 1) * w].iter().all(|&x| x == 0.0)).collect();
     for r in 0..h {
+        if zero_row[r] {
+            continue;
+        }
         let row = &v[r * w..(r + 1) * w];
         for c in 0..w {
             let mut acc = 0.0;
@@ -158,6 +168,10 @@ pub(crate) fn blur(v: &[f64], w: usize, h: usize, sigma: [f64; 2]) -> Vec<f64> {
     }
     let mut out = vec![0.0; v.len()];
     for r in 0..h {
+        let (lo, hi) = ((r as i64 - ry).max(0) as usize, ((r as i64 + ry) as usize).min(h - 1));
+        if zero_row[lo..=hi].iter().all(|&z| z) {
+            continue;
+        }
         for (i, k) in ky.iter().enumerate() {
             let rr = (r as i64 + i as i64 - ry).clamp(0, h as i64 - 1) as usize;
             let src = &tmp[rr * w..(rr + 1) * w];
