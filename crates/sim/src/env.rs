@@ -225,8 +225,9 @@ impl Env {
         if depth <= 0.0 {
             indenters.clear();
         }
-        let readings = [0, 1].map(|i| self.pads[i].step(&indenters, slide).reading);
-        let [left, right] = readings;
+        // The grasp is symmetric: both pads see the same contact in their own frames.
+        let (l, r) = self.pads.split_at_mut(1);
+        let [left, right] = l[0].step_symmetric(&mut r[0], &indenters, slide).map(|f| f.reading);
         let tactile = TactileFrame::new(left, right).unwrap_or_else(|e| unreachable!("pads share one geometry: {e}"));
         let scene = self.scene();
         let px = self.config.camera_px;

@@ -170,3 +170,17 @@ fn no_contact_is_the_background_with_zero_force() {
     assert!(changed > 50 && changed < 64 * 112 / 2, "{changed} pixels changed");
     assert!(pressed.wrench.force_norm() > 0.1);
 }
+
+#[test]
+fn a_symmetric_step_equals_stepping_both_pads() {
+    let ball = Indenter::Sphere { center: [0.5, 1.0, 9.4], radius: 10.0 };
+    let slide = Slide { dx_mm: 0.01, ..Default::default() };
+    let mk = |side| SyntheticSensor::new(side, PadParams::default(), OpticsParams::default(), (64, 112), 9);
+    let (mut a, mut b) = (mk(Side::Left), mk(Side::Right));
+    let (mut c, mut d) = (mk(Side::Left), mk(Side::Right));
+    for _ in 0..3 {
+        let [x, y] = a.step_symmetric(&mut b, &[ball], slide);
+        let (u, v) = (c.step(&[ball], slide), d.step(&[ball], slide));
+        assert_eq!((x, y), (u, v));
+    }
+}

@@ -155,6 +155,36 @@ impl SyntheticSensor {
     pub fn step(&mut self, indenters: &[Indenter], slide: Slide) -> SyntheticFrame {
         let mechanics = self.pad.step(indenters, slide);
         let (w, h) = self.image_wh;
+        let clean = optics::render_clean(self.pad.params(), &self.optics, indenters, w, h);
+        self.frame_from(mechanics, &clean)
+    }
+
+    /// Steps this sensor and `other` for a symmetric grasp, where both pads touch the same
+    /// contact (same objects in their own pad frames, same slide): the mechanics and the
+    /// noiseless image are computed once, `other` takes over this pad's state, and each sensor
+    /// adds its own noise. Equal to stepping both, at half the cost. Both must share pad, optics
+    /// and image parameters; otherwise each is stepped on its own.
+    pub fn step_symmetric(
+        &mut self,
+        other: &mut SyntheticSensor,
+        indenters: &[Indenter],
+        slide: Slide,
+    ) -> [SyntheticFrame; 2] {
+        let same =
+            self.pad.params() == other.pad.params() && self.optics == other.optics && self.image_wh == other.image_wh;
+        if !same {
+            return [self.step(indenters, slide), other.step(indenters, slide)];
+        }
+        let mechanics = self.pad.step(indenters, slide);
+        other.pad.clone_from(&self.pad);
+        let (w, h) = self.image_wh;
+        let clean = optics::render_clean(self.pad.params(), &self.optics, indenters, w, h);
+        [self.frame_from(mechanics.clone(), &clean), other.frame_from(mechanics, &clean)]
+    }
+
+    /// The reading for `mechanics` and a noiseless image, with this sensor's noise.
+    fn frame_from(&mut self, mechanics: PadMechanics, clean: &[f32]) -> SyntheticFrame {
+        let (w, h) = self.image_wh;
         // Pixel noise: consecutive entries of the seeded normal table from a random offset (and a
         // random odd stride), so frames get different, reproducible noise at table-lookup cost.
         let (mut at, stride) = (self.rng.random::<u32>() as usize, (self.rng.random::<u32>() as usize) | 1);
@@ -163,7 +193,7 @@ impl SyntheticSensor {
             at = at.wrapping_add(stride);
             table.get(at & (NOISE_TABLE - 1)).map_or(0.0, |&z| f64::from(z))
         };
-        let pixels = optics::render(self.pad.params(), &self.optics, indenters, w, h, &mut normal);
+        let pixels = optics::quantize(clean, self.optics.noise_std, &mut normal);
         let w6 = mechanics.wrench.map(|v| v as f32);
         // The model only produces finite values from finite inputs; a NaN pose would surface here.
         let reading = SensorReading {

@@ -47,16 +47,15 @@ impl Default for OpticsParams {
     }
 }
 
-/// Renders `width x height` RGB (rows along the pad's long side, like the node grid).
-/// `noise` draws one standard normal per call.
-pub(crate) fn render(
+/// Renders `width x height` RGB intensities on the 0..255 scale, without noise (rows along the
+/// pad's long side, like the node grid).
+pub(crate) fn render_clean(
     pad: &PadParams,
     optics: &OpticsParams,
     indenters: &[Indenter],
     width: usize,
     height: usize,
-    noise: &mut impl FnMut() -> f64,
-) -> Vec<u8> {
+) -> Vec<f32> {
     let (mm_x, mm_y) = (pad.short_mm / width as f64, pad.long_mm / height as f64);
     let mut h = vec![0.0f64; width * height];
     let mut any = false;
@@ -109,14 +108,23 @@ pub(crate) fn render(
             } else {
                 flat
             };
-            for v in rgb {
-                let n = if optics.noise_std > 0.0 { optics.noise_std * noise() } else { 0.0 };
-                // Clamped to [0, 255] first, so adding 0.5 and truncating rounds half up like `round`.
-                out.push(((v * 255.0 + n).clamp(0.0, 255.0) + 0.5) as u8);
-            }
+            out.extend(rgb.map(|v| (v * 255.0) as f32));
         }
     }
     out
+}
+
+/// 8-bit pixels from a clean render (0..255 scale) plus Gaussian noise of `noise_std` levels;
+/// `noise` draws one standard normal per call.
+pub(crate) fn quantize(clean: &[f32], noise_std: f64, noise: &mut impl FnMut() -> f64) -> Vec<u8> {
+    clean
+        .iter()
+        .map(|&v| {
+            let n = if noise_std > 0.0 { noise_std * noise() } else { 0.0 };
+            // Clamped to [0, 255] first, so adding 0.5 and truncating rounds half up like `round`.
+            ((f64::from(v) + n).clamp(0.0, 255.0) + 0.5) as u8
+        })
+        .collect()
 }
 
 /// `x^alpha`, by repeated multiplication when `alpha` is a small integer (5 by default).
