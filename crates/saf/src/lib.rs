@@ -1,11 +1,25 @@
 //! `saf`: the SAF tactile encoder `E_SAF` and reconstructor `R_tac` (paper: "SAF Tactile Encoder
 //! and Decoder"; SPEC 4.1).
 //!
-//! **Status: not implemented yet.** This crate is a placeholder of the workspace layout; it
-//! exports nothing. Its issue adds the appearance-encoder trait with the parameter-free
-//! `PixelUnshuffleEncoder`, the force/flow grid encoders, per-side and bilateral fusion, the
-//! 128-D readout and the force/flow/wrench heads, with bilinear resizing written as fixed
-//! interpolation matrices so it trains on every backend.
+//! **Status: partial.** This crate has the building blocks: the appearance-encoder trait with
+//! the parameter-free [`appearance::PixelUnshuffleEncoder`] default, and bilinear resizing as
+//! fixed interpolation matrices ([`resize`]). The encoder/decoder networks come next.
+//!
+//! Main design decision: every resize is a pair of constant matrices (`Y = R_h X R_w^T`), with
+//! PyTorch's `align_corners = False` bilinear weights, so SAF trains on every backend: burn
+//! 0.22.1 implements bilinear backward only on flex, but matmul backward everywhere.
+//!
+//! ```
+//! use burn::tensor::{Device, Tensor};
+//! use saf::resize::BilinearResize;
+//! let device = Device::flex();
+//! let up = BilinearResize::new([7, 5], [35, 20], &device);
+//! let x = Tensor::<4>::ones([1, 64, 7, 5], &device);
+//! assert_eq!(up.forward(x).dims(), [1, 64, 35, 20]);
+//! ```
 //!
 //! May depend on: `burn`. Must not depend on: `tactile-io`, `sim`, `trainer`, `deploy` (model
 //! crates do no I/O).
+
+pub mod appearance;
+pub mod resize;
