@@ -1,9 +1,10 @@
 //! `saf`: the SAF tactile encoder `E_SAF` and reconstructor `R_tac` (paper: "SAF Tactile Encoder
 //! and Decoder"; SPEC 4.1).
 //!
-//! **Status: partial.** This crate has the building blocks: the appearance-encoder trait with
-//! the parameter-free [`appearance::PixelUnshuffleEncoder`] default, and bilinear resizing as
-//! fixed interpolation matrices ([`resize`]). The encoder/decoder networks come next.
+//! Contents: the appearance-encoder trait with the parameter-free
+//! [`appearance::PixelUnshuffleEncoder`] default, bilinear resizing as fixed interpolation
+//! matrices ([`resize`]), and the networks `E_SAF` and `R_tac` ([`network`]). Stage 1 training
+//! lives in `trainer`; the Wan2.2 VAE appearance encoder is not implemented yet.
 //!
 //! Main design decision: every resize is a pair of constant matrices (`Y = R_h X R_w^T`), with
 //! PyTorch's `align_corners = False` bilinear weights, so SAF trains on every backend: burn
@@ -22,4 +23,5 @@
 //! crates do no I/O).
 
 pub mod appearance;
+pub mod network;
 pub mod resize;

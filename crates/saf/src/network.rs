@@ -1,0 +1,198 @@
+//! The SAF networks: `E_SAF` (per-side appearance/force/flow fusion with shared weights,
+//! bilateral fusion, pooling, readout to `z_tac`) and `R_tac` (MLP trunk, force/flow heads
+//! through a 7 x 5 -> 35 x 20 bilinear upsampling, wrench head). SPEC 4.1; widths from the paper's
+//! appendix "SAF Tactile Encoder and Decoder".
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Linear, LinearConfig, PaddingConfig2d};
+use burn::tensor::activation::silu;
+use burn::tensor::{Device, Tensor};
+
+use crate::appearance::AppearanceEncoder;
+use crate::resize::BilinearResize;
+
+/// Rows and columns of the tactile node grid.
+pub const GRID: [usize; 2] = [35, 20];
+/// The decoder's low-resolution grid before upsampling.
+pub const DECODER_GRID: [usize; 2] = [7, 5];
+
+/// Widths of the SAF encoder and reconstructor.
+#[derive(Config, Debug)]
+pub struct SafConfig {
+    /// Appearance channels (from the appearance encoder).
+    #[config(default = 48)]
+    pub appearance_channels: usize,
+    /// Force-branch and flow-branch channels.
+    #[config(default = 32)]
+    pub grid_channels: usize,
+    /// Per-side fused channels.
+    #[config(default = 64)]
+    pub side_channels: usize,
+    /// Latent width `z_tac`.
+    #[config(default = 128)]
+    pub latent_dim: usize,
+    /// Reconstructor trunk width.
+    #[config(default = 256)]
+    pub trunk: usize,
+    /// Channels of the decoder's 7 x 5 grid.
+    #[config(default = 64)]
+    pub decoder_channels: usize,
+}
+
+fn conv(c_in: usize, c_out: usize, device: &Device) -> Conv2d {
+    Conv2dConfig::new([c_in, c_out], [3, 3]).with_padding(PaddingConfig2d::Same).init(device)
+}
+
+/// A two-layer 3 x 3 conv encoder of one 35 x 20 x 3 field.
+#[derive(Module, Debug)]
+pub struct GridEncoder {
+    conv1: Conv2d,
+    conv2: Conv2d,
+}
+
+impl GridEncoder {
+    /// `[N, 3, 35, 20] -> [N, C, 35, 20]`.
+    pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
+        silu(self.conv2.forward(silu(self.conv1.forward(x))))
+    }
+}
+
+/// `E_SAF`.
+#[derive(Module, Debug)]
+pub struct SafEncoder {
+    force: GridEncoder,
+    flow: GridEncoder,
+    side_fusion: Conv2d,
+    bilateral_fusion: Conv2d,
+    readout1: Linear,
+    readout2: Linear,
+}
+
+/// One batch of SAF inputs, channels first, side index 0 = left.
+#[derive(Clone, Debug)]
+pub struct SafInput {
+    /// Rectified images, `[B, 2, 3, H, W]` in [0, 1].
+    pub image: Tensor<5>,
+    /// Normalized force fields, `[B, 2, 3, 35, 20]`.
+    pub force: Tensor<5>,
+    /// Normalized flow fields, `[B, 2, 3, 35, 20]`.
+    pub flow: Tensor<5>,
+}
+
+impl SafConfig {
+    /// The paper's widths (also `tiny`: only the tactile image shrinks).
+    pub fn paper() -> Self {
+        Self::new()
+    }
+
+    /// Builds `E_SAF`.
+    pub fn init_encoder(&self, device: &Device) -> SafEncoder {
+        let g = self.grid_channels;
+        let grid = || GridEncoder { conv1: conv(3, g, device), conv2: conv(g, g, device) };
+        SafEncoder {
+            force: grid(),
+            flow: grid(),
+            side_fusion: conv(self.appearance_channels + 2 * g, self.side_channels, device),
+            bilateral_fusion: conv(2 * self.side_channels, 2 * self.side_channels, device),
+            readout1: LinearConfig::new(2 * self.side_channels, 2 * self.latent_dim).init(device),
+            readout2: LinearConfig::new(2 * self.latent_dim, self.latent_dim).init(device),
+        }
+    }
+
+    /// Builds `R_tac`.
+    pub fn init_decoder(&self, device: &Device) -> SafDecoder {
+        let (t, d) = (self.trunk, self.decoder_channels);
+        let cells = DECODER_GRID[0] * DECODER_GRID[1];
+        let head = || FieldHead {
+            project: LinearConfig::new(t, d * cells).init(device),
+            conv1: conv(d, d / 2, device),
+            conv2: conv(d / 2, 6, device),
+        };
+        SafDecoder {
+            trunk1: LinearConfig::new(self.latent_dim, t).init(device),
+            trunk2: LinearConfig::new(t, t).init(device),
+            force: head(),
+            flow: head(),
+            wrench: LinearConfig::new(t, 12).init(device),
+        }
+    }
+}
+
+impl SafEncoder {
+    /// # Shapes
+    /// `input.image`: `[B, 2, 3, H, W]` (H, W multiples of the appearance factor); fields
+    /// `[B, 2, 3, 35, 20]` -> `z_tac` `[B, 128]`.
+    pub fn forward(&self, appearance: &dyn AppearanceEncoder, input: SafInput) -> Tensor<2> {
+        let [b, s, c, h, w] = input.image.dims();
+        // Both sides share every weight: fold the side into the batch.
+        let app = appearance.encode(input.image.reshape([b * s, c, h, w])); // [2B, 48, h', w']
+        let [_, _, ha, wa] = app.dims();
+        let to_grid = BilinearResize::new(GRID, [ha, wa], &app.device());
+        let fold = |t: Tensor<5>| t.reshape([b * s, 3, GRID[0], GRID[1]]);
+        let f = to_grid.forward(self.force.forward(fold(input.force)));
+        let m = to_grid.forward(self.flow.forward(fold(input.flow)));
+        let side = silu(self.side_fusion.forward(Tensor::cat(vec![app, f, m], 1))); // [2B, 64, h', w']
+        let sc = side.dims()[1];
+        let both = side.reshape([b, s * sc, ha, wa]); // left channels, then right
+        let fused = silu(self.bilateral_fusion.forward(both));
+        let pooled = fused.mean_dims(&[2, 3]).reshape([b, s * sc]);
+        self.readout2.forward(silu(self.readout1.forward(pooled)))
+    }
+}
+
+/// A field head: project to 64 x 7 x 5, upsample to 35 x 20, two convs to 2 sides x 3 channels.
+#[derive(Module, Debug)]
+pub struct FieldHead {
+    project: Linear,
+    conv1: Conv2d,
+    conv2: Conv2d,
+}
+
+impl FieldHead {
+    /// `[B, trunk] -> [B, 2, 3, 35, 20]`.
+    pub fn forward(&self, h: Tensor<2>) -> Tensor<5> {
+        let b = h.dims()[0];
+        let d = self.project.forward(h);
+        let c = d.dims()[1] / (DECODER_GRID[0] * DECODER_GRID[1]);
+        let grid = d.reshape([b, c, DECODER_GRID[0], DECODER_GRID[1]]);
+        let up = BilinearResize::new(DECODER_GRID, GRID, &grid.device()).forward(grid);
+        let out = self.conv2.forward(silu(self.conv1.forward(up))); // [B, 6, 35, 20]
+        out.reshape([b, 2, 3, GRID[0], GRID[1]])
+    }
+}
+
+/// What `R_tac` reconstructs (normalized units).
+#[derive(Clone, Debug)]
+pub struct SafReconstruction {
+    /// `[B, 2, 3, 35, 20]`.
+    pub force: Tensor<5>,
+    /// `[B, 2, 3, 35, 20]`.
+    pub flow: Tensor<5>,
+    /// `[B, 12]`.
+    pub wrench: Tensor<2>,
+}
+
+/// `R_tac`.
+#[derive(Module, Debug)]
+pub struct SafDecoder {
+    trunk1: Linear,
+    trunk2: Linear,
+    force: FieldHead,
+    flow: FieldHead,
+    wrench: Linear,
+}
+
+impl SafDecoder {
+    /// # Shapes
+    /// `z`: `[B, 128]`.
+    pub fn forward(&self, z: Tensor<2>) -> SafReconstruction {
+        let h = silu(self.trunk2.forward(silu(self.trunk1.forward(z))));
+        SafReconstruction {
+            force: self.force.forward(h.clone()),
+            flow: self.flow.forward(h.clone()),
+            wrench: self.wrench.forward(h),
+        }
+    }
+}

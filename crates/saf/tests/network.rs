@@ -1,0 +1,65 @@
+//! E_SAF and R_tac: shapes at both presets, left/right weight sharing, and the frozen decoder
+//! passing gradients to its input while its own parameters get none.
+
+use burn::module::Module;
+use burn::optim::GradientsParams;
+use burn::tensor::{Device, Distribution, Tensor};
+use saf::appearance::PixelUnshuffleEncoder;
+use saf::network::{SafConfig, SafInput};
+
+fn input(b: usize, h: usize, w: usize, device: &Device) -> SafInput {
+    SafInput {
+        image: Tensor::random([b, 2, 3, h, w], Distribution::Uniform(0.0, 1.0), device),
+        force: Tensor::random([b, 2, 3, 35, 20], Distribution::Normal(0.0, 1.0), device),
+        flow: Tensor::random([b, 2, 3, 35, 20], Distribution::Normal(0.0, 1.0), device),
+    }
+}
+
+#[test]
+fn shapes_at_the_tiny_and_paper_image_sizes() {
+    let device = Device::flex();
+    let cfg = SafConfig::paper();
+    let (enc, dec) = (cfg.init_encoder(&device), cfg.init_decoder(&device));
+    for (h, w) in [(112, 64), (224, 128)] {
+        let z = enc.forward(&PixelUnshuffleEncoder, input(2, h, w, &device));
+        assert_eq!(z.dims(), [2, 128]);
+        let r = dec.forward(z);
+        assert_eq!((r.force.dims(), r.flow.dims(), r.wrench.dims()), ([2, 2, 3, 35, 20], [2, 2, 3, 35, 20], [2, 12]));
+    }
+}
+
+#[test]
+fn swapping_the_sides_changes_the_latent() {
+    // Shared per-side weights, but the bilateral fusion knows which side is which.
+    let device = Device::flex();
+    let enc = SafConfig::paper().init_encoder(&device);
+    let x = input(1, 112, 64, &device);
+    let swapped =
+        SafInput { image: x.image.clone().flip([1]), force: x.force.clone().flip([1]), flow: x.flow.clone().flip([1]) };
+    let a: Vec<f32> = enc.forward(&PixelUnshuffleEncoder, x).into_data().try_to_vec().unwrap();
+    let b: Vec<f32> = enc.forward(&PixelUnshuffleEncoder, swapped).into_data().try_to_vec().unwrap();
+    assert!(a.iter().zip(&b).any(|(p, q)| (p - q).abs() > 1e-6));
+}
+
+#[test]
+fn a_frozen_decoder_passes_gradients_to_its_input_only() {
+    let device = Device::flex().autodiff();
+    let dec = SafConfig::paper().init_decoder(&device).freeze();
+    let z = Tensor::<2>::random([2, 128], Distribution::Normal(0.0, 1.0), &device).require_grad();
+    let r = dec.forward(z.clone());
+    let loss = r.force.square().mean() + r.flow.square().mean() + r.wrench.square().mean();
+    let mut grads = loss.backward();
+    let g: Vec<f32> = z.grad(&grads).expect("gradient reaches the latent").into_data().try_to_vec().unwrap();
+    assert!(g.iter().any(|v| *v != 0.0));
+    assert_eq!(GradientsParams::from_module(&mut grads, &dec).len(), 0);
+}
+
+#[test]
+fn the_encoder_trains_end_to_end() {
+    let device = Device::flex().autodiff();
+    let cfg = SafConfig::paper();
+    let (enc, dec) = (cfg.init_encoder(&device), cfg.init_decoder(&device));
+    let r = dec.forward(enc.forward(&PixelUnshuffleEncoder, input(1, 112, 64, &device)));
+    let mut grads = r.wrench.square().mean().backward();
+    assert!(!GradientsParams::from_module(&mut grads, &enc).is_empty());
+}
