@@ -153,3 +153,31 @@ fn a_stream_that_stops_early_becomes_gaps() {
     assert!(report.gaps.iter().all(|g| g.missing == vec![Stream::CameraImage(Camera::Wrist)]));
     assert_eq!(report.n_slots, 90);
 }
+
+#[test]
+fn tactile_images_of_different_sizes_in_one_frame_are_an_error_not_a_gap() {
+    let demo = DemoConfig { n_frames: 4, ..DemoConfig::tiny() };
+    let mut w =
+        EpisodeWriter::new(Cursor::new(Vec::new()), "sizes.mcap", demo.meta(), &WriterConfig::default()).unwrap();
+    for f in demo.frames() {
+        for c in Camera::BOTH {
+            w.write_camera(c, f.time, f.cameras.image(c)).unwrap();
+        }
+        w.write_tactile(Side::Left, f.time, f.tactile.sensor(Side::Left)).unwrap();
+        let mut right = f.tactile.sensor(Side::Right).clone();
+        if f.index == 2 {
+            right.image = tactile_io::payload::RgbImage::filled(8, 8, [0, 0, 0]).unwrap();
+        }
+        w.write_tactile(Side::Right, f.time, &right).unwrap();
+        w.write_joints(f.time, &f.joints).unwrap();
+        w.write_action(f.time, &f.action).unwrap();
+    }
+    let bytes = w.finish(&EpisodeOutcome::default()).unwrap().into_inner();
+    let reader = EpisodeReader::from_bytes("sizes.mcap", bytes).unwrap();
+    let results: Vec<_> = reader.frames(SyncConfig::default()).unwrap().collect();
+    assert_eq!(results.len(), 3);
+    assert!(results[0].is_ok() && results[1].is_ok());
+    let err = results[2].as_ref().unwrap_err();
+    assert_eq!(err.kind(), ErrorKind::Payload);
+    assert!(err.to_string().contains("frame 2") && err.to_string().contains("right tactile image"), "{err}");
+}

@@ -156,6 +156,17 @@ pub enum EpisodeError {
         /// The slot and what it lacked.
         gap: crate::episode::Gap,
     },
+    /// The synchronized samples of one frame do not fit together (e.g. the two tactile images
+    /// differ in size).
+    #[error("{path}: frame {slot}: {source}")]
+    Frame {
+        /// The file.
+        path: PathBuf,
+        /// The frame slot.
+        slot: u64,
+        /// What does not fit.
+        source: PayloadError,
+    },
     /// A reader or writer setting is invalid.
     #[error("invalid setting: {detail}")]
     Config {
@@ -183,7 +194,7 @@ impl EpisodeError {
             EpisodeError::Corrupt { .. } | EpisodeError::Decode { .. } => ErrorKind::Corrupt,
             EpisodeError::WrongSchema { .. } => ErrorKind::WrongSchema,
             EpisodeError::MissingStream { .. } => ErrorKind::MissingStream,
-            EpisodeError::Payload { .. } => ErrorKind::Payload,
+            EpisodeError::Payload { .. } | EpisodeError::Frame { .. } => ErrorKind::Payload,
             EpisodeError::Metadata { .. } => ErrorKind::Metadata,
             EpisodeError::Write { .. } | EpisodeError::InvalidInput { .. } => ErrorKind::Write,
             EpisodeError::Gap { .. } => ErrorKind::Gap,

@@ -499,29 +499,29 @@ impl Frames<'_> {
     }
 }
 
-fn assemble(index: u32, time: Timestamp, mut s: [Option<Sample>; Stream::ALL.len()]) -> Option<Frame> {
+/// Builds the frame of a slot in which every stream has a sample. Each stream decodes to one
+/// sample kind ([`Samples`]), so only the pairing of the two tactile readings can fail.
+fn assemble(index: u32, time: Timestamp, mut s: [Option<Sample>; Stream::ALL.len()]) -> Result<Frame, PayloadError> {
     let mut take = |stream: Stream| s[stream.index()].take();
     let image = |x: Option<Sample>| match x {
-        Some(Sample::Image(i)) => Some(i),
-        _ => None,
+        Some(Sample::Image(i)) => i,
+        other => unreachable!("image stream decoded to {other:?}"),
     };
-    let reading = |img: Option<Sample>, field: Option<Sample>| match (image(img), field) {
-        (Some(image), Some(Sample::Field { force, flow, wrench })) => {
-            Some(SensorReading { image, force, flow, wrench })
-        }
-        _ => None,
+    let reading = |img: Option<Sample>, field: Option<Sample>| match field {
+        Some(Sample::Field { force, flow, wrench }) => SensorReading { image: image(img), force, flow, wrench },
+        other => unreachable!("field stream decoded to {other:?}"),
     };
-    let overhead = image(take(Stream::CameraImage(Camera::Overhead)))?;
-    let wrist = image(take(Stream::CameraImage(Camera::Wrist)))?;
-    let left = reading(take(Stream::TactileImage(Side::Left)), take(Stream::TactileField(Side::Left)))?;
-    let right = reading(take(Stream::TactileImage(Side::Right)), take(Stream::TactileField(Side::Right)))?;
-    let Some(Sample::Joints(joints)) = take(Stream::JointState) else { return None };
-    let Some(Sample::Action(action)) = take(Stream::Action) else { return None };
-    Some(Frame {
+    let overhead = image(take(Stream::CameraImage(Camera::Overhead)));
+    let wrist = image(take(Stream::CameraImage(Camera::Wrist)));
+    let left = reading(take(Stream::TactileImage(Side::Left)), take(Stream::TactileField(Side::Left)));
+    let right = reading(take(Stream::TactileImage(Side::Right)), take(Stream::TactileField(Side::Right)));
+    let Some(Sample::Joints(joints)) = take(Stream::JointState) else { unreachable!("joint stream decodes to joints") };
+    let Some(Sample::Action(action)) = take(Stream::Action) else { unreachable!("action stream decodes to actions") };
+    Ok(Frame {
         index,
         time,
         cameras: CameraFrame { overhead, wrist },
-        tactile: TactileFrame::new(left, right).ok()?,
+        tactile: TactileFrame::new(left, right)?,
         joints,
         action,
     })
@@ -555,10 +555,16 @@ impl Iterator for Frames<'_> {
             let missing: Vec<Stream> = Stream::ALL.into_iter().filter(|s| taken[s.index()].is_none()).collect();
             if missing.is_empty() {
                 let index = u32::try_from(slot).unwrap_or(u32::MAX);
-                if let Some(frame) = assemble(index, Timestamp(slot_ns), taken) {
-                    self.report.n_frames += 1;
-                    return Some(Ok(frame));
-                }
+                return Some(match assemble(index, Timestamp(slot_ns), taken) {
+                    Ok(frame) => {
+                        self.report.n_frames += 1;
+                        Ok(frame)
+                    }
+                    Err(source) => {
+                        self.failed = true;
+                        Err(EpisodeError::Frame { path: self.samples.reader.path.clone(), slot, source })
+                    }
+                });
             }
             let gap = Gap { slot, time_ns: slot_ns, missing };
             if self.config.on_gap == GapPolicy::Error {
