@@ -1,7 +1,7 @@
 //! A fixed scene for snapshots and benchmarks: a 25 mm cherry on the table, grasped from above
 //! with 0.6 mm of pad penetration on each side. (The four tasks build their own scenes.)
 
-use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use tactile_io::payload::Side;
 use tactile_io::synthetic::Indenter;
 
@@ -31,8 +31,8 @@ pub struct CherryGrasp {
 pub fn cherry_grasp() -> Result<CherryGrasp, IkError> {
     let center = Point3::from(CHERRY_CENTER_MM);
     // Tool axis straight down, fingers opening along world y.
-    let rot = Rotation3::from_matrix_unchecked(Matrix3::from_columns(&[-Vector3::x(), Vector3::y(), -Vector3::z()]));
-    let target = Isometry3::from_parts(Translation3::from(center.coords), UnitQuaternion::from_rotation_matrix(&rot));
+    let target =
+        Isometry3::from_parts(Translation3::from(center.coords), crate::env::tool_down(std::f64::consts::FRAC_PI_2));
     let q6 = IkSolver::default().solve(&target, &[0.0, 1.2, -1.0, 0.0, 0.9, 0.0], tcp_pose)?;
     let opening_m = (2.0 * (CHERRY_RADIUS_MM - SQUEEZE_MM)) / 1000.0;
     let rig = Rig::new([q6[0], q6[1], q6[2], q6[3], q6[4], q6[5], opening_m]);

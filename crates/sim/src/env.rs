@@ -104,13 +104,18 @@ pub fn home(task: TaskKind) -> [f64; 7] {
 impl Env {
     /// An environment for `task` (call [`Env::reset`] before stepping).
     pub fn new(task: TaskKind, config: EnvConfig) -> Self {
-        let pads = Side::BOTH.map(|s| SyntheticSensor::new(s, config.pad, config.optics, config.tactile_wh, 0));
-        let q = home(task);
-        let p = Point3::from(tcp_pose(&[q[0], q[1], q[2], q[3], q[4], q[5]]).translation.vector);
+        Self::fresh(task, config, 0)
+    }
+
+    /// Trial `seed` of `task` at its start, before any physics or rendering.
+    fn fresh(task: TaskKind, config: EnvConfig, seed: u64) -> Self {
+        let pads = Side::BOTH.map(|s| SyntheticSensor::new(s, config.pad, config.optics, config.tactile_wh, seed));
+        let rig = Rig::new(home(task));
+        let p = Point3::from(tcp_pose(&rig.arm.arm()).translation.vector);
         Self {
             config,
-            trial: Trial::new(task, 0),
-            rig: Rig::new(q),
+            trial: Trial::new(task, seed),
+            rig,
             pads,
             frame: 0,
             tcp_hist: [p; 2],
@@ -121,16 +126,7 @@ impl Env {
 
     /// Starts trial `seed`: draws its parameters, puts the arm home, returns the first observation.
     pub fn reset(&mut self, seed: u64) -> Observation {
-        let task = self.trial.task;
-        self.trial = Trial::new(task, seed);
-        self.rig = Rig::new(home(task));
-        self.pads = Side::BOTH
-            .map(|s| SyntheticSensor::new(s, self.config.pad, self.config.optics, self.config.tactile_wh, seed));
-        self.frame = 0;
-        self.shear_mm = 0.0;
-        self.done = false;
-        let p = self.tcp_point();
-        self.tcp_hist = [p; 2];
+        *self = Self::fresh(self.trial.task, self.config, seed);
         self.update_physics(0.0);
         self.observe()
     }

@@ -332,15 +332,22 @@ impl DatasetStats {
         }
     }
 
-    /// Normalizes `values` of quantity `q` in place (channels innermost), clipping if `q` is clipped.
-    pub fn normalize(&self, q: Quantity, values: &mut [f32]) -> Result<(), StatsError> {
+    /// The statistics of `q`, if `values` holds whole vectors of its dimension.
+    fn checked(&self, q: Quantity, values: &[f32]) -> Result<&ChannelStats, StatsError> {
         let s = self.get(q);
         let dim = s.mean.len();
-        if !values.len().is_multiple_of(dim) {
-            return Err(StatsError::Shape { quantity: q.name(), len: values.len(), dim });
+        if values.len().is_multiple_of(dim) {
+            Ok(s)
+        } else {
+            Err(StatsError::Shape { quantity: q.name(), len: values.len(), dim })
         }
+    }
+
+    /// Normalizes `values` of quantity `q` in place (channels innermost), clipping if `q` is clipped.
+    pub fn normalize(&self, q: Quantity, values: &mut [f32]) -> Result<(), StatsError> {
+        let s = self.checked(q, values)?;
         let clip = if q.is_clipped() { self.clip_sigma } else { f32::INFINITY };
-        for v in values.chunks_exact_mut(dim) {
+        for v in values.chunks_exact_mut(s.mean.len()) {
             for ((x, m), sd) in v.iter_mut().zip(&s.mean).zip(&s.std) {
                 *x = ((*x - m) / sd.max(STD_FLOOR)).clamp(-clip, clip);
             }
@@ -350,12 +357,8 @@ impl DatasetStats {
 
     /// Inverts [`DatasetStats::normalize`] (clipped values stay at the clip bound).
     pub fn denormalize(&self, q: Quantity, values: &mut [f32]) -> Result<(), StatsError> {
-        let s = self.get(q);
-        let dim = s.mean.len();
-        if !values.len().is_multiple_of(dim) {
-            return Err(StatsError::Shape { quantity: q.name(), len: values.len(), dim });
-        }
-        for v in values.chunks_exact_mut(dim) {
+        let s = self.checked(q, values)?;
+        for v in values.chunks_exact_mut(s.mean.len()) {
             for ((x, m), sd) in v.iter_mut().zip(&s.mean).zip(&s.std) {
                 *x = *x * sd.max(STD_FLOOR) + m;
             }
