@@ -16,19 +16,19 @@ use tactile_io::stats::DatasetStats;
 pub(crate) struct Args {
     /// Task name, or `all`.
     #[arg(long, default_value = "all")]
-    task: String,
+    pub(crate) task: String,
     /// Episodes per task.
     #[arg(long, default_value_t = 4)]
-    episodes: u32,
+    pub(crate) episodes: u32,
     /// Output folder (episodes and stats.json).
     #[arg(long, default_value = "runs/demos")]
-    out: PathBuf,
+    pub(crate) out: PathBuf,
     /// Seed of the first episode of each task (episode i uses seed + i).
     #[arg(long, default_value_t = 0)]
-    seed: u64,
+    pub(crate) seed: u64,
     /// Sensor geometry: tiny (64 px cameras, 112 x 64 tactile) or paper (224 px, 224 x 128).
     #[arg(long, default_value = "tiny")]
-    preset: String,
+    pub(crate) preset: String,
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {

@@ -3,6 +3,7 @@
 
 mod ci;
 mod demo_episode;
+mod eval_stage1;
 mod gen_broken_corpus;
 mod gen_demos;
 mod info;
@@ -10,6 +11,7 @@ mod sensor_probe;
 mod show_mask;
 mod sim_check;
 mod sim_snapshot;
+mod train;
 
 use clap::{Parser, Subcommand};
 
@@ -39,6 +41,10 @@ enum Command {
     SimSnapshot(sim_snapshot::Args),
     /// Print a mask variant's visibility matrix (rows = queries, 1 = may read).
     ShowMask(show_mask::Args),
+    /// Train: Stage 1 (SAF) now; `--stage`, `--preset`, `--config FILE`, `--resume`, key=value overrides.
+    Train(train::Args),
+    /// Evaluate a Stage 1 checkpoint: per-head errors in physical units, z_tac contact separation.
+    EvalStage1(eval_stage1::Args),
     /// Show the compute device a run would use, and check it with a small computation.
     Info(info::Args),
 }
@@ -50,6 +56,8 @@ fn main() -> anyhow::Result<()> {
         Command::GenBrokenCorpus(args) => gen_broken_corpus::run(&args),
         Command::GenDemos(args) => gen_demos::run(&args),
         Command::Info(args) => info::run(&args),
+        Command::Train(args) => train::run(&args),
+        Command::EvalStage1(args) => eval_stage1::run(&args),
         Command::ShowMask(args) => show_mask::run(&args),
         Command::SensorProbe(args) => sensor_probe::run(&args),
         Command::SimSnapshot(args) => sim_snapshot::run(&args),

@@ -55,6 +55,11 @@ pub enum DeviceError {
     },
 }
 
+/// The CPU device (flex), which every build has: for tests, examples and CPU-only tools.
+pub fn cpu() -> Device {
+    Device::flex()
+}
+
 impl DeviceChoice {
     /// All choices, in the order the help text lists them.
     pub const ALL: [DeviceChoice; 3] = [DeviceChoice::Cpu, DeviceChoice::Wgpu, DeviceChoice::Cuda];
@@ -71,7 +76,7 @@ impl DeviceChoice {
     /// The inference device for this choice (no autodiff). Call `.autodiff()` on it for training.
     pub fn device(self) -> Result<Device, DeviceError> {
         match self {
-            DeviceChoice::Cpu => Ok(Device::flex()),
+            DeviceChoice::Cpu => Ok(cpu()),
             DeviceChoice::Wgpu => wgpu_device(),
             DeviceChoice::Cuda => cuda_device(),
         }

@@ -130,7 +130,8 @@ pub struct Stage1Terms {
 /// Predictions or targets of the tactile reconstructor (normalized units).
 #[derive(Clone, Debug)]
 pub struct TactileRecon {
-    /// `[B, 2, 35, 20, 3]`.
+    /// `[B, 2, 3, 35, 20]` (the SAF decoder's layout; any layout works if prediction and target
+    /// share it: the loss is element-wise).
     pub force: Tensor<5>,
     /// Same layout as `force`.
     pub flow: Tensor<5>,

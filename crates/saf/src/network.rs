@@ -121,10 +121,12 @@ impl SafConfig {
 }
 
 impl SafEncoder {
+    /// The per-side fused features before the bilateral fusion, computed with one set of
+    /// weights for both sides (so swapping the sides of the input swaps these exactly).
+    ///
     /// # Shapes
-    /// `input.image`: `[B, 2, 3, H, W]` (H, W multiples of the appearance factor); fields
-    /// `[B, 2, 3, 35, 20]` -> `z_tac` `[B, 128]`.
-    pub fn forward(&self, appearance: &dyn AppearanceEncoder, input: SafInput) -> Tensor<2> {
+    /// `input.image`: `[B, 2, 3, H, W]`; fields `[B, 2, 3, 35, 20]` -> `[B, 2, 64, H/16, W/16]`.
+    pub fn side_features(&self, appearance: &dyn AppearanceEncoder, input: SafInput) -> Tensor<5> {
         let [b, s, c, h, w] = input.image.dims();
         // Both sides share every weight: fold the side into the batch.
         let app = appearance.encode(input.image.reshape([b * s, c, h, w])); // [2B, 48, h', w']
@@ -135,6 +137,15 @@ impl SafEncoder {
         let m = to_grid.forward(self.flow.forward(fold(input.flow)));
         let side = silu(self.side_fusion.forward(Tensor::cat(vec![app, f, m], 1))); // [2B, 64, h', w']
         let sc = side.dims()[1];
+        side.reshape([b, s, sc, ha, wa])
+    }
+
+    /// # Shapes
+    /// `input.image`: `[B, 2, 3, H, W]` (H, W multiples of the appearance factor); fields
+    /// `[B, 2, 3, 35, 20]` -> `z_tac` `[B, 128]`.
+    pub fn forward(&self, appearance: &dyn AppearanceEncoder, input: SafInput) -> Tensor<2> {
+        let side = self.side_features(appearance, input);
+        let [b, s, sc, ha, wa] = side.dims();
         let both = side.reshape([b, s * sc, ha, wa]); // left channels, then right
         let fused = silu(self.bilateral_fusion.forward(both));
         let pooled = fused.mean_dims(&[2, 3]).reshape([b, s * sc]);
@@ -194,5 +205,31 @@ impl SafDecoder {
             flow: self.flow.forward(h.clone()),
             wrench: self.wrench.forward(h),
         }
+    }
+}
+
+/// `E_SAF` and `R_tac` as one module, the unit Stage 1 trains and checkpoints (state-dict
+/// names `encoder.*` and `decoder.*`).
+#[derive(Module, Debug)]
+pub struct SafAutoencoder {
+    /// `E_SAF`.
+    pub encoder: SafEncoder,
+    /// `R_tac`.
+    pub decoder: SafDecoder,
+}
+
+impl SafConfig {
+    /// Builds `E_SAF` and `R_tac` together.
+    pub fn init_autoencoder(&self, device: &Device) -> SafAutoencoder {
+        SafAutoencoder { encoder: self.init_encoder(device), decoder: self.init_decoder(device) }
+    }
+}
+
+impl SafAutoencoder {
+    /// Encodes and reconstructs: `(z_tac [B, 128], reconstruction)`.
+    pub fn forward(&self, appearance: &dyn AppearanceEncoder, input: SafInput) -> (Tensor<2>, SafReconstruction) {
+        let z = self.encoder.forward(appearance, input);
+        let recon = self.decoder.forward(z.clone());
+        (z, recon)
     }
 }

@@ -29,16 +29,24 @@ fn shapes_at_the_tiny_and_paper_image_sizes() {
 }
 
 #[test]
-fn swapping_the_sides_changes_the_latent() {
-    // Shared per-side weights, but the bilateral fusion knows which side is which.
+fn swapping_the_sides_swaps_the_per_side_features() {
+    // One set of per-side weights: the left features of the swapped input are exactly the right
+    // features of the original. The bilateral fusion then knows which side is which.
     let device = Device::flex();
     let enc = SafConfig::paper().init_encoder(&device);
-    let x = input(1, 112, 64, &device);
+    let x = input(2, 112, 64, &device);
     let swapped =
         SafInput { image: x.image.clone().flip([1]), force: x.force.clone().flip([1]), flow: x.flow.clone().flip([1]) };
+    let f = enc.side_features(&PixelUnshuffleEncoder, x.clone());
+    let g = enc.side_features(&PixelUnshuffleEncoder, swapped.clone());
+    assert_eq!(f.dims(), [2, 2, 64, 7, 4]);
+    let f_flipped: Vec<f32> = f.flip([1]).into_data().try_to_vec().unwrap();
+    let g: Vec<f32> = g.into_data().try_to_vec().unwrap();
+    let max_diff = f_flipped.iter().zip(&g).map(|(p, q)| (p - q).abs()).fold(0f32, f32::max);
+    assert!(max_diff <= 1e-6, "per-side features swap with the sides: {max_diff}");
     let a: Vec<f32> = enc.forward(&PixelUnshuffleEncoder, x).into_data().try_to_vec().unwrap();
     let b: Vec<f32> = enc.forward(&PixelUnshuffleEncoder, swapped).into_data().try_to_vec().unwrap();
-    assert!(a.iter().zip(&b).any(|(p, q)| (p - q).abs() > 1e-6));
+    assert!(a.iter().zip(&b).any(|(p, q)| (p - q).abs() > 1e-6), "the latent is side-aware");
 }
 
 #[test]

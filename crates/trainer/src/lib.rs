@@ -1,8 +1,101 @@
-//! `trainer`: where episodes become tensors for training. Stage 1 (SAF) and Stage 2 (MoT +
-//! history) loops, chunk sampler, latent cache, AdamW + cosine + clipping, checkpoints (SPEC 4.5,
-//! 4.6).
+//! `trainer`: where episodes become tensors for training. Stage 1 (SAF) runs here now;
+//! Stage 2 (MoT + history) will reuse the same core.
 //!
-//! **Status: not implemented yet.** This crate is a placeholder of the workspace layout; it
-//! exports nothing.
+//! The shared core: [`config`] (TOML presets with `key=value` overrides, strict about unknown
+//! keys and types), [`optim`] (AdamW with PyTorch's settings, warmup + cosine as a pure function
+//! of the step, clipping by the global gradient norm), [`init`] (seeded, order-independent
+//! parameter initialization with path-derived ids), [`metrics`] (JSONL + CSV per step, loss
+//! figures) and the `checkpoint` crate (atomic checkpoint folders).
 //!
-//! May depend on: `tactile-io` and every model crate. `deploy` must never need it.
+//! Main design decision: a run is a pure function of its config and seed. Data order is a
+//! seeded permutation per epoch, the learning rate a function of the step, initialization keyed
+//! by parameter path, and parameter ids derived from paths, so `--resume` from any checkpoint
+//! continues with exactly the losses the uninterrupted run has, with nothing but weights and
+//! optimizer moments saved.
+//!
+//! ```no_run
+//! use trainer::stage1::{RunOptions, Stage1Config, train};
+//! let mut cfg = Stage1Config::cpu();
+//! cfg.data.dir = "runs/demos".into();
+//! let report = train(&cfg, &RunOptions::quiet_cpu()).unwrap();
+//! println!("held-out loss {:.4} -> {:.4}", report.initial.total, report.last.total);
+//! ```
+//!
+//! May depend on: `tactile-io`, `checkpoint`, `plots` and every model crate. `deploy` must never
+//! need it.
+
+use std::path::PathBuf;
+
+pub mod config;
+pub mod init;
+pub mod metrics;
+pub mod optim;
+pub mod stage1;
+
+/// Why training or evaluation stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainError {
+    /// A file operation failed.
+    #[error("{path}: {op}: {source}")]
+    Io {
+        /// The file or folder.
+        path: PathBuf,
+        /// What we were doing.
+        op: &'static str,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// Training data is unusable.
+    #[error("{what}: {detail}")]
+    Data {
+        /// The file, frame or setting.
+        what: String,
+        /// What is wrong.
+        detail: String,
+    },
+    /// An episode could not be read.
+    #[error(transparent)]
+    Episode(#[from] Box<tactile_io::episode::EpisodeError>),
+    /// Statistics could not be computed or read.
+    #[error(transparent)]
+    Stats(#[from] tactile_io::stats::StatsError),
+    /// The config is invalid.
+    #[error(transparent)]
+    Config(#[from] config::ConfigError),
+    /// A checkpoint could not be written or read.
+    #[error(transparent)]
+    Checkpoint(#[from] checkpoint::CheckpointError),
+    /// A figure could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] plots::PlotError),
+    /// The output folder already holds a run.
+    #[error(
+        "{dir} already holds a run with checkpoints: pass --resume to continue it, --fresh to replace it, or choose another output.dir"
+    )]
+    RunExists {
+        /// The run folder.
+        dir: PathBuf,
+    },
+    /// A checkpoint cannot be resumed from.
+    #[error("cannot resume from {dir}: {detail}")]
+    Resume {
+        /// The checkpoint.
+        dir: PathBuf,
+        /// Why.
+        detail: String,
+    },
+    /// The loss became NaN or infinite.
+    #[error("training diverged at step {step}: loss {loss}")]
+    Diverged {
+        /// The step.
+        step: u64,
+        /// The loss value.
+        loss: f32,
+    },
+}
+
+impl From<tactile_io::episode::EpisodeError> for TrainError {
+    fn from(e: tactile_io::episode::EpisodeError) -> Self {
+        TrainError::Episode(Box::new(e))
+    }
+}

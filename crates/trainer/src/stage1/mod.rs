@@ -1,0 +1,12 @@
+//! Stage 1: the SAF tactile encoder and reconstructor trained on single frames (SPEC 4.1, 4.6).
+
+mod config;
+pub mod data;
+pub mod eval;
+mod train;
+
+pub use config::{DataConfig, LoopConfig, LossConfig, ModelConfig, OutputConfig, Stage1Config};
+pub use eval::{HeadError, LatentCheck, Stage1Eval, evaluate};
+pub use train::{
+    EvalLoss, RunOptions, Split, Stage1Report, StepOutput, held_out_loss, train, train_step, write_figures,
+};

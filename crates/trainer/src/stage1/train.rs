@@ -1,0 +1,422 @@
+//! The Stage 1 loop: `E_SAF` + `R_tac` on single tactile frames with the SmoothL1 objective,
+//! AdamW, warmup + cosine, global-norm clipping, held-out evaluation, atomic checkpoints and an
+//! exact resume.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::Device;
+use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
+use indicatif::{ProgressBar, ProgressStyle};
+use losses::objective::{Stage1Weights, stage1_loss};
+use saf::appearance::PixelUnshuffleEncoder;
+use saf::network::SafAutoencoder;
+use serde::{Deserialize, Serialize};
+use tactile_io::payload::ContactThreshold;
+use tactile_io::stats::DatasetStats;
+
+use super::config::Stage1Config;
+use super::data::{LoadOptions, Stage1Batch, TactileDataset, episode_files, epoch_order, split_by_task};
+use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
+use crate::optim::clip_global_norm;
+use crate::{TrainError, config, init};
+
+/// Runtime choices that are not hyper-parameters.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Compute device (without autodiff; training adds it).
+    pub device: Device,
+    /// Continue from the run folder's latest checkpoint.
+    pub resume: bool,
+    /// Delete an earlier run in the output folder first.
+    pub fresh: bool,
+    /// Draw a progress bar on stderr.
+    pub progress: bool,
+    /// Stop with a checkpoint once this many steps are done in total, as an interruption
+    /// would; the schedule still spans the whole configured run, so a `resume` continues it.
+    pub stop_after: Option<u64>,
+}
+
+impl RunOptions {
+    /// CPU, new run, no progress bar (tests, examples).
+    pub fn quiet_cpu() -> Self {
+        Self { device: backend::cpu(), resume: false, fresh: false, progress: false, stop_after: None }
+    }
+}
+
+/// Mean Stage 1 loss terms over a set of frames (normalized units).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct EvalLoss {
+    /// Weighted total.
+    pub total: f64,
+    /// SmoothL1 of the force field.
+    pub force: f64,
+    /// SmoothL1 of the wrench.
+    pub wrench: f64,
+    /// SmoothL1 of the flow field.
+    pub flow: f64,
+}
+
+/// What a finished run reports.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Stage1Report {
+    /// The run folder.
+    pub run_dir: PathBuf,
+    /// The final checkpoint.
+    pub checkpoint: PathBuf,
+    /// Optimizer steps taken in total.
+    pub steps: u64,
+    /// Training frames and held-out frames.
+    pub frames: [usize; 2],
+    /// Held-out loss at initialization (step 0).
+    pub initial: EvalLoss,
+    /// Held-out loss at the end.
+    pub last: EvalLoss,
+    /// Wall time of this invocation, s.
+    pub wall_s: f64,
+    /// Training throughput of this invocation (frames per second of optimizer steps).
+    pub samples_per_s: f64,
+}
+
+/// The names of the episodes of each split, saved with every checkpoint.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Split {
+    /// Training episodes (file names).
+    pub train: Vec<String>,
+    /// Held-out episodes (file names).
+    pub held_out: Vec<String>,
+}
+
+const TRAIN_COLUMNS: [&str; 9] =
+    ["step", "epoch", "lr", "loss", "force", "wrench", "flow", "grad_norm", "samples_per_s"];
+const EVAL_COLUMNS: [&str; 5] = ["step", "loss", "force", "wrench", "flow"];
+
+fn file_name(p: &Path) -> String {
+    p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+/// Mean loss terms of `model` (a validation copy on a plain device) over `frames`.
+pub fn held_out_loss(
+    model: &SafAutoencoder,
+    data: &TactileDataset,
+    frames: &[usize],
+    weights: Stage1Weights,
+    device: &Device,
+) -> EvalLoss {
+    let mut sum = EvalLoss::default();
+    for chunk in frames.chunks(64) {
+        let batch = data.batch(chunk, device);
+        let (_, recon) = model.forward(&PixelUnshuffleEncoder, batch.input);
+        let pred = losses::objective::TactileRecon { force: recon.force, flow: recon.flow, wrench: recon.wrench };
+        let t = stage1_loss(pred, batch.target, weights);
+        let n = chunk.len() as f64;
+        sum.total += n * f64::from(t.total.into_scalar::<f32>());
+        sum.force += n * f64::from(t.force.into_scalar::<f32>());
+        sum.wrench += n * f64::from(t.wrench.into_scalar::<f32>());
+        sum.flow += n * f64::from(t.flow.into_scalar::<f32>());
+    }
+    let n = frames.len().max(1) as f64;
+    EvalLoss { total: sum.total / n, force: sum.force / n, wrench: sum.wrench / n, flow: sum.flow / n }
+}
+
+fn eval_row(step: u64, e: &EvalLoss) -> Row {
+    vec![
+        ("step".into(), step as f64),
+        ("loss".into(), e.total),
+        ("force".into(), e.force),
+        ("wrench".into(), e.wrench),
+        ("flow".into(), e.flow),
+    ]
+}
+
+/// What one optimizer step measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StepOutput {
+    /// Loss terms before the update: total, force, wrench, flow.
+    pub terms: [f32; 4],
+    /// Global gradient norm before clipping.
+    pub grad_norm: f32,
+    /// Learning rate used.
+    pub lr: f64,
+}
+
+/// One Stage 1 optimizer step on `batch` (on an autodiff device): forward, SmoothL1 objective,
+/// backward, global-norm clipping to `max_grad_norm`, AdamW update with `lr`.
+pub fn train_step(
+    model: SafAutoencoder,
+    optim: &mut ModuleOptimizer,
+    batch: Stage1Batch,
+    weights: Stage1Weights,
+    max_grad_norm: f32,
+    lr: f64,
+) -> (SafAutoencoder, StepOutput) {
+    let (_, recon) = model.forward(&PixelUnshuffleEncoder, batch.input);
+    let pred = losses::objective::TactileRecon { force: recon.force, flow: recon.flow, wrench: recon.wrench };
+    let t = stage1_loss(pred, batch.target, weights);
+    let terms = [
+        t.total.clone().into_scalar::<f32>(),
+        t.force.into_scalar::<f32>(),
+        t.wrench.into_scalar::<f32>(),
+        t.flow.into_scalar::<f32>(),
+    ];
+    let mut grads = GradientsParams::from_grads(t.total.backward(), &model);
+    let grad_norm = clip_global_norm(&model, &mut grads, max_grad_norm);
+    let model = optim.step(lr, model, grads);
+    (model, StepOutput { terms, grad_norm, lr })
+}
+
+/// Statistics for a run: the configured file, else the dataset's `stats.json`, else computed
+/// over the training episodes (and saved in the run folder).
+fn run_stats(cfg: &Stage1Config, train_eps: &[PathBuf], run_dir: &Path) -> Result<DatasetStats, TrainError> {
+    let data_dir = Path::new(&cfg.data.dir);
+    let path =
+        if cfg.data.stats.is_empty() { DatasetStats::path_for(data_dir) } else { PathBuf::from(&cfg.data.stats) };
+    if path.exists() {
+        return Ok(DatasetStats::load(&path)?);
+    }
+    if !cfg.data.stats.is_empty() {
+        return Err(TrainError::Data { what: cfg.data.stats.clone(), detail: "statistics file not found".into() });
+    }
+    let stats = DatasetStats::compute(train_eps, Default::default(), cfg.data.clip_sigma)?;
+    stats.save(run_dir.join(tactile_io::stats::STATS_FILE))?;
+    Ok(stats)
+}
+
+/// Trains Stage 1 as `cfg` says and returns the report (also written to `report.json`).
+pub fn train(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, TrainError> {
+    cfg.validate().map_err(config::ConfigError::Invalid)?;
+    let pool = rayon_pool(cfg.train.threads)?;
+    pool.install(|| train_inner(cfg, opts))
+}
+
+fn rayon_pool(threads: usize) -> Result<rayon::ThreadPool, TrainError> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|e| TrainError::Data { what: "train.threads".into(), detail: e.to_string() })
+}
+
+fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, TrainError> {
+    let started = Instant::now();
+    let run_dir = PathBuf::from(&cfg.output.dir);
+    let ckpts = CheckpointSet::new(run_dir.join("checkpoints"));
+    if opts.fresh && run_dir.exists() {
+        std::fs::remove_dir_all(&run_dir).map_err(|source| TrainError::Io {
+            path: run_dir.clone(),
+            op: "removing the earlier run",
+            source,
+        })?;
+    }
+    let resume_from = if opts.resume { ckpts.latest()? } else { None };
+    if !opts.resume && !ckpts.steps()?.is_empty() {
+        return Err(TrainError::RunExists { dir: run_dir });
+    }
+    std::fs::create_dir_all(&run_dir).map_err(|source| TrainError::Io {
+        path: run_dir.clone(),
+        op: "creating",
+        source,
+    })?;
+    let config_toml = config::to_toml(cfg)?;
+    std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(|source| TrainError::Io {
+        path: run_dir.join("config.toml"),
+        op: "writing",
+        source,
+    })?;
+
+    // Data and split.
+    let episodes = episode_files(Path::new(&cfg.data.dir))?;
+    let tasks = TactileDataset::tasks_of(&episodes)?;
+    let (train_eps, held_eps) = split_by_task(&tasks, cfg.data.held_out_fraction, cfg.train.seed);
+    let split = Split {
+        train: train_eps.iter().map(|&i| file_name(&episodes[i])).collect(),
+        held_out: held_eps.iter().map(|&i| file_name(&episodes[i])).collect(),
+    };
+    let train_paths: Vec<PathBuf> = train_eps.iter().map(|&i| episodes[i].clone()).collect();
+    let stats = run_stats(cfg, &train_paths, &run_dir)?;
+    let bar = progress_bar(opts.progress, episodes.len() as u64, "loading episodes");
+    let options = LoadOptions {
+        contact: ContactThreshold { force_n: cfg.data.contact_threshold_n },
+        stride: cfg.data.frame_stride as usize,
+    };
+    let data = TactileDataset::load(&episodes, &stats, options, |done, _| bar.set_position(done as u64))?;
+    bar.finish_and_clear();
+    let train_frames = data.frames_of(&train_eps);
+    let held_frames = data.frames_of(&held_eps);
+    if train_frames.is_empty() {
+        return Err(TrainError::Data {
+            what: cfg.data.dir.clone(),
+            detail: "no training frames after the split".into(),
+        });
+    }
+
+    // Model and optimizer.
+    let ad = opts.device.clone().autodiff();
+    let mut model = init::seeded(cfg.saf().init_autoencoder(&ad), cfg.train.seed);
+    let mut optim = cfg.optim.adamw();
+    let mut step = 0u64;
+    if let Some(dir) = &resume_from {
+        let ckpt = Checkpoint::open(dir)?;
+        model = init::with_path_ids(ckpt.load_weights(model)?);
+        let bytes = ckpt.optimizer_state()?.ok_or_else(|| TrainError::Resume {
+            dir: dir.clone(),
+            detail: "the checkpoint has no optimizer state".into(),
+        })?;
+        optim = optim
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+            .map_err(|e| TrainError::Resume { dir: dir.clone(), detail: format!("optimizer state: {e}") })?;
+        step = ckpt.info.step;
+    }
+
+    let bs = cfg.train.batch_size;
+    let steps_per_epoch = train_frames.len().div_ceil(bs) as u64;
+    let mut total = cfg.train.epochs * steps_per_epoch;
+    if cfg.train.max_steps > 0 {
+        total = if cfg.train.epochs > 0 { total.min(cfg.train.max_steps) } else { cfg.train.max_steps };
+    }
+    let weights = cfg.weights();
+    let resume_after = resume_from.as_ref().map(|_| step);
+    let mut train_log = MetricsLog::open(&run_dir, "train", &TRAIN_COLUMNS, resume_after)?;
+    let mut eval_log = MetricsLog::open(&run_dir, "eval", &EVAL_COLUMNS, resume_after)?;
+    let eval_now = |model: &SafAutoencoder| held_out_loss(&model.valid(), &data, &held_frames, weights, &opts.device);
+
+    if step == 0 {
+        let e = eval_now(&model);
+        eval_log.write(&eval_row(0, &e))?;
+    }
+    let save = |model: &SafAutoencoder, optim: &ModuleOptimizer, step: u64, last: Option<EvalLoss>| {
+        let mut info = CheckpointInfo::new("stage1", step, step / steps_per_epoch);
+        info.extra = serde_json::json!({ "split": split, "held_out_loss": last, "total_steps": total });
+        let bytes = optim
+            .into_bytes()
+            .map_err(|e| TrainError::Data { what: "optimizer state".into(), detail: e.to_string() })?;
+        Ok::<_, TrainError>(ckpts.save(&info, model, &config_toml, &stats, Some(&bytes), cfg.train.keep_checkpoints)?)
+    };
+
+    let bar = progress_bar(opts.progress, total, "stage 1");
+    bar.set_position(step);
+    let (mut order_epoch, mut order) = (u64::MAX, Vec::new());
+    let (mut trained, mut train_time) = (0usize, 0f64);
+    let mut last_eval = None;
+    let mut last_ckpt = resume_from.clone();
+    let stop = opts.stop_after.map_or(total, |s| s.min(total));
+    while step < stop {
+        let epoch = step / steps_per_epoch;
+        if epoch != order_epoch {
+            order = epoch_order(train_frames.len(), cfg.train.seed, epoch);
+            order_epoch = epoch;
+        }
+        let pos = (step % steps_per_epoch) as usize;
+        let idx: Vec<usize> =
+            order[pos * bs..((pos + 1) * bs).min(order.len())].iter().map(|&i| train_frames[i]).collect();
+        let t0 = Instant::now();
+        let batch = data.batch(&idx, &ad);
+        let (next, out) =
+            train_step(model, &mut optim, batch, weights, cfg.optim.max_grad_norm, cfg.optim.lr_at(step, total));
+        model = next;
+        let (values, grad_norm, lr) = (out.terms, out.grad_norm, out.lr);
+        if !values[0].is_finite() {
+            return Err(TrainError::Diverged { step, loss: values[0] });
+        }
+        let dt = t0.elapsed().as_secs_f64();
+        step += 1;
+        trained += idx.len();
+        train_time += dt;
+        let sps = idx.len() as f64 / dt.max(1e-9);
+        train_log.write(&[
+            ("step".into(), step as f64),
+            ("epoch".into(), epoch as f64),
+            ("lr".into(), lr),
+            ("loss".into(), f64::from(values[0])),
+            ("force".into(), f64::from(values[1])),
+            ("wrench".into(), f64::from(values[2])),
+            ("flow".into(), f64::from(values[3])),
+            ("grad_norm".into(), f64::from(grad_norm)),
+            ("samples_per_s".into(), sps),
+        ])?;
+        bar.set_position(step);
+        bar.set_message(format!("epoch {epoch} | loss {:.4} | {:.0} frames/s", values[0], trained as f64 / train_time));
+        let at_end = step == stop;
+        if at_end || (cfg.train.eval_every > 0 && step.is_multiple_of(cfg.train.eval_every)) {
+            let e = eval_now(&model);
+            eval_log.write(&eval_row(step, &e))?;
+            last_eval = Some(e);
+        }
+        if at_end || (cfg.train.checkpoint_every > 0 && step.is_multiple_of(cfg.train.checkpoint_every)) {
+            train_log.flush()?;
+            eval_log.flush()?;
+            last_ckpt = Some(save(&model, &optim, step, last_eval)?);
+        }
+    }
+    bar.finish_and_clear();
+    train_log.flush()?;
+    eval_log.flush()?;
+    let last_ckpt = match last_ckpt {
+        Some(c) => c,
+        None => save(&model, &optim, step, last_eval)?,
+    };
+
+    let eval_rows = read_rows(&run_dir.join("eval.jsonl"))?;
+    let initial = eval_rows.first().map(row_loss).unwrap_or_default();
+    let last = eval_rows.last().map(row_loss).unwrap_or_default();
+    write_figures(&run_dir)?;
+    let report = Stage1Report {
+        run_dir: run_dir.clone(),
+        checkpoint: last_ckpt,
+        steps: step,
+        frames: [train_frames.len(), held_frames.len()],
+        initial,
+        last,
+        wall_s: started.elapsed().as_secs_f64(),
+        samples_per_s: if train_time > 0.0 { trained as f64 / train_time } else { 0.0 },
+    };
+    let json = serde_json::to_string_pretty(&report)
+        .map_err(|e| TrainError::Data { what: "report".into(), detail: e.to_string() })?;
+    std::fs::write(run_dir.join("report.json"), json).map_err(|source| TrainError::Io {
+        path: run_dir.join("report.json"),
+        op: "writing",
+        source,
+    })?;
+    Ok(report)
+}
+
+fn row_loss(r: &Row) -> EvalLoss {
+    let get = |k: &str| r.iter().find(|(n, _)| n == k).map(|p| p.1).unwrap_or(f64::NAN);
+    EvalLoss { total: get("loss"), force: get("force"), wrench: get("wrench"), flow: get("flow") }
+}
+
+/// Draws `loss.{png,svg}` (training and held-out totals) and `loss_terms.{png,svg}` (held-out
+/// per head) from a run folder's metrics.
+pub fn write_figures(run_dir: &Path) -> Result<(), TrainError> {
+    let train = read_rows(&run_dir.join("train.jsonl"))?;
+    let eval = read_rows(&run_dir.join("eval.jsonl"))?;
+    let raw = column(&train, "loss");
+    let window = (raw.len() / 50).max(1) | 1;
+    let chart = plots::LineChart::new("Stage 1 (SAF) loss", "optimizer step", "SmoothL1, weighted (normalized units)")
+        .log_y()
+        .with(plots::Series::new(format!("train (moving mean of {window})"), smooth(&raw, window)))
+        .with(plots::Series::new("held-out", column(&eval, "loss")));
+    chart.save(run_dir.join("loss"))?;
+    let mut terms =
+        plots::LineChart::new("Stage 1 held-out loss per head", "optimizer step", "SmoothL1 (normalized units)")
+            .log_y();
+    for head in ["force", "wrench", "flow"] {
+        terms = terms.with(plots::Series::new(head, column(&eval, head)));
+    }
+    terms.save(run_dir.join("loss_terms"))?;
+    Ok(())
+}
+
+fn progress_bar(show: bool, len: u64, what: &'static str) -> ProgressBar {
+    if !show {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len);
+    let style = ProgressStyle::with_template("{prefix:>16} [{bar:30}] {pos}/{len} {elapsed_precise} (eta {eta}) {msg}")
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> ");
+    bar.set_style(style);
+    bar.set_prefix(what);
+    bar
+}
