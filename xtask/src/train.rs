@@ -74,7 +74,8 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         r.steps, r.frames[0], r.frames[1], r.wall_s, r.samples_per_s
     );
     println!(
-        "held-out loss {:.4} -> {:.4} ({:.1}x lower); force {:.4} -> {:.4}, wrench {:.4} -> {:.4}, flow {:.4} -> {:.4}",
+        "{} loss {:.4} -> {:.4} ({:.1}x lower); force {:.4} -> {:.4}, wrench {:.4} -> {:.4}, flow {:.4} -> {:.4}",
+        r.evaluated_on,
         r.initial.total,
         r.last.total,
         r.initial.total / r.last.total,

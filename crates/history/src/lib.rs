@@ -134,21 +134,28 @@ impl HistoryEncoder {
     /// # Shapes
     /// `z`: `[B, T, 128]` teacher latents, oldest first, the current one last.
     pub fn forward(&self, z: Tensor<3>) -> HistoryOutput {
-        let [b, t, _] = z.dims();
         let x = self.proj_out.forward(silu(self.proj_in.forward(z))); // [B, T, H]
         let x = self.blocks.iter().fold(x, |x, block| block.forward(x));
-        let last = x.clone().narrow(1, t - 1, 1); // [B, 1, H]
-        let mean = x.clone().mean_dim(1);
-        let max = x.clone().max_dim(1);
-        let var = (x - mean.clone()).square().mean_dim(1);
-        let std = var.add_scalar(STD_EPS).sqrt();
-        let pooled = Tensor::cat(vec![last, mean, max, std], 2); // [B, 1, 4H]
-        let h = pooled.dims()[2];
-        let pooled = pooled.reshape([b, h]);
+        let pooled = temporal_pool(x);
         let c_tac = self.readout_out.forward(silu(self.readout_in.forward(pooled)));
         let contact_logits = self.contact_head.forward(c_tac.clone());
         HistoryOutput { c_tac, contact_logits }
     }
+}
+
+/// Pools features over time: `[last, mean, max, std]` concatenated per channel, with the
+/// population std `sqrt(mean((x - mean)^2) + STD_EPS)`.
+///
+/// # Shapes
+/// `x`: `[B, T, H]` -> `[B, 4H]`.
+pub fn temporal_pool(x: Tensor<3>) -> Tensor<2> {
+    let [b, t, h] = x.dims();
+    let last = x.clone().narrow(1, t - 1, 1); // [B, 1, H]
+    let mean = x.clone().mean_dim(1);
+    let max = x.clone().max_dim(1);
+    let var = (x - mean.clone()).square().mean_dim(1);
+    let std = var.add_scalar(STD_EPS).sqrt();
+    Tensor::cat(vec![last, mean, max, std], 2).reshape([b, 4 * h])
 }
 
 /// Frame indices of the history window ending at frame `t0` (inclusive), oldest first. Near the

@@ -56,3 +56,20 @@ fn gradients_reach_the_input_and_every_parameter() {
     // block's LayerNorm, depthwise Conv1d and pointwise Linear: 2 * (5 + 3 * 3) = 28 tensors.
     assert_eq!(params.len(), 28);
 }
+
+#[test]
+fn pooling_is_last_mean_max_std_per_channel() {
+    let device = burn::tensor::Device::flex();
+    // One sample, T = 4, two channels: [1, 2, 3, 10] and [-1, -1, -1, -1].
+    let x = burn::tensor::Tensor::<3>::from_data(
+        burn::tensor::TensorData::new(vec![1.0f32, -1.0, 2.0, -1.0, 3.0, -1.0, 10.0, -1.0], [1, 4, 2]),
+        &device,
+    );
+    let p: Vec<f32> = history::temporal_pool(x).into_data().try_to_vec().unwrap();
+    let var: f32 = [1.0f32, 2.0, 3.0, 10.0].iter().map(|v| (v - 4.0) * (v - 4.0)).sum::<f32>() / 4.0;
+    let eps = history::STD_EPS as f32;
+    let want = [10.0, -1.0, 4.0, -1.0, 10.0, -1.0, (var + eps).sqrt(), eps.sqrt()];
+    for (g, w) in p.iter().zip(want) {
+        assert!((g - w).abs() < 1e-5, "{p:?} vs {want:?}");
+    }
+}

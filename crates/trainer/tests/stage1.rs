@@ -122,6 +122,17 @@ fn training_lowers_the_held_out_loss_and_writes_a_full_run() {
 }
 
 #[test]
+fn a_single_episode_file_trains_and_evaluates_on_its_own_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = episodes(tmp.path());
+    let mut cfg = config(&data.join("a_0.mcap"), &tmp.path().join("one"));
+    cfg.train.max_steps = 2;
+    let r = train(&cfg, &RunOptions::quiet_cpu()).unwrap();
+    assert_eq!((r.frames[1], r.evaluated_on.as_str()), (0, "training"));
+    assert!(r.initial.total.is_finite() && r.initial.total > 0.0);
+}
+
+#[test]
 fn bad_inputs_are_named() {
     let tmp = tempfile::tempdir().unwrap();
     let empty = tmp.path().join("empty");

@@ -65,8 +65,17 @@ fn channels_first(field: &[f32], out: &mut Vec<f32>) {
     }
 }
 
-/// Every `*.mcap` file in `dir`, sorted by name.
+/// Every `*.mcap` file in `dir`, sorted by name; or `dir` itself when it is one episode file.
 pub fn episode_files(dir: &Path) -> Result<Vec<PathBuf>, TrainError> {
+    if dir.is_file() {
+        if dir.extension().is_some_and(|x| x == "mcap") {
+            return Ok(vec![dir.to_path_buf()]);
+        }
+        return Err(TrainError::Data {
+            what: dir.display().to_string(),
+            detail: "not an .mcap episode or a folder of them".into(),
+        });
+    }
     let entries =
         std::fs::read_dir(dir).map_err(|source| TrainError::Io { path: dir.to_path_buf(), op: "listing", source })?;
     let mut out = Vec::new();

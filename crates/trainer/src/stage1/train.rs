@@ -70,6 +70,9 @@ pub struct Stage1Report {
     pub steps: u64,
     /// Training frames and held-out frames.
     pub frames: [usize; 2],
+    /// Which frames the evaluation losses are over: `held-out`, or `training` when the data has
+    /// no held-out episodes (a single episode, or `data.held_out_fraction = 0`).
+    pub evaluated_on: String,
     /// Held-out loss at initialization (step 0).
     pub initial: EvalLoss,
     /// Held-out loss at the end.
@@ -279,7 +282,9 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     let resume_after = resume_from.as_ref().map(|_| step);
     let mut train_log = MetricsLog::open(&run_dir, "train", &TRAIN_COLUMNS, resume_after)?;
     let mut eval_log = MetricsLog::open(&run_dir, "eval", &EVAL_COLUMNS, resume_after)?;
-    let eval_now = |model: &SafAutoencoder| held_out_loss(&model.valid(), &data, &held_frames, weights, &opts.device);
+    let (eval_frames, evaluated_on) =
+        if held_frames.is_empty() { (&train_frames, "training") } else { (&held_frames, "held-out") };
+    let eval_now = |model: &SafAutoencoder| held_out_loss(&model.valid(), &data, eval_frames, weights, &opts.device);
 
     if step == 0 {
         let e = eval_now(&model);
@@ -366,6 +371,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         checkpoint: last_ckpt,
         steps: step,
         frames: [train_frames.len(), held_frames.len()],
+        evaluated_on: evaluated_on.into(),
         initial,
         last,
         wall_s: started.elapsed().as_secs_f64(),
