@@ -1,6 +1,7 @@
 //! `cargo xtask`: the project's commands. Each subcommand is one file and stays thin: the logic
 //! it runs lives in the library crates, where it is tested (matklad's xtask pattern).
 
+mod check_parity;
 mod ci;
 mod demo_episode;
 mod eval_stage1;
@@ -24,6 +25,8 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Recompute the FastWAM parity case and compare every output (exit 1 above 1e-4).
+    CheckParity(check_parity::Args),
     /// Format check, clippy with warnings denied, and the full test suite (what CI runs).
     Ci(ci::Args),
     /// Write a procedurally generated demo episode to MCAP, read it back, print its index,
@@ -52,6 +55,7 @@ enum Command {
 fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Ci(args) => ci::run(&args),
+        Command::CheckParity(args) => check_parity::run(&args),
         Command::DemoEpisode(args) => demo_episode::run(&args),
         Command::GenBrokenCorpus(args) => gen_broken_corpus::run(&args),
         Command::GenDemos(args) => gen_demos::run(&args),

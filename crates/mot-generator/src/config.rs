@@ -1,0 +1,151 @@
+//! Architecture configs with the named presets of SPEC 8 (`paper`, `tiny`) and a constructor
+//! for FastWAM's own config dictionaries (the parity fixture's).
+
+/// One expert's widths.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ExpertConfig {
+    /// Hidden width `D`.
+    pub hidden: usize,
+    /// FFN inner width.
+    pub ffn: usize,
+    /// Input/output channels: latent channels (video), 7 (action), 128 (tactile).
+    pub io_dim: usize,
+}
+
+/// The whole generator. Every expert shares layers, heads and head_dim; attention width is
+/// `heads * head_dim` for all of them, whatever their hidden width.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct MotConfig {
+    /// Video expert (Wan2.2 DiT shape).
+    pub video: ExpertConfig,
+    /// Tactile expert (ActionDiT shape on tactile latents); `None` for video + action models.
+    pub tactile: Option<ExpertConfig>,
+    /// Action expert (ActionDiT).
+    pub action: ExpertConfig,
+    /// Transformer blocks per expert.
+    pub layers: usize,
+    /// Attention heads.
+    pub heads: usize,
+    /// Width of one head.
+    pub head_dim: usize,
+    /// Text embedding width (context tokens).
+    pub text_dim: usize,
+    /// Sinusoidal timestep feature width (256).
+    pub freq_dim: usize,
+    /// LayerNorm / RMSNorm epsilon (1e-6).
+    pub eps: f64,
+    /// Video patch (frames, rows, columns): (1, 2, 2).
+    pub patch: [usize; 3],
+    /// Proprioception width (7).
+    pub proprio_dim: usize,
+    /// Width of the history context `c_tac` feeding the tactile modulation (256).
+    pub history_dim: usize,
+}
+
+impl MotConfig {
+    /// Paper Table `tab:arch_dims`: video 3072 / 14336, tactile and action 1024 / 4096, 30 layers,
+    /// 24 heads x 128, text 4096.
+    pub fn paper() -> Self {
+        Self {
+            video: ExpertConfig { hidden: 3072, ffn: 14336, io_dim: 48 },
+            tactile: Some(ExpertConfig { hidden: 1024, ffn: 4096, io_dim: 128 }),
+            action: ExpertConfig { hidden: 1024, ffn: 4096, io_dim: 7 },
+            layers: 30,
+            heads: 24,
+            head_dim: 128,
+            text_dim: 4096,
+            freq_dim: 256,
+            eps: 1e-6,
+            patch: [1, 2, 2],
+            proprio_dim: 7,
+            history_dim: 256,
+        }
+    }
+
+    /// SPEC 8 `tiny`: video 128 / 256, tactile and action 64 / 128, 4 layers, 4 heads x 32, text 64.
+    pub fn tiny() -> Self {
+        Self {
+            video: ExpertConfig { hidden: 128, ffn: 256, io_dim: 48 },
+            tactile: Some(ExpertConfig { hidden: 64, ffn: 128, io_dim: 128 }),
+            action: ExpertConfig { hidden: 64, ffn: 128, io_dim: 7 },
+            layers: 4,
+            heads: 4,
+            head_dim: 32,
+            text_dim: 64,
+            ..Self::paper()
+        }
+    }
+
+    /// A preset by name (`paper`, `tiny`).
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "tiny" => Some(Self::tiny()),
+            _ => None,
+        }
+    }
+
+    /// The same model without the tactile stream (FastWAM's video + action MoT, the `fast_wam`
+    /// and `vla` baselines).
+    pub fn without_tactile(mut self) -> Self {
+        self.tactile = None;
+        self
+    }
+
+    /// Attention width `heads * head_dim`.
+    pub fn attention_width(&self) -> usize {
+        self.heads * self.head_dim
+    }
+
+    /// Tokens per latent video frame for a latent grid of `rows x cols`.
+    pub fn tokens_per_frame(&self, rows: usize, cols: usize) -> usize {
+        (rows / self.patch[1]) * (cols / self.patch[2])
+    }
+
+    /// Checks the constraints the formulas rely on.
+    pub fn validate(&self) -> Result<(), String> {
+        if !self.head_dim.is_multiple_of(2) {
+            return Err(format!("head_dim {} must be even (RoPE pairs)", self.head_dim));
+        }
+        let video_split = self.video_rope_split();
+        if video_split.iter().any(|d| !d.is_multiple_of(2) || *d == 0) {
+            return Err(format!("head_dim {} gives an odd or empty video RoPE split {video_split:?}", self.head_dim));
+        }
+        if self.patch[0] != 1 {
+            return Err("only temporal patch 1 is supported (FastWAM's (1, 2, 2))".into());
+        }
+        if self.layers == 0 || self.heads == 0 {
+            return Err("layers and heads must be at least 1".into());
+        }
+        Ok(())
+    }
+
+    /// Real dims of head_dim given to frame, row and column in the video RoPE:
+    /// `[d - 2 floor(d/3), floor(d/3), floor(d/3)]` (FastWAM).
+    pub fn video_rope_split(&self) -> [usize; 3] {
+        let d = self.head_dim;
+        [d - 2 * (d / 3), d / 3, d / 3]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_match_spec_8() {
+        let t = MotConfig::tiny();
+        assert_eq!(
+            (t.video.hidden, t.video.ffn, t.action.hidden, t.layers, t.heads, t.head_dim),
+            (128, 256, 64, 4, 4, 32)
+        );
+        assert_eq!(t.tokens_per_frame(4, 8), 8, "64 x 128 video -> 4 x 8 latent -> 8 tokens per frame");
+        let p = MotConfig::paper();
+        assert_eq!((p.video.hidden, p.action.hidden, p.layers, p.attention_width()), (3072, 1024, 30, 3072));
+        assert_eq!(p.tokens_per_frame(14, 28), 98, "224 x 448 video -> 98 tokens per frame");
+        assert_eq!(t.video_rope_split(), [12, 10, 10]);
+        assert_eq!(p.video_rope_split(), [44, 42, 42]);
+        t.validate().unwrap();
+        p.validate().unwrap();
+    }
+}

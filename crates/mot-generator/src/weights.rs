@@ -1,0 +1,300 @@
+//! Weights under FastWAM / Wan2.2 state-dict names: the one mapping between this crate's
+//! module paths and the reference keys, loading (strict: a missing, unknown or mis-shaped key is
+//! an error naming it) and saving.
+//!
+//! | this crate | reference |
+//! |---|---|
+//! | `video.*`, `action.*`, `tactile.*` | `mixtures.video.*`, `mixtures.action.*`, `mixtures.tactile.*` |
+//! | `*.fc0`, `*.fc2` (two-layer MLPs) | `*.0`, `*.2` (`nn.Sequential` indices) |
+//! | `*.time_projection` | `*.time_projection.1` |
+//! | `action.encoder` / `tactile.encoder` | `action_encoder` / `tactile_encoder` |
+//! | Linear `weight` `[in, out]` | `weight` `[out, in]` (transposed) |
+//!
+//! `proprio_encoder.*` and `history_modulation.*` (this project's, `c_tac -> 6D`) stay top level.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::tensor::{Tensor, TensorData};
+use safetensors::{Dtype, SafeTensors};
+
+use crate::config::{ExpertConfig, MotConfig};
+use crate::model::MotModel;
+
+/// Why weights could not be loaded or saved.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum WeightsError {
+    /// The file is not valid safetensors.
+    #[error("{0}: not a safetensors file: {1}")]
+    Format(String, String),
+    /// Keys or shapes do not match the model.
+    #[error("{source_name}: weights do not match the model:\n  {}", problems.join("\n  "))]
+    Mismatch {
+        /// The file.
+        source_name: String,
+        /// One line per problem, each naming its key.
+        problems: Vec<String>,
+    },
+    /// The architecture cannot be read from the file.
+    #[error("{0}: {1}")]
+    Config(String, String),
+    /// Writing failed.
+    #[error("{0}: {1}")]
+    Io(String, String),
+}
+
+/// The reference key of a parameter path of [`MotModel`].
+pub fn reference_key(path: &str) -> String {
+    let parts: Vec<&str> = path.split('.').collect();
+    let mut out: Vec<String> = Vec::with_capacity(parts.len() + 1);
+    let expert = matches!(parts.first(), Some(&("video" | "action" | "tactile")));
+    if expert {
+        out.push("mixtures".into());
+    }
+    for (i, p) in parts.iter().enumerate() {
+        match *p {
+            "fc0" => out.push("0".into()),
+            "fc2" => out.push("2".into()),
+            "encoder" if i == 1 && expert => out.push(format!("{}_encoder", parts[0])),
+            "time_projection" => {
+                out.push("time_projection".into());
+                out.push("1".into());
+            }
+            other => out.push(other.into()),
+        }
+    }
+    out.join(".")
+}
+
+struct Tensors {
+    map: HashMap<String, (Vec<usize>, Vec<f32>)>,
+}
+
+fn read(bytes: &[u8], source: &str) -> Result<Tensors, WeightsError> {
+    let st = SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Format(source.into(), e.to_string()))?;
+    let mut map = HashMap::new();
+    let mut problems = Vec::new();
+    for (name, view) in st.tensors() {
+        if view.dtype() != Dtype::F32 {
+            problems.push(format!("{name}: dtype {:?}, expected F32", view.dtype()));
+            continue;
+        }
+        let data: Vec<f32> =
+            view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        map.insert(name, (view.shape().to_vec(), data));
+    }
+    if !problems.is_empty() {
+        return Err(WeightsError::Mismatch { source_name: source.into(), problems });
+    }
+    Ok(Tensors { map })
+}
+
+struct Loader<'a> {
+    tensors: &'a Tensors,
+    path: Vec<String>,
+    containers: Vec<String>,
+    used: Vec<String>,
+    problems: Vec<String>,
+}
+
+impl Loader<'_> {
+    fn is_linear_weight(&self) -> bool {
+        self.path.last().is_some_and(|n| n == "weight") && self.containers.last().is_some_and(|c| c == "Struct:Linear")
+    }
+}
+
+fn transpose2(data: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut out = vec![0.0; data.len()];
+    for r in 0..rows {
+        for c in 0..cols {
+            out[c * rows + r] = data[r * cols + c];
+        }
+    }
+    out
+}
+
+impl ModuleMapper for Loader<'_> {
+    fn enter_module(&mut self, name: &str, container_type: &str) {
+        self.path.push(name.to_string());
+        self.containers.push(container_type.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+        self.containers.pop();
+    }
+
+    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
+        let (id, tensor, mapper) = param.consume();
+        let key = reference_key(&self.path.join("."));
+        let ours = tensor.dims();
+        let Some((shape, data)) = self.tensors.map.get(&key) else {
+            self.problems.push(format!("missing {key} (shape {ours:?})"));
+            return Param::from_mapped_value(id, tensor, mapper);
+        };
+        self.used.push(key.clone());
+        let linear = self.is_linear_weight();
+        let expected: Vec<usize> = if linear { ours.iter().rev().copied().collect() } else { ours.to_vec() };
+        if *shape != expected {
+            self.problems.push(format!("{key}: file has shape {shape:?}, the model needs {expected:?}"));
+            return Param::from_mapped_value(id, tensor, mapper);
+        }
+        let values = if linear { transpose2(data, shape[0], shape[1]) } else { data.clone() };
+        let grad = tensor.is_require_grad();
+        let mut fresh = Tensor::<D>::from_data(TensorData::new(values, ours), &tensor.device());
+        if grad {
+            fresh = fresh.require_grad();
+        }
+        Param::from_mapped_value(id, fresh, mapper)
+    }
+}
+
+/// Loads reference-named weights into `model` (strict).
+pub fn load_reference(model: MotModel, bytes: &[u8], source: &str) -> Result<MotModel, WeightsError> {
+    let tensors = read(bytes, source)?;
+    let mut loader =
+        Loader { tensors: &tensors, path: Vec::new(), containers: Vec::new(), used: Vec::new(), problems: Vec::new() };
+    let model = model.map(&mut loader);
+    let mut problems = loader.problems;
+    let mut unknown: Vec<&String> = tensors.map.keys().filter(|k| !loader.used.contains(k)).collect();
+    unknown.sort();
+    problems.extend(unknown.into_iter().map(|k| format!("unknown key {k}")));
+    if problems.is_empty() { Ok(model) } else { Err(WeightsError::Mismatch { source_name: source.into(), problems }) }
+}
+
+struct Collector {
+    path: Vec<String>,
+    containers: Vec<String>,
+    out: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+}
+
+impl ModuleVisitor for Collector {
+    fn enter_module(&mut self, name: &str, container_type: &str) {
+        self.path.push(name.to_string());
+        self.containers.push(container_type.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+        self.containers.pop();
+    }
+
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let key = reference_key(&self.path.join("."));
+        let t = param.val();
+        let dims = t.dims().to_vec();
+        let data: Vec<f32> = t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default();
+        let linear = self.path.last().is_some_and(|n| n == "weight")
+            && self.containers.last().is_some_and(|c| c == "Struct:Linear");
+        if linear {
+            self.out.insert(key, (vec![dims[1], dims[0]], transpose2(&data, dims[0], dims[1])));
+        } else {
+            self.out.insert(key, (dims, data));
+        }
+    }
+}
+
+/// Every parameter of `model` under its reference key, sorted, with reference shapes.
+pub fn reference_tensors(model: &MotModel) -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {
+    let mut c = Collector { path: Vec::new(), containers: Vec::new(), out: BTreeMap::new() };
+    model.visit(&mut c);
+    c.out
+}
+
+/// Writes `model` as reference-named safetensors.
+pub fn save_reference(model: &MotModel, path: &Path) -> Result<(), WeightsError> {
+    let tensors = reference_tensors(model);
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+        .into_iter()
+        .map(|(k, (shape, data))| (k, shape, data.iter().flat_map(|v| v.to_le_bytes()).collect()))
+        .collect();
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
+        .iter()
+        .map(|(k, shape, data)| {
+            safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), data)
+                .map(|v| (k.clone(), v))
+                .map_err(|e| WeightsError::Io(path.display().to_string(), e.to_string()))
+        })
+        .collect::<Result<_, _>>()?;
+    safetensors::serialize_to_file(views, None, path)
+        .map_err(|e| WeightsError::Io(path.display().to_string(), e.to_string()))
+}
+
+/// Reads the architecture from a FastWAM checkpoint: widths from tensor shapes, heads and
+/// head_dim from the `video_dit_config` metadata (shapes alone cannot split the attention width).
+pub fn config_from_reference(bytes: &[u8], source: &str) -> Result<MotConfig, WeightsError> {
+    let (_, meta) =
+        SafeTensors::read_metadata(bytes).map_err(|e| WeightsError::Format(source.into(), e.to_string()))?;
+    let tensors = read(bytes, source)?;
+    let err = |m: String| WeightsError::Config(source.into(), m);
+    let shape = |k: &str| tensors.map.get(k).map(|t| t.0.clone()).ok_or_else(|| err(format!("no {k}")));
+    let video_cfg: serde_json::Value = meta
+        .metadata()
+        .as_ref()
+        .and_then(|m| m.get("video_dit_config"))
+        .and_then(|s| serde_json::from_str(s).ok())
+        .ok_or_else(|| err("no video_dit_config metadata (num_heads, attn_head_dim)".into()))?;
+    let get = |k: &str| {
+        video_cfg
+            .get(k)
+            .and_then(|v| v.as_u64())
+            .map(|v| v as usize)
+            .ok_or_else(|| err(format!("video_dit_config has no {k}")))
+    };
+    let pe = shape("mixtures.video.patch_embedding.weight")?;
+    let layers =
+        (0..).take_while(|i| tensors.map.contains_key(&format!("mixtures.video.blocks.{i}.modulation"))).count();
+    let expert = |name: &str, io: usize| -> Result<ExpertConfig, WeightsError> {
+        let m = shape(&format!("mixtures.{name}.blocks.0.modulation"))?;
+        let f = shape(&format!("mixtures.{name}.blocks.0.ffn.0.weight"))?;
+        Ok(ExpertConfig { hidden: m[2], ffn: f[0], io_dim: io })
+    };
+    let action_io = shape("mixtures.action.action_encoder.weight")?[1];
+    let tactile = match tensors.map.get("mixtures.tactile.tactile_encoder.weight") {
+        Some((s, _)) => Some(expert("tactile", s[1])?),
+        None => None,
+    };
+    let text = shape("mixtures.video.text_embedding.0.weight")?;
+    let time = shape("mixtures.video.time_embedding.0.weight")?;
+    let proprio = shape("proprio_encoder.weight")?;
+    let history_dim = tensors.map.get("history_modulation.0.weight").map_or(256, |t| t.0[1]);
+    Ok(MotConfig {
+        video: ExpertConfig { hidden: pe[0], ffn: shape("mixtures.video.blocks.0.ffn.0.weight")?[0], io_dim: pe[1] },
+        tactile,
+        action: expert("action", action_io)?,
+        layers,
+        heads: get("num_heads")?,
+        head_dim: get("attn_head_dim")?,
+        text_dim: text[1],
+        freq_dim: time[1],
+        eps: video_cfg.get("eps").and_then(|v| v.as_f64()).unwrap_or(1e-6),
+        patch: [pe[2], pe[3], pe[4]],
+        proprio_dim: proprio[1],
+        history_dim,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn keys_follow_fastwam() {
+        for (ours, theirs) in [
+            ("video.patch_embedding.weight", "mixtures.video.patch_embedding.weight"),
+            ("video.text_embedding.fc0.weight", "mixtures.video.text_embedding.0.weight"),
+            ("action.time_embedding.fc2.bias", "mixtures.action.time_embedding.2.bias"),
+            ("video.time_projection.weight", "mixtures.video.time_projection.1.weight"),
+            ("video.blocks.1.self_attn.norm_q.weight", "mixtures.video.blocks.1.self_attn.norm_q.weight"),
+            ("video.blocks.0.ffn.fc0.weight", "mixtures.video.blocks.0.ffn.0.weight"),
+            ("action.encoder.weight", "mixtures.action.action_encoder.weight"),
+            ("tactile.encoder.bias", "mixtures.tactile.tactile_encoder.bias"),
+            ("video.head.head.weight", "mixtures.video.head.head.weight"),
+            ("proprio_encoder.weight", "proprio_encoder.weight"),
+            ("history_modulation.fc0.weight", "history_modulation.0.weight"),
+        ] {
+            assert_eq!(reference_key(ours), theirs);
+        }
+    }
+}
