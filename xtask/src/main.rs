@@ -8,6 +8,7 @@ mod eval_stage1;
 mod gen_broken_corpus;
 mod gen_demos;
 mod info;
+mod mot_info;
 mod sensor_probe;
 mod show_mask;
 mod sim_check;
@@ -48,6 +49,8 @@ enum Command {
     Train(train::Args),
     /// Evaluate a Stage 1 checkpoint: per-head errors in physical units, z_tac contact separation.
     EvalStage1(eval_stage1::Args),
+    /// The generator presets' widths and parameter counts.
+    MotInfo(mot_info::Args),
     /// Show the compute device a run would use, and check it with a small computation.
     Info(info::Args),
 }
@@ -60,6 +63,7 @@ fn main() -> anyhow::Result<()> {
         Command::GenBrokenCorpus(args) => gen_broken_corpus::run(&args),
         Command::GenDemos(args) => gen_demos::run(&args),
         Command::Info(args) => info::run(&args),
+        Command::MotInfo(args) => mot_info::run(&args),
         Command::Train(args) => train::run(&args),
         Command::EvalStage1(args) => eval_stage1::run(&args),
         Command::ShowMask(args) => show_mask::run(&args),

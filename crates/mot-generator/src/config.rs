@@ -128,6 +128,55 @@ impl MotConfig {
     }
 }
 
+/// Parameter counts of a generator, per part.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct ParamCounts {
+    /// Video expert.
+    pub video: usize,
+    /// Tactile expert plus the history modulation MLP.
+    pub tactile: usize,
+    /// Action expert.
+    pub action: usize,
+    /// Proprioception encoder.
+    pub proprio: usize,
+}
+
+impl ParamCounts {
+    /// All parameters.
+    pub fn total(&self) -> usize {
+        self.video + self.tactile + self.action + self.proprio
+    }
+}
+
+impl MotConfig {
+    /// Parameters of one expert's shared parts (text and time embeddings, time projection,
+    /// blocks) for hidden `d` and FFN `ffn`.
+    fn trunk_params(&self, d: usize, ffn: usize) -> usize {
+        let a = self.attention_width();
+        let lin = |i: usize, o: usize| i * o + o;
+        let attn = 3 * lin(d, a) + lin(a, d) + 2 * a; // q, k, v, o, norm_q, norm_k
+        let block = 6 * d + 2 * attn + 2 * d + lin(d, ffn) + lin(ffn, d);
+        lin(self.text_dim, d) + lin(d, d) + lin(self.freq_dim, d) + lin(d, d) + lin(d, 6 * d) + self.layers * block
+    }
+
+    /// Parameter counts from the formulas (no allocation; the `paper` model has about 7.05 B: video 5.0 B, tactile and action 1.0 B each).
+    pub fn param_counts(&self) -> ParamCounts {
+        let lin = |i: usize, o: usize| i * o + o;
+        let v = self.video;
+        let patch: usize = self.patch.iter().product();
+        let video = self.trunk_params(v.hidden, v.ffn)
+            + v.hidden * v.io_dim * patch
+            + v.hidden
+            + 2 * v.hidden
+            + lin(v.hidden, patch * v.io_dim);
+        let seq =
+            |e: ExpertConfig| self.trunk_params(e.hidden, e.ffn) + lin(e.io_dim, e.hidden) + lin(e.hidden, e.io_dim);
+        let tactile =
+            self.tactile.map_or(0, |t| seq(t) + lin(self.history_dim, t.hidden) + lin(t.hidden, 6 * t.hidden));
+        ParamCounts { video, tactile, action: seq(self.action), proprio: lin(self.proprio_dim, self.text_dim) }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

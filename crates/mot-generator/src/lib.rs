@@ -6,6 +6,7 @@
 //!   under any `agt-mask` variant; the anchor prefill and cached action step of the fast path.
 //! - [`sampler`]: joint sampling and the action-only fast path.
 //! - [`weights`]: FastWAM / Wan2.2 state-dict names (load, save, read the architecture).
+//! - [`text`]: the text-encoder trait, precomputed embeddings and the built-in tokenizer + table.
 //! - [`parity`]: every output of the FastWAM parity case, compared with the reference.
 //!
 //! Main design decision: attention runs per query segment over only the key segments that
@@ -46,4 +47,5 @@ pub mod model;
 pub mod nn;
 pub mod parity;
 pub mod sampler;
+pub mod text;
 pub mod weights;

@@ -145,6 +145,22 @@ fn plan(vis: &Visibility, layout: &TokenLayout, device: &Device) -> Vec<SegmentP
     out
 }
 
+/// `[B, 2, ...]` per-sample (anchor, rest) values -> `[B, n, ...]`: the first `anchor` tokens
+/// take index 0, the others index 1.
+fn spread<const D: usize>(two: Tensor<D>, anchor: usize, n: usize) -> Tensor<D> {
+    let mut dims = two.dims();
+    let first = two.clone().narrow(1, 0, 1);
+    if n <= anchor {
+        dims[1] = n;
+        return first.expand(dims);
+    }
+    dims[1] = anchor;
+    let a = first.expand(dims);
+    dims[1] = n - anchor;
+    let r = two.narrow(1, 1, 1).expand(dims);
+    Tensor::cat(vec![a, r], 1)
+}
+
 fn gather(x: &Tensor<4>, ranges: &[Range<usize>]) -> Tensor<4> {
     if ranges.len() == 1 {
         return x.clone().narrow(2, ranges[0].start, ranges[0].len());
@@ -207,9 +223,12 @@ impl MotModel {
         let (gh, gw) = (h / ph, w / pw);
         let tpf = gh * gw;
         let s = f * tpf;
-        let ts: Vec<f64> =
-            (0..b).flat_map(|i| (0..s).map(move |k| if k < tpf { 0.0 } else { f64::from(video_t[i]) })).collect();
-        let (t_emb, t_mod) = self.video.time(self.time_features(&ts, b, s));
+        // Two timesteps per sample (anchor frame at 0, the rest at t): embed those two, then
+        // spread them over the tokens (per-token values, as FastWAM's per-token timesteps).
+        let ts: Vec<f64> = video_t.iter().flat_map(|&t| [0.0, f64::from(t)]).collect();
+        let (e2, m2) = self.video.time(self.time_features(&ts, b, 2));
+        let t_emb = spread(e2, tpf, s);
+        let t_mod = spread(m2, tpf, s);
         Slot {
             stream: Stream::Video,
             x: self.video.patch_embedding.forward(video),
@@ -229,9 +248,9 @@ impl MotModel {
     ) -> Option<Slot> {
         let (e, hm) = (self.tactile.as_ref()?, self.history_modulation.as_ref()?);
         let [b, n, _] = tactile.dims();
-        let ts: Vec<f64> =
-            (0..b).flat_map(|i| (0..n).map(move |k| if k == 0 { 0.0 } else { f64::from(tactile_t[i]) })).collect();
-        let (_, t_mod) = e.time(self.time_features(&ts, b, n));
+        let ts: Vec<f64> = tactile_t.iter().flat_map(|&t| [0.0, f64::from(t)]).collect();
+        let (_, m2) = e.time(self.time_features(&ts, b, 2));
+        let t_mod = spread(m2, 1, n);
         let d = e.encoder.weight.dims()[1];
         // History modulation on the future tactile tokens only, never T0 (SPEC 4.2 decision).
         let t_mod = if n > 1 {

@@ -1,0 +1,124 @@
+//! Generator speed at the `tiny` preset on CPU, batch 1 for inference, batch 8 for training:
+//! one joint denoising step, one fast-path step, a full 20-step chunk both ways, and a training
+//! forward + backward step, for `tacwam` (agt, with touch) and `fast_wam` (video + action).
+//! Inference runs in a one-thread rayon pool (flex hands every small op to its pool otherwise;
+//! see BURN.md section 10); training is measured with one and with two threads.
+//!
+//! `cargo bench -p mot-generator --bench mot`
+
+use std::hint::black_box;
+
+use agt_mask::Variant;
+use burn::tensor::{Device, Distribution, Tensor};
+use criterion::{Criterion, criterion_group, criterion_main};
+use losses::flow::{FlowMatching, add_noise, velocity_target};
+use losses::objective::{action_flow_loss, tactile_flow_loss, video_flow_loss};
+use mot_generator::config::MotConfig;
+use mot_generator::model::{JointInput, Mixing, MotModel};
+use mot_generator::sampler::{ActionQuery, sample_actions, sample_joint};
+
+fn input(cfg: &MotConfig, b: usize, device: &Device) -> JointInput {
+    let n = |s: [usize; 3]| Tensor::<3>::random(s, Distribution::Normal(0.0, 1.0), device);
+    JointInput {
+        video: Tensor::random([b, 48, 9, 4, 8], Distribution::Normal(0.0, 1.0), device),
+        video_t: vec![700.0; b],
+        tactile: cfg.tactile.map(|t| n([b, 33, t.io_dim])),
+        tactile_t: vec![400.0; b],
+        action: n([b, 32, 7]),
+        action_t: vec![300.0; b],
+        context: n([b, 16, cfg.text_dim]),
+        proprio: Tensor::random([b, 7], Distribution::Normal(0.0, 1.0), device),
+        history: cfg.tactile.map(|_| Tensor::random([b, 256], Distribution::Normal(0.0, 1.0), device)),
+    }
+}
+
+fn bench(c: &mut Criterion) {
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+    let two = rayon::ThreadPoolBuilder::new().num_threads(2).build().expect("pool");
+    let schedule = FlowMatching::default().inference_schedule(20);
+    for (name, cfg, variant) in [
+        ("tacwam", MotConfig::tiny(), Variant::Agt),
+        ("fast_wam", MotConfig::tiny().without_tactile(), Variant::FastWam),
+    ] {
+        let mixing = Mixing::new(variant);
+        let device = Device::flex();
+        let model = MotModel::new(cfg, &device);
+        let x = input(&cfg, 1, &device);
+        let query = ActionQuery {
+            video0: x.video.clone().narrow(2, 0, 1),
+            tactile0: x.tactile.clone().map(|t| t.narrow(1, 0, 1)),
+            noise: x.action.clone(),
+            context: x.context.clone(),
+            proprio: x.proprio.clone(),
+        };
+        let mut g = c.benchmark_group(format!("mot_tiny_{name}"));
+        g.sample_size(20);
+        g.bench_function("joint_step_b1", |b| {
+            b.iter(|| one.install(|| black_box(model.forward(x.clone(), mixing).expect("forward").action.into_data())))
+        });
+        let cache = model
+            .prefill(
+                query.video0.clone(),
+                query.tactile0.clone(),
+                query.context.clone(),
+                query.proprio.clone(),
+                mixing,
+                32,
+            )
+            .expect("prefill");
+        let rope = model.action_rope(32);
+        let t_mod = model.action_t_mod(&[300.0]);
+        g.bench_function("fast_step_b1", |b| {
+            b.iter(|| {
+                one.install(|| black_box(model.action_step(&cache, x.action.clone(), t_mod.clone(), &rope).into_data()))
+            })
+        });
+        g.bench_function("chunk20_fast_b1", |b| {
+            b.iter(|| {
+                one.install(|| {
+                    black_box(sample_actions(&model, query.clone(), &schedule, mixing).expect("fast").into_data())
+                })
+            })
+        });
+        g.sample_size(10);
+        g.bench_function("chunk20_joint_b1", |b| {
+            b.iter(|| {
+                one.install(|| {
+                    black_box(sample_joint(&model, x.clone(), &schedule, mixing).expect("joint").action.into_data())
+                })
+            })
+        });
+
+        // Training: forward at batch 8 on an autodiff device, the flow losses, backward.
+        let ad = Device::flex().autodiff();
+        let train_model = MotModel::new(cfg, &ad);
+        let xb = input(&cfg, 8, &ad);
+        let fm = FlowMatching::default();
+        let w = Tensor::<1>::from_floats(fm.weights(&[500.0; 8]).as_slice(), &ad);
+        let sigma = Tensor::<1>::from_floats([0.5f32; 8], &ad);
+        for (threads, pool) in [(1, &one), (2, &two)] {
+            g.bench_function(format!("train_fwd_bwd_b8_threads{threads}"), |b| {
+                b.iter(|| {
+                    pool.install(|| {
+                        let mut y = xb.clone();
+                        let eps_a = Tensor::<3>::random(y.action.dims(), Distribution::Normal(0.0, 1.0), &ad);
+                        let target_a = velocity_target(y.action.clone(), eps_a.clone());
+                        y.action = add_noise(y.action.clone(), eps_a, sigma.clone());
+                        let target_v = velocity_target(y.video.clone(), Tensor::zeros(y.video.dims(), &ad));
+                        let out = train_model.forward(y.clone(), mixing).expect("forward");
+                        let mut loss = video_flow_loss(out.video, target_v, w.clone())
+                            + action_flow_loss(out.action, target_a, w.clone(), None);
+                        if let (Some(p), Some(t)) = (out.tactile, y.tactile) {
+                            loss = loss + tactile_flow_loss(p, t, w.clone());
+                        }
+                        black_box(loss.backward())
+                    })
+                })
+            });
+        }
+        g.finish();
+    }
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);
