@@ -31,6 +31,7 @@ pub mod init;
 pub mod metrics;
 pub mod optim;
 pub mod stage1;
+pub mod stage2;
 
 /// Why training or evaluation stopped.
 #[derive(Debug, thiserror::Error)]

@@ -1,0 +1,121 @@
+//! The Stage 2 chunk geometry (SPEC 2, 4.5): which frames of an episode one training sample
+//! reads, and how it is padded at the episode's edges.
+//!
+//! For a chunk starting at frame `t0` of an `n`-frame episode:
+//! - video: frames `t0, t0 + 4, ..., t0 + 32` (33 frames subsampled by 4 -> 9), frame 0 the anchor;
+//! - tactile: `t0 .. t0 + 32` (33 steps: the anchor `T0` and 32 futures);
+//! - actions: `t0 .. t0 + 31` (32 steps) with `is_pad` set past the episode's end;
+//! - history: the 32 frames `t0 - 31 ..= t0` (the current one last);
+//! - proprio: the joints at `t0`.
+//!
+//! **Decision:** frames past the episode end repeat the last frame (video and tactile targets
+//! then show the arm at rest, which is what happens after a recording stops); padded actions
+//! repeat the last action and are masked out of the loss (FastWAM's `action_is_pad`). At the
+//! episode start the history repeats frame 0 (SPEC 4.2).
+
+/// Chunk lengths (paper: 9 video frames at stride 4, 32 tactile futures, 32 actions, 32 history).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ChunkGeometry {
+    /// Video frames including the anchor.
+    pub video_frames: usize,
+    /// Frames between two video frames.
+    pub video_stride: usize,
+    /// Tactile futures after the anchor.
+    pub tactile_horizon: usize,
+    /// Actions.
+    pub action_horizon: usize,
+    /// History window length.
+    pub history: usize,
+}
+
+impl ChunkGeometry {
+    /// The paper's (and both presets') chunk.
+    pub fn paper() -> Self {
+        Self { video_frames: 9, video_stride: 4, tactile_horizon: 32, action_horizon: 32, history: 32 }
+    }
+}
+
+/// The frame indices one chunk reads (all valid indices into the episode).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct ChunkIndices {
+    /// Chunk start.
+    pub t0: usize,
+    /// Video frames, anchor first.
+    pub video: Vec<usize>,
+    /// Tactile steps, anchor first (`1 + tactile_horizon`).
+    pub tactile: Vec<usize>,
+    /// Action steps.
+    pub action: Vec<usize>,
+    /// `true` where the action step lies past the episode end.
+    pub action_is_pad: Vec<bool>,
+    /// History frames, oldest first, the current frame last.
+    pub history: Vec<usize>,
+}
+
+impl ChunkGeometry {
+    /// Indices of the chunk starting at `t0` in an episode of `n` frames, or `None` when
+    /// `t0 >= n` or the episode is empty.
+    pub fn indices(&self, t0: usize, n: usize) -> Option<ChunkIndices> {
+        if n == 0 || t0 >= n {
+            return None;
+        }
+        let last = n - 1;
+        let clamp = |i: usize| i.min(last);
+        Some(ChunkIndices {
+            t0,
+            video: (0..self.video_frames).map(|k| clamp(t0 + k * self.video_stride)).collect(),
+            tactile: (0..=self.tactile_horizon).map(|k| clamp(t0 + k)).collect(),
+            action: (0..self.action_horizon).map(|k| clamp(t0 + k)).collect(),
+            action_is_pad: (0..self.action_horizon).map(|k| t0 + k > last).collect(),
+            history: history::window_indices(t0, self.history),
+        })
+    }
+
+    /// Every chunk start of an `n`-frame episode taken every `stride` frames.
+    pub fn starts(&self, n: usize, stride: usize) -> Vec<usize> {
+        (0..n).step_by(stride.max(1)).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_chunk_in_the_middle_reads_consecutive_frames() {
+        let g = ChunkGeometry::paper();
+        let c = g.indices(40, 200).unwrap();
+        assert_eq!(c.video, vec![40, 44, 48, 52, 56, 60, 64, 68, 72]);
+        assert_eq!(c.tactile, (40..=72).collect::<Vec<_>>());
+        assert_eq!(c.action, (40..72).collect::<Vec<_>>());
+        assert!(c.action_is_pad.iter().all(|p| !p));
+        assert_eq!(c.history, (9..=40).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn the_episode_end_pads_by_repeating_and_masks_actions() {
+        let g = ChunkGeometry::paper();
+        let c = g.indices(90, 100).unwrap();
+        assert_eq!(c.video, vec![90, 94, 98, 99, 99, 99, 99, 99, 99]);
+        assert_eq!(c.tactile[..10], [90, 91, 92, 93, 94, 95, 96, 97, 98, 99]);
+        assert!(c.tactile[10..].iter().all(|&i| i == 99));
+        assert_eq!(c.action[9..], [99; 23]);
+        assert_eq!(c.action_is_pad.iter().filter(|p| **p).count(), 22, "steps 100..=121 are padding");
+        assert!(!c.action_is_pad[9], "frame 99 is real");
+        // The last frame as a start: one real action.
+        let c = g.indices(99, 100).unwrap();
+        assert_eq!(c.action_is_pad.iter().filter(|p| !**p).count(), 1);
+        assert!(g.indices(100, 100).is_none());
+        assert!(g.indices(0, 0).is_none());
+    }
+
+    #[test]
+    fn the_episode_start_pads_the_history_with_frame_zero() {
+        let g = ChunkGeometry::paper();
+        let c = g.indices(3, 50).unwrap();
+        assert_eq!(c.history.len(), 32);
+        assert_eq!(c.history[..29], [0; 29]);
+        assert_eq!(c.history[29..], [1, 2, 3]);
+        assert_eq!(g.starts(10, 4), [0, 4, 8]);
+    }
+}
