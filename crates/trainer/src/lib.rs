@@ -95,6 +95,11 @@ pub enum TrainError {
     },
 }
 
+/// Maps an OS error on `path` during `op` to [`TrainError::Io`] (for `map_err`).
+pub(crate) fn io<'a>(path: &'a std::path::Path, op: &'static str) -> impl FnOnce(std::io::Error) -> TrainError + 'a {
+    move |source| TrainError::Io { path: path.to_path_buf(), op, source }
+}
+
 impl From<tactile_io::episode::EpisodeError> for TrainError {
     fn from(e: tactile_io::episode::EpisodeError) -> Self {
         TrainError::Episode(Box::new(e))

@@ -5,7 +5,7 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufRead, BufReader, BufWriter, Write};
 use std::path::{Path, PathBuf};
 
-use crate::TrainError;
+use crate::{TrainError, io};
 
 /// One metrics row: named values, `step` first.
 pub type Row = Vec<(String, f64)>;
@@ -17,10 +17,6 @@ pub struct MetricsLog {
     csv: BufWriter<File>,
     columns: Vec<String>,
     jsonl_path: PathBuf,
-}
-
-fn io<'a>(path: &'a Path, op: &'static str) -> impl FnOnce(std::io::Error) -> TrainError + 'a {
-    move |source| TrainError::Io { path: path.to_path_buf(), op, source }
 }
 
 impl MetricsLog {

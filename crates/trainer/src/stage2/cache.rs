@@ -1,0 +1,246 @@
+//! The latent cache: outputs of the frozen encoders (video latents, `z_tac` per frame, the
+//! normalized decoder targets, ...) computed once per episode and Stage 1 checkpoint, kept as one
+//! safetensors shard per episode with a `manifest.json`, and reused across runs.
+//!
+//! A shard is valid while both keys match: the **encoder key** (the Stage 1 checkpoint's weights
+//! fingerprint plus the appearance encoder and anything else the caller folds in) and the
+//! **episode fingerprint** (FNV-1a 64 of the episode file's bytes). A changed checkpoint
+//! invalidates every shard; a changed episode invalidates its own. Shards are written to a
+//! temporary name and renamed, and the manifest is replaced atomically after each write, so an
+//! interrupted build leaves only valid entries.
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use safetensors::{Dtype, SafeTensors};
+use serde::{Deserialize, Serialize};
+
+use crate::{TrainError, io};
+
+/// Manifest file name.
+pub const MANIFEST: &str = "manifest.json";
+/// Manifest layout version.
+pub const CACHE_VERSION: u32 = 1;
+
+/// Named f32 arrays of one episode plus string metadata.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Shard {
+    /// Tensors: name -> (shape, row-major values).
+    pub tensors: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    /// Metadata (task, prompt, ...).
+    pub meta: BTreeMap<String, String>,
+}
+
+impl Shard {
+    /// A tensor by name, or a data error naming the shard.
+    pub fn get(&self, name: &str) -> Result<&(Vec<usize>, Vec<f32>), TrainError> {
+        self.tensors
+            .get(name)
+            .ok_or_else(|| TrainError::Data { what: "latent cache shard".into(), detail: format!("no tensor {name}") })
+    }
+}
+
+/// Whether a lookup reused a shard.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum CacheStatus {
+    /// Read from the cache.
+    Hit,
+    /// Computed (absent, or stale) and stored.
+    Miss,
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+struct Entry {
+    fingerprint: String,
+    shard: String,
+}
+
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+struct Manifest {
+    version: u32,
+    encoder_key: String,
+    episodes: BTreeMap<String, Entry>,
+}
+
+/// A cache folder for one encoder key.
+#[derive(Debug)]
+pub struct LatentCache {
+    dir: PathBuf,
+    manifest: Manifest,
+}
+
+/// FNV-1a 64 of a file's bytes, hex.
+pub fn file_fingerprint(path: &Path) -> Result<String, TrainError> {
+    let bytes = fs::read(path).map_err(io(path, "reading"))?;
+    Ok(format!("{:016x}", checkpoint::fnv64(&bytes)))
+}
+
+impl LatentCache {
+    /// Opens (or creates) the cache in `dir` for `encoder_key`. A manifest of another key or
+    /// version is discarded with its shards.
+    pub fn open(dir: impl Into<PathBuf>, encoder_key: &str) -> Result<Self, TrainError> {
+        let dir = dir.into();
+        fs::create_dir_all(&dir).map_err(io(&dir, "creating"))?;
+        let path = dir.join(MANIFEST);
+        let fresh = Manifest { version: CACHE_VERSION, encoder_key: encoder_key.into(), episodes: BTreeMap::new() };
+        let manifest = match fs::read_to_string(&path) {
+            Ok(text) => match serde_json::from_str::<Manifest>(&text) {
+                Ok(m) if m.version == CACHE_VERSION && m.encoder_key == encoder_key => m,
+                _ => {
+                    // Another checkpoint (or a damaged manifest): drop every shard.
+                    for entry in fs::read_dir(&dir).map_err(io(&dir, "listing"))?.flatten() {
+                        if entry.path().extension().is_some_and(|e| e == "safetensors") {
+                            fs::remove_file(entry.path()).map_err(io(&dir, "removing a stale shard"))?;
+                        }
+                    }
+                    fresh
+                }
+            },
+            Err(_) => fresh,
+        };
+        let cache = Self { dir, manifest };
+        cache.save_manifest()?;
+        Ok(cache)
+    }
+
+    fn save_manifest(&self) -> Result<(), TrainError> {
+        let path = self.dir.join(MANIFEST);
+        let tmp = self.dir.join(format!("{MANIFEST}.tmp"));
+        let text = serde_json::to_string_pretty(&self.manifest)
+            .map_err(|e| TrainError::Data { what: path.display().to_string(), detail: e.to_string() })?;
+        fs::write(&tmp, text).map_err(io(&tmp, "writing"))?;
+        fs::rename(&tmp, &path).map_err(io(&path, "replacing"))
+    }
+
+    /// Episodes with a valid entry.
+    pub fn len(&self) -> usize {
+        self.manifest.episodes.len()
+    }
+
+    /// Whether the cache holds nothing.
+    pub fn is_empty(&self) -> bool {
+        self.manifest.episodes.is_empty()
+    }
+
+    /// The shard of `episode`: read when its entry is valid, else computed by `build`, stored
+    /// and returned.
+    pub fn get_or_build(
+        &mut self,
+        episode: &Path,
+        build: impl FnOnce() -> Result<Shard, TrainError>,
+    ) -> Result<(Shard, CacheStatus), TrainError> {
+        let name = episode.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let fingerprint = file_fingerprint(episode)?;
+        if let Some(entry) = self.manifest.episodes.get(&name)
+            && entry.fingerprint == fingerprint
+        {
+            let path = self.dir.join(&entry.shard);
+            if let Ok(shard) = read_shard(&path) {
+                return Ok((shard, CacheStatus::Hit));
+            }
+        }
+        let shard = build()?;
+        let file = format!("{}.safetensors", name.trim_end_matches(".mcap"));
+        let path = self.dir.join(&file);
+        write_shard(&path, &shard)?;
+        self.manifest.episodes.insert(name, Entry { fingerprint, shard: file });
+        self.save_manifest()?;
+        Ok((shard, CacheStatus::Miss))
+    }
+}
+
+fn write_shard(path: &Path, shard: &Shard) -> Result<(), TrainError> {
+    let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = shard
+        .tensors
+        .iter()
+        .map(|(k, (shape, v))| (k.clone(), shape.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect()))
+        .collect();
+    let bad = |e: String| TrainError::Data { what: path.display().to_string(), detail: e };
+    let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
+        .iter()
+        .map(|(k, shape, data)| {
+            safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), data)
+                .map(|v| (k.clone(), v))
+                .map_err(|e| bad(e.to_string()))
+        })
+        .collect::<Result<_, _>>()?;
+    let meta: std::collections::HashMap<String, String> = shard.meta.clone().into_iter().collect();
+    let tmp = path.with_extension("safetensors.tmp");
+    safetensors::serialize_to_file(views, Some(meta), &tmp).map_err(|e| bad(e.to_string()))?;
+    fs::rename(&tmp, path).map_err(io(path, "renaming into place"))
+}
+
+fn read_shard(path: &Path) -> Result<Shard, TrainError> {
+    let bytes = fs::read(path).map_err(io(path, "reading"))?;
+    let bad = |e: String| TrainError::Data { what: path.display().to_string(), detail: e };
+    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
+    let mut shard = Shard::default();
+    for (name, v) in st.tensors() {
+        if v.dtype() != Dtype::F32 {
+            return Err(bad(format!("{name}: dtype {:?}", v.dtype())));
+        }
+        let data = v.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        shard.tensors.insert(name, (v.shape().to_vec(), data));
+    }
+    if let Some(m) = header.metadata() {
+        shard.meta = m.clone().into_iter().collect();
+    }
+    Ok(shard)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::cell::Cell;
+
+    fn shard(v: f32) -> Shard {
+        let mut s = Shard::default();
+        s.tensors.insert("z_tac".into(), (vec![2, 3], vec![v; 6]));
+        s.meta.insert("task".into(), "chip".into());
+        s
+    }
+
+    #[test]
+    fn hit_miss_and_invalidation() {
+        let tmp = tempfile::tempdir().unwrap();
+        let ep = tmp.path().join("chip_00000.mcap");
+        fs::write(&ep, b"episode bytes v1").unwrap();
+        let dir = tmp.path().join("cache");
+        let builds = Cell::new(0);
+        let build = |v: f32| {
+            builds.set(builds.get() + 1);
+            Ok(shard(v))
+        };
+
+        let mut c = LatentCache::open(&dir, "ckpt-a").unwrap();
+        let (s, st) = c.get_or_build(&ep, || build(1.0)).unwrap();
+        assert_eq!((st, builds.get()), (CacheStatus::Miss, 1));
+        assert_eq!(s, shard(1.0));
+        let (s, st) = c.get_or_build(&ep, || build(2.0)).unwrap();
+        assert_eq!((st, builds.get(), s.get("z_tac").unwrap().1[0]), (CacheStatus::Hit, 1, 1.0));
+
+        // Reopened with the same key: still a hit (reused across runs), metadata intact.
+        let mut c = LatentCache::open(&dir, "ckpt-a").unwrap();
+        let (s, st) = c.get_or_build(&ep, || build(3.0)).unwrap();
+        assert_eq!((st, s.meta["task"].as_str()), (CacheStatus::Hit, "chip"));
+
+        // The episode changes: its entry is stale.
+        fs::write(&ep, b"episode bytes v2").unwrap();
+        let (s, st) = c.get_or_build(&ep, || build(4.0)).unwrap();
+        assert_eq!((st, s.get("z_tac").unwrap().1[0]), (CacheStatus::Miss, 4.0));
+
+        // Another checkpoint: everything is rebuilt, old shards removed.
+        let mut c = LatentCache::open(&dir, "ckpt-b").unwrap();
+        assert!(c.is_empty());
+        let (_, st) = c.get_or_build(&ep, || build(5.0)).unwrap();
+        assert_eq!((st, builds.get()), (CacheStatus::Miss, 3));
+
+        // A damaged shard is rebuilt, not trusted.
+        fs::write(dir.join("chip_00000.safetensors"), b"garbage").unwrap();
+        let (s, st) = c.get_or_build(&ep, || build(6.0)).unwrap();
+        assert_eq!((st, s.get("z_tac").unwrap().1[0]), (CacheStatus::Miss, 6.0));
+        assert!(s.get("nope").unwrap_err().to_string().contains("nope"));
+    }
+}
