@@ -1,10 +1,11 @@
 //! Stage 2 (in progress): the tri-modal generator with the tactile history, trained on chunks of
 //! episodes with the Stage 1 modules frozen (SPEC 4.5). Built so far: the chunk geometry and the
-//! training variants and the latent cache; the frozen-encoder shard builder, loader and loop
+//! training variants, the latent cache and the frozen-encoder shard builder; the loader and loop
 //! come next.
 
 pub mod cache;
 pub mod chunk;
+pub mod encode;
 pub mod variant;
 
 pub use cache::{CacheStatus, LatentCache, Shard};
