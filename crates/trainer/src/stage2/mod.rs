@@ -5,6 +5,7 @@
 
 pub mod cache;
 pub mod chunk;
+pub mod data;
 pub mod encode;
 pub mod variant;
 

@@ -1,0 +1,245 @@
+//! Stage 2 samples: chunks of cached episodes (see [`super::chunk`]) assembled into batches.
+
+use burn::tensor::{Bool, Device, Tensor, TensorData};
+use losses::contact::{N_CONTACT_LABELS, contact_targets};
+
+use super::cache::Shard;
+use super::chunk::ChunkGeometry;
+use crate::TrainError;
+
+/// One cached episode, per-frame arrays in frame order.
+#[derive(Clone, Debug)]
+pub struct EpisodeLatents {
+    /// Task name.
+    pub task: String,
+    /// Prompt.
+    pub prompt: String,
+    /// Frames.
+    pub n: usize,
+    /// Video latent per frame, `[C, h, w]`.
+    pub video_dims: [usize; 3],
+    video: Vec<f32>,
+    z_tac: Vec<f32>,
+    latent: usize,
+    force: Vec<f32>,
+    flow: Vec<f32>,
+    wrench: Vec<f32>,
+    joints: Vec<f32>,
+    actions: Vec<f32>,
+    contact: Vec<bool>,
+}
+
+const FIELD: usize = 2 * 3 * 35 * 20;
+
+impl EpisodeLatents {
+    /// Takes the arrays out of a shard written by [`super::encode::encode_episode`], checking
+    /// that every per-frame array has `n` rows.
+    pub fn from_shard(shard: &Shard, name: &str) -> Result<Self, TrainError> {
+        let bad = |detail: String| TrainError::Data { what: format!("latent cache shard of {name}"), detail };
+        let (vshape, video) = shard.get("video")?;
+        let n = vshape.first().copied().unwrap_or(0);
+        if vshape.len() != 4 || n == 0 {
+            return Err(bad(format!("video shape {vshape:?}")));
+        }
+        let take = |key: &str, per: usize| -> Result<Vec<f32>, TrainError> {
+            let (shape, v) = shard.get(key)?;
+            if shape.first() != Some(&n) || v.len() != n * per {
+                return Err(bad(format!("{key} shape {shape:?} does not hold {n} frames of {per}")));
+            }
+            Ok(v.clone())
+        };
+        let latent = shard.get("z_tac")?.0.get(1).copied().unwrap_or(0);
+        Ok(Self {
+            task: shard.meta.get("task").cloned().unwrap_or_default(),
+            prompt: shard.meta.get("prompt").cloned().unwrap_or_default(),
+            n,
+            video_dims: [vshape[1], vshape[2], vshape[3]],
+            video: video.clone(),
+            z_tac: take("z_tac", latent)?,
+            latent,
+            force: take("force", FIELD)?,
+            flow: take("flow", FIELD)?,
+            wrench: take("wrench", 12)?,
+            joints: take("joints", 7)?,
+            actions: take("actions", 7)?,
+            contact: take("contact", 1)?.into_iter().map(|c| c > 0.5).collect(),
+        })
+    }
+}
+
+/// One Stage 2 batch (clean values; noising happens in the objective).
+#[derive(Clone, Debug)]
+pub struct Stage2Batch {
+    /// Clean video latents `[B, C, F, h, w]`.
+    pub video: Tensor<5>,
+    /// Clean tactile latents `[B, 1 + H, 128]` (the anchor first).
+    pub tactile: Tensor<3>,
+    /// History latents `[B, W, 128]`, the current frame last.
+    pub history: Tensor<3>,
+    /// Contact-event targets of the history window `[B, 6]`.
+    pub contact: Tensor<2>,
+    /// Normalized actions `[B, H, 7]`.
+    pub action: Tensor<3>,
+    /// `true` = padding past the episode end, `[B, H]`.
+    pub action_is_pad: Tensor<2, Bool>,
+    /// Normalized joints at `t0`, `[B, 7]`.
+    pub proprio: Tensor<2>,
+    /// Decoder targets of the tactile futures `T1:H`: force, flow `[B * H, 2, 3, 35, 20]`.
+    pub target_force: Tensor<5>,
+    /// See `target_force`.
+    pub target_flow: Tensor<5>,
+    /// Wrench targets `[B * H, 12]`.
+    pub target_wrench: Tensor<2>,
+    /// Prompt of each sample.
+    pub prompts: Vec<String>,
+}
+
+/// Chunks over cached episodes.
+#[derive(Clone, Debug)]
+pub struct Stage2Dataset {
+    /// The episodes.
+    pub episodes: Vec<EpisodeLatents>,
+    /// The chunk geometry.
+    pub geometry: ChunkGeometry,
+    /// `(episode, t0)` of every sample.
+    pub samples: Vec<(usize, usize)>,
+}
+
+impl Stage2Dataset {
+    /// Every chunk start taken every `stride` frames of each episode.
+    pub fn new(episodes: Vec<EpisodeLatents>, geometry: ChunkGeometry, stride: usize) -> Self {
+        let samples = episodes
+            .iter()
+            .enumerate()
+            .flat_map(|(e, ep)| geometry.starts(ep.n, stride).into_iter().map(move |t| (e, t)))
+            .collect();
+        Self { episodes, geometry, samples }
+    }
+
+    /// Samples of the given episodes.
+    pub fn samples_of(&self, episodes: &[usize]) -> Vec<usize> {
+        (0..self.samples.len()).filter(|&i| episodes.contains(&self.samples[i].0)).collect()
+    }
+
+    /// The samples `indices` as tensors on `device`.
+    pub fn batch(&self, indices: &[usize], device: &Device) -> Stage2Batch {
+        let g = self.geometry;
+        let b = indices.len();
+        let first = &self.episodes[self.samples[indices[0]].0];
+        let [c, h, w] = first.video_dims;
+        let plane = h * w;
+        let frame_len = c * plane;
+        let d = first.latent;
+        let (mut video, mut tactile, mut history, mut contact) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut action, mut pad, mut proprio, mut prompts) = (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+        let (mut force, mut flow, mut wrench) = (Vec::new(), Vec::new(), Vec::new());
+        for &i in indices {
+            let (e, t0) = self.samples[i];
+            let ep = &self.episodes[e];
+            let Some(ix) = g.indices(t0, ep.n) else { continue };
+            for ch in 0..c {
+                for &f in &ix.video {
+                    let base = f * frame_len + ch * plane;
+                    video.extend_from_slice(&ep.video[base..base + plane]);
+                }
+            }
+            for &t in &ix.tactile {
+                tactile.extend_from_slice(&ep.z_tac[t * d..(t + 1) * d]);
+            }
+            for &t in &ix.tactile[1..] {
+                force.extend_from_slice(&ep.force[t * FIELD..(t + 1) * FIELD]);
+                flow.extend_from_slice(&ep.flow[t * FIELD..(t + 1) * FIELD]);
+                wrench.extend_from_slice(&ep.wrench[t * 12..(t + 1) * 12]);
+            }
+            for &t in &ix.history {
+                history.extend_from_slice(&ep.z_tac[t * d..(t + 1) * d]);
+            }
+            let window: Vec<bool> = ix.history.iter().map(|&t| ep.contact[t]).collect();
+            contact.extend(contact_targets(&window));
+            for &t in &ix.action {
+                action.extend_from_slice(&ep.actions[t * 7..(t + 1) * 7]);
+            }
+            pad.extend(ix.action_is_pad.iter().copied());
+            proprio.extend_from_slice(&ep.joints[t0 * 7..(t0 + 1) * 7]);
+            prompts.push(ep.prompt.clone());
+        }
+        let (f, ht, ha, hw) = (g.video_frames, g.tactile_horizon, g.action_horizon, g.history);
+        Stage2Batch {
+            video: Tensor::from_data(TensorData::new(video, [b, c, f, h, w]), device),
+            tactile: Tensor::from_data(TensorData::new(tactile, [b, 1 + ht, d]), device),
+            history: Tensor::from_data(TensorData::new(history, [b, hw, d]), device),
+            contact: Tensor::from_data(TensorData::new(contact, [b, N_CONTACT_LABELS]), device),
+            action: Tensor::from_data(TensorData::new(action, [b, ha, 7]), device),
+            action_is_pad: Tensor::from_data(TensorData::new(pad, [b, ha]), device),
+            proprio: Tensor::from_data(TensorData::new(proprio, [b, 7]), device),
+            target_force: Tensor::from_data(TensorData::new(force, [b * ht, 2, 3, 35, 20]), device),
+            target_flow: Tensor::from_data(TensorData::new(flow, [b * ht, 2, 3, 35, 20]), device),
+            target_wrench: Tensor::from_data(TensorData::new(wrench, [b * ht, 12]), device),
+            prompts,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A shard whose every value encodes (frame, position) so gathers can be checked.
+    fn shard(n: usize) -> Shard {
+        let mut s = Shard::default();
+        let per =
+            |k: usize| -> Vec<f32> { (0..n).flat_map(|f| (0..k).map(move |j| f as f32 * 1000.0 + j as f32)).collect() };
+        s.tensors.insert("video".into(), (vec![n, 2, 1, 2], per(4)));
+        s.tensors.insert("z_tac".into(), (vec![n, 3], per(3)));
+        s.tensors.insert("force".into(), (vec![n, 2, 3, 35, 20], per(FIELD)));
+        s.tensors.insert("flow".into(), (vec![n, 2, 3, 35, 20], per(FIELD)));
+        s.tensors.insert("wrench".into(), (vec![n, 12], per(12)));
+        s.tensors.insert("joints".into(), (vec![n, 7], per(7)));
+        s.tensors.insert("actions".into(), (vec![n, 7], per(7)));
+        s.tensors.insert("contact".into(), (vec![n], (0..n).map(|f| if f >= 5 { 1.0 } else { 0.0 }).collect()));
+        s.meta.insert("prompt".into(), "do it".into());
+        s
+    }
+
+    fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+        t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn batches_gather_the_chunk_frames() {
+        let ep = EpisodeLatents::from_shard(&shard(40), "e").unwrap();
+        let g = ChunkGeometry { video_frames: 3, video_stride: 4, tactile_horizon: 4, action_horizon: 4, history: 6 };
+        let ds = Stage2Dataset::new(vec![ep], g, 1);
+        assert_eq!(ds.samples.len(), 40);
+        let device = backend::cpu();
+        let b = ds.batch(&[2, 38], &device);
+        assert_eq!(b.video.dims(), [2, 2, 3, 1, 2]);
+        let v = values(b.video.clone());
+        // Sample 0 (t0 = 2), channel 0, frames 2, 6, 10: element 0 of each frame's channel-0 plane.
+        assert_eq!([v[0], v[2], v[4]], [2000.0, 6000.0, 10000.0]);
+        // Channel 1 starts at position 2 of the frame.
+        assert_eq!(v[6], 2002.0);
+        // Sample 1 (t0 = 38): frames 38, 39 (clamped), 39.
+        assert_eq!([v[12], v[14], v[16]], [38000.0, 39000.0, 39000.0]);
+        let t = values(b.tactile);
+        assert_eq!((t[0], t[3], t[12]), (2000.0, 3000.0, 6000.0));
+        let pad = b.action_is_pad.into_data().to_vec::<bool>().unwrap();
+        assert_eq!(pad, [false, false, false, false, false, false, true, true]);
+        let c = values(b.contact);
+        // t0 = 2: history frames 0,0,0,0,1,2, no contact; t0 = 38: all in contact. A 6-step
+        // window is never "stable" (that needs 8 steps).
+        assert_eq!(&c[..6], &[0.0; 6]);
+        assert_eq!(&c[6..], &[1.0, 1.0, 0.0, 0.0, 0.0, 0.0]);
+        assert_eq!(b.target_wrench.dims(), [8, 12]);
+        assert_eq!(values(b.target_wrench)[0], 3000.0, "targets start at T1");
+        assert_eq!(values(b.proprio)[7], 38000.0);
+    }
+
+    #[test]
+    fn short_arrays_are_rejected() {
+        let mut s = shard(10);
+        s.tensors.insert("actions".into(), (vec![9, 7], vec![0.0; 63]));
+        let e = EpisodeLatents::from_shard(&s, "ep").unwrap_err().to_string();
+        assert!(e.contains("actions") && e.contains("ep"), "{e}");
+    }
+}
