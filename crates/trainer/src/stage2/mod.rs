@@ -7,6 +7,7 @@ pub mod cache;
 pub mod chunk;
 pub mod data;
 pub mod encode;
+pub mod objective;
 pub mod variant;
 
 pub use cache::{CacheStatus, LatentCache, Shard};

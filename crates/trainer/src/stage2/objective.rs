@@ -1,0 +1,288 @@
+//! The Stage 2 model (generator, history encoder, text table) and objective (SPEC 4.5):
+//! per-stream independent timesteps, clean anchors, the frozen `R_tac` decoding the predicted
+//! clean tactile latents, the contact BCE on the history head; every noise draw is a function of
+//! `(seed, step)` so a resumed run repeats an uninterrupted one.
+
+use burn::module::Module;
+use burn::tensor::{Device, Tensor, TensorData};
+use history::{HistoryConfig, HistoryEncoder};
+use losses::flow::{FlowMatching, TimestepDraw, add_noise, predicted_x0, velocity_target};
+use losses::objective::{
+    Stage2Terms, Stage2Weights, action_flow_loss, bce_with_logits, mse, tactile_flow_loss, video_flow_loss,
+};
+use mot_generator::config::MotConfig;
+use mot_generator::model::{JointInput, Mixing, MotError, MotModel};
+use mot_generator::text::{BuiltinTextEncoder, TextEncoder};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use saf::network::SafDecoder;
+
+use super::data::Stage2Batch;
+use super::variant::Stage2Variant;
+
+/// Vocabulary of the built-in text table.
+pub const TEXT_VOCAB: usize = 1024;
+
+/// What Stage 2 trains (Stage 1 modules stay outside, frozen).
+#[derive(Module, Debug)]
+pub struct Stage2Model {
+    /// The generator.
+    pub mot: MotModel,
+    /// `E_hist` with its contact head (variants with history).
+    pub history: Option<HistoryEncoder>,
+    /// The prompt embedding table.
+    pub text: BuiltinTextEncoder,
+}
+
+impl Stage2Model {
+    /// Fresh weights for `variant` at `cfg`'s widths, prompts of `text_len` tokens.
+    pub fn new(cfg: MotConfig, variant: Stage2Variant, text_len: usize, device: &Device) -> Self {
+        let cfg = if variant.has_tactile() { cfg } else { cfg.without_tactile() };
+        Self {
+            mot: MotModel::new(cfg, device),
+            history: variant.uses_history().then(|| HistoryConfig::paper().init(device)),
+            text: BuiltinTextEncoder::new(TEXT_VOCAB, cfg.text_dim, text_len, device),
+        }
+    }
+}
+
+/// One step's noise: Gaussian draws and per-stream timesteps.
+#[derive(Clone, Debug)]
+pub struct Noise {
+    /// Video noise, like the batch's video.
+    pub video: Tensor<5>,
+    /// Tactile noise, like the batch's tactile latents.
+    pub tactile: Tensor<3>,
+    /// Action noise.
+    pub action: Tensor<3>,
+    /// Video timesteps.
+    pub t_video: TimestepDraw,
+    /// Tactile timesteps.
+    pub t_tactile: TimestepDraw,
+    /// Action timesteps.
+    pub t_action: TimestepDraw,
+}
+
+fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
+    // Box-Muller on the seeded stream: identical on every backend and thread count.
+    let mut out = Vec::with_capacity(n + 1);
+    while out.len() < n {
+        let u1: f64 = rng.random::<f64>().max(1e-300);
+        let u2: f64 = rng.random::<f64>();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let a = std::f64::consts::TAU * u2;
+        out.push((r * a.cos()) as f32);
+        out.push((r * a.sin()) as f32);
+    }
+    out.truncate(n);
+    out
+}
+
+fn draw_t(fm: FlowMatching, rng: &mut ChaCha8Rng, b: usize) -> TimestepDraw {
+    let u: Vec<f64> = (0..b).map(|_| rng.random::<f64>()).collect();
+    let sigma: Vec<f64> = u.iter().map(|&u| fm.phi(u)).collect();
+    TimestepDraw {
+        u: u.iter().map(|&x| x as f32).collect(),
+        sigma: sigma.iter().map(|&s| s as f32).collect(),
+        t: sigma.iter().map(|&s| fm.timestep(s) as f32).collect(),
+    }
+}
+
+/// The noise of step `step` of a run seeded `seed`; each stream has its own generator.
+pub fn draw_noise(batch: &Stage2Batch, seed: u64, step: u64, device: &Device) -> Noise {
+    let fm = FlowMatching::default();
+    let b = batch.action.dims()[0];
+    let stream = |k: u64| {
+        ChaCha8Rng::seed_from_u64(checkpoint::fnv64(
+            &[seed.to_le_bytes(), step.to_le_bytes(), k.to_le_bytes()].concat(),
+        ))
+    };
+    let tensor = |dims: Vec<usize>, rng: &mut ChaCha8Rng| -> TensorData {
+        let n = dims.iter().product();
+        TensorData::new(normals(rng, n), dims)
+    };
+    let (mut rv, mut rt, mut ra) = (stream(0), stream(1), stream(2));
+    Noise {
+        video: Tensor::from_data(tensor(batch.video.dims().to_vec(), &mut rv), device),
+        tactile: Tensor::from_data(tensor(batch.tactile.dims().to_vec(), &mut rt), device),
+        action: Tensor::from_data(tensor(batch.action.dims().to_vec(), &mut ra), device),
+        t_video: draw_t(fm, &mut rv, b),
+        t_tactile: draw_t(fm, &mut rt, b),
+        t_action: draw_t(fm, &mut ra, b),
+    }
+}
+
+fn keep_anchor<const D: usize>(clean: Tensor<D>, noisy: Tensor<D>, dim: usize) -> Tensor<D> {
+    let n = clean.dims()[dim];
+    if n <= 1 {
+        return clean;
+    }
+    Tensor::cat(vec![clean.narrow(dim, 0, 1), noisy.narrow(dim, 1, n - 1)], dim)
+}
+
+/// The Stage 2 objective of one batch under `variant` (absent terms are `None`).
+pub fn stage2_loss(
+    model: &Stage2Model,
+    decoder: &SafDecoder,
+    batch: Stage2Batch,
+    noise: Noise,
+    variant: Stage2Variant,
+    weights: Stage2Weights,
+) -> Result<Stage2Terms, MotError> {
+    let device = batch.action.device();
+    let fm = FlowMatching::default();
+    let set = variant.losses();
+    let sigma = |d: &TimestepDraw| Tensor::<1>::from_floats(d.sigma.as_slice(), &device);
+    let weight = |d: &TimestepDraw| Tensor::<1>::from_floats(fm.weights(&d.t).as_slice(), &device);
+
+    // Video: frame 0 clean; without future video only the anchor frame goes in.
+    let video0 = batch.video.clone();
+    let video_in = if set.video {
+        keep_anchor(video0.clone(), add_noise(video0.clone(), noise.video.clone(), sigma(&noise.t_video)), 2)
+    } else {
+        video0.clone().narrow(2, 0, 1)
+    };
+    let tactile_x0 = batch.tactile.clone();
+    let tactile_in = variant.has_tactile().then(|| {
+        keep_anchor(
+            tactile_x0.clone(),
+            add_noise(tactile_x0.clone(), noise.tactile.clone(), sigma(&noise.t_tactile)),
+            1,
+        )
+    });
+    let action_in = add_noise(batch.action.clone(), noise.action.clone(), sigma(&noise.t_action));
+
+    let (c_tac, contact) = match &model.history {
+        Some(h) => {
+            let out = h.forward(batch.history.clone());
+            let bce = set.contact.then(|| bce_with_logits(out.contact_logits, batch.contact.clone()));
+            (Some(out.c_tac), bce)
+        }
+        None => (None, None),
+    };
+    let prompts: Vec<&str> = batch.prompts.iter().map(String::as_str).collect();
+    let context = model.text.encode(&prompts, &device).map_err(|e| MotError::Input(e.to_string()))?;
+    let input = JointInput {
+        video: video_in,
+        video_t: noise.t_video.t.clone(),
+        tactile: tactile_in.clone(),
+        tactile_t: noise.t_tactile.t.clone(),
+        action: action_in,
+        action_t: noise.t_action.t.clone(),
+        context,
+        proprio: batch.proprio.clone(),
+        history: c_tac,
+    };
+    let out = model.mot.forward(input, Mixing::new(variant.mask()))?;
+
+    let video = set.video.then(|| {
+        video_flow_loss(out.video.clone(), velocity_target(video0.clone(), noise.video.clone()), weight(&noise.t_video))
+    });
+    let action = action_flow_loss(
+        out.action,
+        velocity_target(batch.action.clone(), noise.action.clone()),
+        weight(&noise.t_action),
+        Some(batch.action_is_pad.clone()),
+    );
+    let (mut tac_latent, mut tac_decoded) = (None, None);
+    if let (Some(pred), Some(x_t)) = (out.tactile, tactile_in) {
+        if set.tactile_latent {
+            let target = velocity_target(tactile_x0.clone(), noise.tactile.clone());
+            tac_latent = Some(tactile_flow_loss(pred.clone(), target, weight(&noise.t_tactile)));
+        }
+        if set.tactile_decoded {
+            let [b, n, d] = pred.dims();
+            let x0_hat = predicted_x0(x_t, pred, sigma(&noise.t_tactile)).narrow(1, 1, n - 1).reshape([b * (n - 1), d]);
+            let r = decoder.forward(x0_hat);
+            let m = mse(r.force, batch.target_force.clone())
+                + mse(r.flow, batch.target_flow.clone())
+                + mse(r.wrench, batch.target_wrench.clone());
+            tac_decoded = Some(m.div_scalar(3.0));
+        }
+    }
+    Ok(Stage2Terms::combine(weights, video, action, tac_latent, tac_decoded, contact))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stage2::cache::Shard;
+    use crate::stage2::chunk::ChunkGeometry;
+    use crate::stage2::data::{EpisodeLatents, Stage2Dataset};
+    use burn::optim::GradientsParams;
+
+    fn dataset() -> Stage2Dataset {
+        let n = 40;
+        let mut s = Shard::default();
+        let mut rng = ChaCha8Rng::seed_from_u64(3);
+        let mut put = |k: &str, shape: Vec<usize>| {
+            let len: usize = shape.iter().product();
+            s.tensors.insert(k.into(), (shape, normals(&mut rng, len)));
+        };
+        put("video", vec![n, 48, 4, 8]);
+        put("z_tac", vec![n, 128]);
+        put("force", vec![n, 2, 3, 35, 20]);
+        put("flow", vec![n, 2, 3, 35, 20]);
+        put("wrench", vec![n, 12]);
+        put("joints", vec![n, 7]);
+        put("actions", vec![n, 7]);
+        s.tensors.insert("contact".into(), (vec![n], (0..n).map(|i| f32::from(u8::from(i > 20))).collect()));
+        s.meta.insert("prompt".into(), "grasp the chip".into());
+        Stage2Dataset::new(vec![EpisodeLatents::from_shard(&s, "e").unwrap()], ChunkGeometry::paper(), 1)
+    }
+
+    fn tiny() -> MotConfig {
+        let mut c = MotConfig::tiny();
+        c.layers = 1;
+        c
+    }
+
+    #[test]
+    fn each_variant_optimizes_its_loss_set() {
+        let device = backend::cpu();
+        let ds = dataset();
+        let decoder = saf::network::SafConfig::paper().init_decoder(&device);
+        for v in Stage2Variant::ALL {
+            let model = Stage2Model::new(tiny(), v, 16, &device);
+            let batch = ds.batch(&[0, 30], &device);
+            let noise = draw_noise(&batch, 42, 0, &device);
+            let t = stage2_loss(&model, &decoder, batch, noise, v, Stage2Weights::paper()).unwrap();
+            let set = v.losses();
+            let present = (t.video.is_some(), t.tac_latent.is_some(), t.tac_decoded.is_some(), t.contact.is_some());
+            assert_eq!(present, (set.video, set.tactile_latent, set.tactile_decoded, set.contact), "{v}");
+            assert_eq!(model.history.is_some(), v == Stage2Variant::Tacwam, "{v}: history encoder only for tacwam");
+            assert_eq!(model.mot.tactile.is_some(), v.has_tactile(), "{v}");
+            assert!(t.total.into_scalar::<f32>().is_finite());
+        }
+    }
+
+    #[test]
+    fn the_frozen_decoder_gets_no_gradient_but_passes_one_to_the_generator() {
+        let device = backend::cpu().autodiff();
+        let ds = dataset();
+        let decoder = saf::network::SafConfig::paper().init_decoder(&device).freeze();
+        let model = Stage2Model::new(tiny(), Stage2Variant::Tacwam, 16, &device);
+        let batch = ds.batch(&[5, 25], &device);
+        let noise = draw_noise(&batch, 42, 0, &device);
+        let t = stage2_loss(&model, &decoder, batch, noise, Stage2Variant::Tacwam, Stage2Weights::paper()).unwrap();
+        let mut grads = t.tac_decoded.unwrap().backward();
+        assert_eq!(GradientsParams::from_module(&mut grads, &decoder).len(), 0, "R_tac stays frozen");
+        let g = GradientsParams::from_module(&mut grads, &model.mot.tactile.unwrap());
+        assert!(!g.is_empty(), "the decoded term trains the tactile expert");
+    }
+
+    #[test]
+    fn noise_is_a_function_of_seed_and_step() {
+        let device = backend::cpu();
+        let ds = dataset();
+        let batch = ds.batch(&[1, 2], &device);
+        let a = draw_noise(&batch, 42, 7, &device);
+        let b = draw_noise(&batch, 42, 7, &device);
+        let c = draw_noise(&batch, 42, 8, &device);
+        let v = |t: Tensor<3>| t.into_data().to_vec::<f32>().unwrap();
+        assert_eq!(v(a.action.clone()), v(b.action.clone()));
+        assert_eq!(a.t_tactile, b.t_tactile);
+        assert_ne!(v(a.action), v(c.action));
+        assert_ne!(a.t_video.t, a.t_action.t, "independent timesteps per stream");
+    }
+}
