@@ -1,80 +1,186 @@
-//! `cargo xtask train`: training runs. Stage 1 (SAF) is built; Stage 2 comes with the
-//! mot-generator. The logic lives in the `trainer` crate.
+//! `cargo xtask train`: the training pipeline. With no arguments: simulator demos if absent,
+//! Stage 1 (reused when `runs/stage1` already has a checkpoint), the latent cache, and Stage 2
+//! for `tacwam` at the tiny preset. The logic lives in the `trainer` crate.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use anyhow::Context;
 use backend::DeviceChoice;
 use trainer::stage1::{RunOptions, Stage1Config};
+use trainer::stage2::{Stage2Config, Stage2Variant};
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Which stage: 1 (SAF encoder/decoder), 2 (generator; not built yet) or all.
+    /// Which stage: 1 (SAF encoder/decoder), 2 (generator) or all.
     #[arg(long, default_value = "all")]
     stage: String,
-    /// Named preset the config starts from (stage 1: paper, cpu, smoke).
+    /// Named preset both stages start from: cpu (tiny generator, CPU-sized), paper, smoke.
     #[arg(long, default_value = "cpu")]
     preset: String,
-    /// TOML file merged over the preset.
+    /// TOML file merged over the Stage 2 preset (over Stage 1's with `--stage 1`).
     #[arg(long)]
-    config: Option<PathBuf>,
-    /// Continue the run in the output folder from its latest checkpoint.
+    config: Option<std::path::PathBuf>,
+    /// Stage 2 variants to train, comma-separated (tacwam, wo_history, wo_history_attn_at,
+    /// wo_history_attn_vt, fast_wam, vt_wam, vla).
+    #[arg(long, default_value = "tacwam")]
+    variants: String,
+    /// Episode folder for both stages.
+    #[arg(long)]
+    data: Option<String>,
+    /// Stage 2 epochs.
+    #[arg(long)]
+    epochs: Option<u64>,
+    /// Continue runs from their latest checkpoints.
     #[arg(long, conflicts_with = "fresh")]
     resume: bool,
-    /// Delete an earlier run in the output folder first.
+    /// Delete earlier runs in the output folders first (Stage 1 included with --stage all).
     #[arg(long)]
     fresh: bool,
     /// Compute device: cpu, wgpu (`--features gpu`), cuda (`--features cuda`).
     #[arg(long, default_value = "cpu")]
     device: DeviceChoice,
-    /// Print the resolved config and exit.
+    /// Print the resolved config(s) and exit.
     #[arg(long)]
     print_config: bool,
-    /// `key=value` overrides, e.g. `optim.lr=3e-4 data.dir=runs/demos train.epochs=2`.
+    /// `key=value` overrides of the stage being run (`--stage all`: Stage 2; prefix `stage1.` for
+    /// Stage 1), e.g. `optim.lr=3e-4 train.batch_size=4 stage1.train.epochs=2`.
     overrides: Vec<String>,
 }
 
-pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
-    match args.stage.as_str() {
-        "1" | "all" => {}
-        "2" => {
-            anyhow::bail!("--stage 2: the Stage 2 trainer is not built yet (it needs the mot-generator); use --stage 1")
+fn split_overrides(args: &Args) -> (Vec<String>, Vec<String>) {
+    let (mut s1, mut s2) = (Vec::new(), Vec::new());
+    for o in &args.overrides {
+        match (o.strip_prefix("stage1."), o.strip_prefix("stage2."), args.stage.as_str()) {
+            (Some(rest), _, _) => s1.push(rest.to_string()),
+            (_, Some(rest), _) => s2.push(rest.to_string()),
+            (_, _, "1") => s1.push(o.clone()),
+            _ => s2.push(o.clone()),
         }
-        other => anyhow::bail!("--stage `{other}`: expected 1, 2 or all"),
     }
+    (s1, s2)
+}
+
+fn stage1_config(args: &Args, overrides: &[String]) -> anyhow::Result<Stage1Config> {
     let preset = Stage1Config::preset(&args.preset)
         .with_context(|| format!("--preset `{}`: expected one of {}", args.preset, Stage1Config::PRESETS.join(", ")))?;
-    // A resumed run starts from its own saved config; overrides still apply on top.
     let saved = Path::new(&preset.output.dir).join("config.toml");
-    let base = if args.resume && args.config.is_none() && saved.exists() {
-        toml::from_str(&std::fs::read_to_string(&saved)?).with_context(|| format!("{}", saved.display()))?
+    let base = if args.resume && saved.exists() {
+        toml::from_str(&std::fs::read_to_string(&saved)?).with_context(|| saved.display().to_string())?
     } else {
         preset
     };
-    let cfg = trainer::config::resolve(&base, args.config.as_deref(), &args.overrides)?;
+    let file = if args.stage == "1" { args.config.as_deref() } else { None };
+    let mut cfg = trainer::config::resolve(&base, file, overrides)?;
+    if let Some(d) = &args.data {
+        cfg.data.dir = d.clone();
+    }
+    Ok(cfg)
+}
+
+fn stage2_config(args: &Args, variant: Stage2Variant, overrides: &[String]) -> anyhow::Result<Stage2Config> {
+    let mut preset = Stage2Config::preset(&args.preset)
+        .with_context(|| format!("--preset `{}`: expected one of {}", args.preset, Stage2Config::PRESETS.join(", ")))?;
+    preset.variant = variant.name().into();
+    let saved = Path::new(&preset.run_dir()).join("config.toml");
+    let base = if args.resume && saved.exists() {
+        toml::from_str(&std::fs::read_to_string(&saved)?).with_context(|| saved.display().to_string())?
+    } else {
+        preset
+    };
+    let mut cfg = trainer::config::resolve(&base, args.config.as_deref(), overrides)?;
+    cfg.variant = variant.name().into();
+    if let Some(d) = &args.data {
+        cfg.data.dir = d.clone();
+    }
+    if let Some(e) = args.epochs {
+        cfg.train.epochs = e;
+    }
+    Ok(cfg)
+}
+
+pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
+    let (run1, run2) = match args.stage.as_str() {
+        "1" => (true, false),
+        "2" => (false, true),
+        "all" => (true, true),
+        other => anyhow::bail!("--stage `{other}`: expected 1, 2 or all"),
+    };
+    let variants: Vec<Stage2Variant> = args
+        .variants
+        .split(',')
+        .map(|v| v.parse::<Stage2Variant>().map_err(anyhow::Error::msg))
+        .collect::<Result<_, _>>()?;
+    let (o1, o2) = split_overrides(args);
+    let started = std::time::Instant::now();
+    let s1 = stage1_config(args, &o1)?;
+    let s2: Vec<Stage2Config> = variants.iter().map(|&v| stage2_config(args, v, &o2)).collect::<Result<_, _>>()?;
     if args.print_config {
-        print!("{}", trainer::config::to_toml(&cfg)?);
+        if run1 {
+            println!("# stage 1\n{}", trainer::config::to_toml(&s1)?);
+        }
+        for c in s2.iter().filter(|_| run2) {
+            println!("# stage 2 ({})\n{}", c.variant, trainer::config::to_toml(c)?);
+        }
         return Ok(());
     }
-    ensure_demos(Path::new(&cfg.data.dir))?;
-    let opts = RunOptions {
-        device: args.device.device()?,
-        resume: args.resume,
-        fresh: args.fresh,
-        progress: true,
-        stop_after: None,
-    };
+    let device = args.device.device()?;
+    let opts = RunOptions { device, resume: args.resume, fresh: args.fresh, progress: true, stop_after: None };
+    if run1 {
+        ensure_demos(Path::new(&s1.data.dir))?;
+        let has_checkpoint = trainer::stage2::stage1_checkpoint(Path::new(&s1.output.dir)).is_ok();
+        if args.stage == "all" && has_checkpoint && !args.fresh && !args.resume {
+            println!("stage 1: reusing {} (pass --fresh to retrain it)", s1.output.dir);
+        } else {
+            run_stage1(&s1, &opts)?;
+        }
+    }
+    if run2 {
+        for cfg in &s2 {
+            println!(
+                "stage 2 ({}): preset {}, generator {}, batch {} x {}, epochs {}, lr {:e}, device {}",
+                cfg.variant,
+                cfg.preset,
+                cfg.model.preset,
+                cfg.train.batch_size,
+                cfg.train.grad_accumulation,
+                cfg.train.epochs,
+                cfg.optim.lr,
+                args.device
+            );
+            let r = trainer::stage2::train(cfg, &opts)?;
+            let get = |t: &trainer::stage2::Terms, k: &str| t.get(k).copied().unwrap_or(f64::NAN);
+            println!(
+                "stage 2 ({}): {} steps on {} chunks ({} held out) in {:.1} s, {:.1} samples/s; cache {} hits, {} built",
+                r.variant, r.steps, r.samples[0], r.samples[1], r.wall_s, r.samples_per_s, r.cache[0], r.cache[1]
+            );
+            for (k, v) in &r.last {
+                println!(
+                    "  held-out {k:<12} {:.4} -> {:.4} ({:.1}x lower)",
+                    get(&r.initial, k),
+                    v,
+                    get(&r.initial, k) / v
+                );
+            }
+            println!("  checkpoint {}", r.checkpoint.display());
+            println!("  curves     {}", r.run_dir.join("loss_terms.png").display());
+        }
+    }
+    println!("done in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn run_stage1(cfg: &Stage1Config, opts: &RunOptions) -> anyhow::Result<()> {
     println!(
-        "stage 1: preset {}, data {}, batch {}, epochs {}, lr {:e}, device {}",
-        cfg.preset, cfg.data.dir, cfg.train.batch_size, cfg.train.epochs, cfg.optim.lr, args.device
+        "stage 1: preset {}, data {}, batch {}, epochs {}, lr {:e}",
+        cfg.preset, cfg.data.dir, cfg.train.batch_size, cfg.train.epochs, cfg.optim.lr
     );
-    let r = trainer::stage1::train(&cfg, &opts)?;
+    let r = trainer::stage1::train(cfg, opts)?;
     println!(
         "stage 1: {} steps on {} frames ({} held out) in {:.1} s, {:.1} frames/s",
         r.steps, r.frames[0], r.frames[1], r.wall_s, r.samples_per_s
     );
     println!(
-        "{} loss {:.4} -> {:.4} ({:.1}x lower); force {:.4} -> {:.4}, wrench {:.4} -> {:.4}, flow {:.4} -> {:.4}",
+        "  {} loss {:.4} -> {:.4} ({:.1}x lower); force {:.4} -> {:.4}, wrench {:.4} -> {:.4}, flow {:.4} -> {:.4}",
         r.evaluated_on,
         r.initial.total,
         r.last.total,
@@ -86,11 +192,8 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         r.initial.flow,
         r.last.flow
     );
-    println!("checkpoint {}", r.checkpoint.display());
-    println!("curves     {}", r.run_dir.join("loss.png").display());
-    if args.stage == "all" {
-        println!("stage 2: not built yet (needs the mot-generator); stopping after stage 1");
-    }
+    println!("  checkpoint {}", r.checkpoint.display());
+    println!("  curves     {}", r.run_dir.join("loss.png").display());
     Ok(())
 }
 
@@ -99,7 +202,7 @@ fn ensure_demos(dir: &Path) -> anyhow::Result<()> {
     let has_episodes = std::fs::read_dir(dir)
         .map(|d| d.flatten().any(|e| e.path().extension().is_some_and(|x| x == "mcap")))
         .unwrap_or(false);
-    if has_episodes {
+    if has_episodes || dir.is_file() {
         return Ok(());
     }
     if dir != Path::new("runs/demos") {

@@ -9,7 +9,6 @@ use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
-use indicatif::{ProgressBar, ProgressStyle};
 use losses::objective::{Stage1Weights, stage1_loss};
 use saf::appearance::PixelUnshuffleEncoder;
 use saf::network::SafAutoencoder;
@@ -21,6 +20,7 @@ use super::config::Stage1Config;
 use super::data::{LoadOptions, Stage1Batch, TactileDataset, episode_files, epoch_order, split_by_task};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
+use crate::run::{prepare_run_dir, progress_bar, rayon_pool};
 use crate::{TrainError, config, init};
 
 /// Runtime choices that are not hyper-parameters.
@@ -194,33 +194,11 @@ pub fn train(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Trai
     pool.install(|| train_inner(cfg, opts))
 }
 
-fn rayon_pool(threads: usize) -> Result<rayon::ThreadPool, TrainError> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| TrainError::Data { what: "train.threads".into(), detail: e.to_string() })
-}
-
 fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, TrainError> {
     let started = Instant::now();
     let run_dir = PathBuf::from(&cfg.output.dir);
     let ckpts = CheckpointSet::new(run_dir.join("checkpoints"));
-    if opts.fresh && run_dir.exists() {
-        std::fs::remove_dir_all(&run_dir).map_err(|source| TrainError::Io {
-            path: run_dir.clone(),
-            op: "removing the earlier run",
-            source,
-        })?;
-    }
-    let resume_from = if opts.resume { ckpts.latest()? } else { None };
-    if !opts.resume && !ckpts.steps()?.is_empty() {
-        return Err(TrainError::RunExists { dir: run_dir });
-    }
-    std::fs::create_dir_all(&run_dir).map_err(|source| TrainError::Io {
-        path: run_dir.clone(),
-        op: "creating",
-        source,
-    })?;
+    let resume_from = prepare_run_dir(&run_dir, &ckpts, opts)?;
     let config_toml = config::to_toml(cfg)?;
     std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(|source| TrainError::Io {
         path: run_dir.join("config.toml"),
@@ -412,17 +390,4 @@ pub fn write_figures(run_dir: &Path) -> Result<(), TrainError> {
     }
     terms.save(run_dir.join("loss_terms"))?;
     Ok(())
-}
-
-fn progress_bar(show: bool, len: u64, what: &'static str) -> ProgressBar {
-    if !show {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(len);
-    let style = ProgressStyle::with_template("{prefix:>16} [{bar:30}] {pos}/{len} {elapsed_precise} (eta {eta}) {msg}")
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> ");
-    bar.set_style(style);
-    bar.set_prefix(what);
-    bar
 }

@@ -84,11 +84,13 @@ pub struct Stage2Batch {
     pub action_is_pad: Tensor<2, Bool>,
     /// Normalized joints at `t0`, `[B, 7]`.
     pub proprio: Tensor<2>,
-    /// Decoder targets of the tactile futures `T1:H`: force, flow `[B * H, 2, 3, 35, 20]`.
+    /// Indices (into `T0:H`) of the futures the targets belong to.
+    pub decoded: Vec<usize>,
+    /// Decoder targets of those tactile futures: force, flow `[B * K, 2, 3, 35, 20]`.
     pub target_force: Tensor<5>,
     /// See `target_force`.
     pub target_flow: Tensor<5>,
-    /// Wrench targets `[B * H, 12]`.
+    /// Wrench targets `[B * K, 12]`.
     pub target_wrench: Tensor<2>,
     /// Prompt of each sample.
     pub prompts: Vec<String>,
@@ -103,17 +105,33 @@ pub struct Stage2Dataset {
     pub geometry: ChunkGeometry,
     /// `(episode, t0)` of every sample.
     pub samples: Vec<(usize, usize)>,
+    /// Future tactile indices (1-based into `T0:H`) whose decoder targets a batch carries.
+    pub decoded: Vec<usize>,
+}
+
+/// `n` indices in `1..=h`, evenly spaced and ending at `h` (`n >= h`: all of them).
+pub fn decoded_indices(h: usize, n: usize) -> Vec<usize> {
+    let n = n.clamp(1, h.max(1));
+    (0..n).map(|j| ((j + 1) * h) / n).collect()
 }
 
 impl Stage2Dataset {
-    /// Every chunk start taken every `stride` frames of each episode.
+    /// Every chunk start taken every `stride` frames of each episode; decoder targets for every
+    /// future tactile step (see [`Stage2Dataset::with_decoded`]).
     pub fn new(episodes: Vec<EpisodeLatents>, geometry: ChunkGeometry, stride: usize) -> Self {
         let samples = episodes
             .iter()
             .enumerate()
             .flat_map(|(e, ep)| geometry.starts(ep.n, stride).into_iter().map(move |t| (e, t)))
             .collect();
-        Self { episodes, geometry, samples }
+        let decoded = decoded_indices(geometry.tactile_horizon, geometry.tactile_horizon);
+        Self { episodes, geometry, samples, decoded }
+    }
+
+    /// Carries decoder targets for `n` evenly spaced future steps only.
+    pub fn with_decoded(mut self, n: usize) -> Self {
+        self.decoded = decoded_indices(self.geometry.tactile_horizon, n);
+        self
     }
 
     /// Samples of the given episodes.
@@ -146,7 +164,7 @@ impl Stage2Dataset {
             for &t in &ix.tactile {
                 tactile.extend_from_slice(&ep.z_tac[t * d..(t + 1) * d]);
             }
-            for &t in &ix.tactile[1..] {
+            for t in self.decoded.iter().map(|&k| ix.tactile[k]) {
                 force.extend_from_slice(&ep.force[t * FIELD..(t + 1) * FIELD]);
                 flow.extend_from_slice(&ep.flow[t * FIELD..(t + 1) * FIELD]);
                 wrench.extend_from_slice(&ep.wrench[t * 12..(t + 1) * 12]);
@@ -164,6 +182,7 @@ impl Stage2Dataset {
             prompts.push(ep.prompt.clone());
         }
         let (f, ht, ha, hw) = (g.video_frames, g.tactile_horizon, g.action_horizon, g.history);
+        let kd = self.decoded.len();
         Stage2Batch {
             video: Tensor::from_data(TensorData::new(video, [b, c, f, h, w]), device),
             tactile: Tensor::from_data(TensorData::new(tactile, [b, 1 + ht, d]), device),
@@ -172,9 +191,10 @@ impl Stage2Dataset {
             action: Tensor::from_data(TensorData::new(action, [b, ha, 7]), device),
             action_is_pad: Tensor::from_data(TensorData::new(pad, [b, ha]), device),
             proprio: Tensor::from_data(TensorData::new(proprio, [b, 7]), device),
-            target_force: Tensor::from_data(TensorData::new(force, [b * ht, 2, 3, 35, 20]), device),
-            target_flow: Tensor::from_data(TensorData::new(flow, [b * ht, 2, 3, 35, 20]), device),
-            target_wrench: Tensor::from_data(TensorData::new(wrench, [b * ht, 12]), device),
+            decoded: self.decoded.clone(),
+            target_force: Tensor::from_data(TensorData::new(force, [b * kd, 2, 3, 35, 20]), device),
+            target_flow: Tensor::from_data(TensorData::new(flow, [b * kd, 2, 3, 35, 20]), device),
+            target_wrench: Tensor::from_data(TensorData::new(wrench, [b * kd, 12]), device),
             prompts,
         }
     }
@@ -223,7 +243,7 @@ mod tests {
         assert_eq!([v[12], v[14], v[16]], [38000.0, 39000.0, 39000.0]);
         let t = values(b.tactile);
         assert_eq!((t[0], t[3], t[12]), (2000.0, 3000.0, 6000.0));
-        let pad = b.action_is_pad.into_data().to_vec::<bool>().unwrap();
+        let pad = b.action_is_pad.into_data().try_to_vec::<bool>().unwrap();
         assert_eq!(pad, [false, false, false, false, false, false, true, true]);
         let c = values(b.contact);
         // t0 = 2: history frames 0,0,0,0,1,2, no contact; t0 = 38: all in contact. A 6-step
@@ -233,6 +253,14 @@ mod tests {
         assert_eq!(b.target_wrench.dims(), [8, 12]);
         assert_eq!(values(b.target_wrench)[0], 3000.0, "targets start at T1");
         assert_eq!(values(b.proprio)[7], 38000.0);
+        // Only some futures decoded: targets of T2 and T4.
+        let ds = ds.with_decoded(2);
+        assert_eq!(ds.decoded, [2, 4]);
+        let b = ds.batch(&[2], &device);
+        assert_eq!(b.target_wrench.dims(), [2, 12]);
+        assert_eq!(values(b.target_wrench)[12], 6000.0, "T4 of t0 = 2 is frame 6");
+        assert_eq!(decoded_indices(32, 4), [8, 16, 24, 32]);
+        assert_eq!(decoded_indices(32, 32), (1..=32).collect::<Vec<_>>());
     }
 
     #[test]

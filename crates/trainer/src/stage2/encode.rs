@@ -169,7 +169,7 @@ mod tests {
         assert_ne!(&v[..per], &v[69 * per..]);
         // z_tac of a frame equals encoding that frame alone (chunking changes nothing).
         let tactile = TactileDataset::load(
-            &[path.clone()],
+            std::slice::from_ref(&path),
             &stats,
             LoadOptions { contact: ContactThreshold::default(), stride: 1 },
             |_, _| {},

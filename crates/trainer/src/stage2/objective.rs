@@ -191,8 +191,11 @@ pub fn stage2_loss(
             tac_latent = Some(tactile_flow_loss(pred.clone(), target, weight(&noise.t_tactile)));
         }
         if set.tactile_decoded {
-            let [b, n, d] = pred.dims();
-            let x0_hat = predicted_x0(x_t, pred, sigma(&noise.t_tactile)).narrow(1, 1, n - 1).reshape([b * (n - 1), d]);
+            let [b, _, d] = pred.dims();
+            let k = batch.decoded.len();
+            let idx: Vec<i64> = batch.decoded.iter().map(|&i| i as i64).collect();
+            let idx = Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(idx, [k]), &device);
+            let x0_hat = predicted_x0(x_t, pred, sigma(&noise.t_tactile)).select(1, idx).reshape([b * k, d]);
             let r = decoder.forward(x0_hat);
             let m = mse(r.force, batch.target_force.clone())
                 + mse(r.flow, batch.target_flow.clone())
@@ -279,7 +282,7 @@ mod tests {
         let a = draw_noise(&batch, 42, 7, &device);
         let b = draw_noise(&batch, 42, 7, &device);
         let c = draw_noise(&batch, 42, 8, &device);
-        let v = |t: Tensor<3>| t.into_data().to_vec::<f32>().unwrap();
+        let v = |t: Tensor<3>| t.into_data().try_to_vec::<f32>().unwrap();
         assert_eq!(v(a.action.clone()), v(b.action.clone()));
         assert_eq!(a.t_tactile, b.t_tactile);
         assert_ne!(v(a.action), v(c.action));

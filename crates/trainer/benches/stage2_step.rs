@@ -1,0 +1,79 @@
+//! Stage 2 training throughput at the `tiny` preset on CPU (batch 8, one thread): one optimizer
+//! step (noise, forward, objective, backward, global clip, AdamW) from a warm latent cache, and
+//! the same step when the batch's frames must first go through the frozen encoders (what a run
+//! without the cache pays per sample), for `tacwam` and `fast_wam`.
+//!
+//! `cargo bench -p trainer --bench stage2_step`
+
+use std::hint::black_box;
+
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use losses::objective::Stage2Weights;
+use mot_generator::config::MotConfig;
+use saf::appearance::PixelUnshuffleEncoder;
+use tactile_io::demo::DemoConfig;
+use tactile_io::episode::{EpisodeWriter, SyncConfig, WriterConfig};
+use tactile_io::payload::{ContactThreshold, EpisodeOutcome};
+use tactile_io::stats::DatasetStats;
+use trainer::stage2::chunk::ChunkGeometry;
+use trainer::stage2::data::{EpisodeLatents, Stage2Dataset};
+use trainer::stage2::encode::encode_episode;
+use trainer::stage2::objective::{Stage2Model, draw_noise, stage2_loss};
+use trainer::stage2::{Stage2Config, Stage2Variant};
+
+fn bench(c: &mut Criterion) {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let demo = DemoConfig { n_frames: 80, ..DemoConfig::tiny() };
+    let path = tmp.path().join("demo.mcap");
+    let mut w = EpisodeWriter::create(&path, demo.meta(), &WriterConfig::default()).expect("writer");
+    for f in demo.frames() {
+        w.write_frame(&f).expect("frame");
+    }
+    w.finish(&EpisodeOutcome { success: None, failure_reason: None }).expect("finish");
+    let stats = DatasetStats::compute(&[&path], SyncConfig::default(), 5.0).expect("stats");
+    let plain = backend::cpu();
+    let ad = plain.clone().autodiff();
+    let saf = saf::network::SafConfig::paper();
+    let encoder = saf.init_encoder(&plain);
+    let decoder = saf.init_decoder(&ad);
+    let encode =
+        || encode_episode(&path, &stats, &encoder, &PixelUnshuffleEncoder, ContactThreshold::default(), &plain);
+    let shard = encode().expect("encode");
+    let cfg = Stage2Config::cpu();
+    let ds =
+        Stage2Dataset::new(vec![EpisodeLatents::from_shard(&shard, "demo").expect("shard")], ChunkGeometry::paper(), 4)
+            .with_decoded(cfg.loss.decoded_steps);
+    let idx: Vec<usize> = (0..8).collect();
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+    let mut g = c.benchmark_group("stage2_step_tiny_b8");
+    g.sample_size(10);
+    g.throughput(Throughput::Elements(8));
+    for variant in [Stage2Variant::Tacwam, Stage2Variant::FastWam] {
+        let mut model = Some(trainer::init::seeded(Stage2Model::new(MotConfig::tiny(), variant, 16, &ad), 42));
+        let mut optim = cfg.optim.adamw();
+        let mut step = 0u64;
+        let mut run = |cold: bool| {
+            pool.install(|| {
+                if cold {
+                    // Without the cache every sample's frames go through the frozen encoders; an
+                    // 80-frame episode covers the 8 chunks of the batch (starts 0..28 at stride 4).
+                    black_box(encode().expect("encode"));
+                }
+                let batch = ds.batch(&idx, &ad);
+                let noise = draw_noise(&batch, 42, step, &ad);
+                step += 1;
+                let m = model.take().expect("model");
+                let t = stage2_loss(&m, &decoder, batch, noise, variant, Stage2Weights::paper()).expect("loss");
+                let mut grads = burn::optim::GradientsParams::from_grads(t.total.backward(), &m);
+                trainer::optim::clip_global_norm(&m, &mut grads, 1.0);
+                model = Some(optim.step(1e-4, m, grads));
+            })
+        };
+        g.bench_function(format!("{variant}_warm_cache"), |b| b.iter(|| run(false)));
+        g.bench_function(format!("{variant}_no_cache"), |b| b.iter(|| run(true)));
+    }
+    g.finish();
+}
+
+criterion_group!(benches, bench);
+criterion_main!(benches);

@@ -1,0 +1,206 @@
+//! The Stage 2 config: every hyper-parameter of a generator training run, with named presets.
+
+use serde::{Deserialize, Serialize};
+
+use crate::optim::OptimConfig;
+
+/// Data and the frozen Stage 1 modules.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stage2Data {
+    /// Folder of `*.mcap` episodes.
+    pub dir: String,
+    /// Stage 1 run folder (its latest checkpoint) or checkpoint folder.
+    pub stage1: String,
+    /// Latent cache folder.
+    pub cache_dir: String,
+    /// Fraction of each task's episodes held out.
+    pub held_out_fraction: f64,
+    /// A chunk starts every n frames.
+    pub chunk_stride: u64,
+    /// Held-out samples evaluated (spread evenly over the held-out chunks).
+    pub eval_samples: u64,
+    /// Contact threshold, N.
+    pub contact_threshold_n: f32,
+}
+
+/// The generator.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stage2Model {
+    /// Generator preset (`tiny`, `paper`).
+    pub preset: String,
+    /// Prompt length in tokens.
+    pub text_len: usize,
+}
+
+/// Stage 2 loss weights (SPEC 4.5).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stage2Loss {
+    /// Video flow matching.
+    pub video: f32,
+    /// Action flow matching.
+    pub action: f32,
+    /// Tactile-latent flow matching.
+    pub tac_latent: f32,
+    /// Decoded tactile consistency.
+    pub tac_decoded: f32,
+    /// Contact BCE.
+    pub contact: f32,
+    /// How many of the 32 future tactile latents the decoded term runs through `R_tac`, evenly
+    /// spaced and ending at the last (32 = all, the paper; fewer is a CPU economy: decoding is
+    /// the most expensive part of a step).
+    pub decoded_steps: usize,
+}
+
+/// The loop.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stage2Loop {
+    /// Samples per micro-batch.
+    pub batch_size: usize,
+    /// Micro-batches per optimizer step.
+    pub grad_accumulation: usize,
+    /// Passes over the training chunks.
+    pub epochs: u64,
+    /// Cap on optimizer steps (0 = none).
+    pub max_steps: u64,
+    /// Seed of initialization, data order and noise.
+    pub seed: u64,
+    /// Held-out evaluation period (also at step 0 and at the end).
+    pub eval_every: u64,
+    /// Checkpoint period (also at the end).
+    pub checkpoint_every: u64,
+    /// Numbered checkpoints kept.
+    pub keep_checkpoints: usize,
+    /// CPU threads (0 = all cores).
+    pub threads: usize,
+}
+
+/// A whole Stage 2 run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stage2Config {
+    /// The preset this config started from.
+    pub preset: String,
+    /// The training variant (`tacwam`, `wo_history`, ..., see `Stage2Variant`).
+    pub variant: String,
+    /// Data.
+    pub data: Stage2Data,
+    /// The generator.
+    pub model: Stage2Model,
+    /// Loss weights.
+    pub loss: Stage2Loss,
+    /// Optimizer and schedule.
+    pub optim: OptimConfig,
+    /// The loop.
+    pub train: Stage2Loop,
+    /// Run folder; `{variant}` is replaced by the variant's name.
+    pub output_dir: String,
+}
+
+impl Stage2Config {
+    /// Preset names.
+    pub const PRESETS: [&'static str; 3] = ["paper", "cpu", "smoke"];
+
+    /// The paper's settings: batch 8 with accumulation 2, 20 epochs, AdamW lr 1e-4 cosine, wd
+    /// 1e-2, clip 1.0, seed 42; the `paper` generator.
+    pub fn paper() -> Self {
+        Self {
+            preset: "paper".into(),
+            variant: "tacwam".into(),
+            data: Stage2Data {
+                dir: "runs/demos".into(),
+                stage1: "runs/stage1".into(),
+                cache_dir: "runs/cache".into(),
+                held_out_fraction: 0.25,
+                chunk_stride: 1,
+                eval_samples: 64,
+                contact_threshold_n: 0.5,
+            },
+            model: Stage2Model { preset: "paper".into(), text_len: 128 },
+            loss: Stage2Loss {
+                video: 1.0,
+                action: 1.0,
+                tac_latent: 1.0,
+                tac_decoded: 0.5,
+                contact: 0.1,
+                decoded_steps: 32,
+            },
+            optim: OptimConfig::paper(),
+            train: Stage2Loop {
+                batch_size: 8,
+                grad_accumulation: 2,
+                epochs: 20,
+                max_steps: 0,
+                seed: 42,
+                eval_every: 200,
+                checkpoint_every: 500,
+                keep_checkpoints: 3,
+                threads: 0,
+            },
+            output_dir: "runs/stage2/{variant}".into(),
+        }
+    }
+
+    /// The CPU default: the `tiny` generator, chunks every 4 frames, no accumulation, 4 of the 32
+    /// tactile futures decoded for the consistency term, a short cosine with warmup and a 1e-3
+    /// peak (the paper's 1e-4 over 20 epochs does not fit a CPU).
+    pub fn cpu() -> Self {
+        let mut c = Self::paper();
+        c.preset = "cpu".into();
+        c.model = Stage2Model { preset: "tiny".into(), text_len: 16 };
+        c.data.chunk_stride = 4;
+        c.loss.decoded_steps = 4;
+        c.train.grad_accumulation = 1;
+        c.train.epochs = 6;
+        c.train.eval_every = 50;
+        c.train.checkpoint_every = 200;
+        c.train.threads = 1;
+        c.optim.lr = 1e-3;
+        c.optim.warmup_steps = 30;
+        c
+    }
+
+    /// Seconds-long runs for tests.
+    pub fn smoke() -> Self {
+        let mut c = Self::cpu();
+        c.preset = "smoke".into();
+        c.train.batch_size = 2;
+        c.train.epochs = 1;
+        c.train.max_steps = 4;
+        c.train.eval_every = 2;
+        c.train.checkpoint_every = 2;
+        c.data.eval_samples = 4;
+        c.optim.warmup_steps = 0;
+        c
+    }
+
+    /// A preset by name.
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "paper" => Some(Self::paper()),
+            "cpu" => Some(Self::cpu()),
+            "smoke" => Some(Self::smoke()),
+            _ => None,
+        }
+    }
+
+    /// The run folder of this config's variant.
+    pub fn run_dir(&self) -> String {
+        self.output_dir.replace("{variant}", &self.variant)
+    }
+
+    /// The loss weights.
+    pub fn weights(&self) -> losses::objective::Stage2Weights {
+        let l = &self.loss;
+        losses::objective::Stage2Weights {
+            video: l.video,
+            action: l.action,
+            tac_latent: l.tac_latent,
+            tac_decoded: l.tac_decoded,
+            contact: l.contact,
+        }
+    }
+}

@@ -1,0 +1,355 @@
+//! The Stage 2 loop: the latent cache over the episodes (frozen Stage 1 encoder), the generator
+//! and history encoder trained with the full objective (frozen `R_tac`), gradient accumulation,
+//! held-out evaluation of every term, checkpoints and an exact resume (noise, data order and
+//! learning rate are functions of the seed and step).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{GradientsAccumulator, GradientsParams, ModuleOptimizer};
+use burn::tensor::Device;
+use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
+use mot_generator::config::MotConfig;
+use saf::appearance::PixelUnshuffleEncoder;
+use saf::network::SafDecoder;
+use serde::{Deserialize, Serialize};
+use tactile_io::payload::ContactThreshold;
+
+use super::cache::{CacheStatus, LatentCache};
+use super::chunk::ChunkGeometry;
+use super::config::Stage2Config;
+use super::data::{EpisodeLatents, Stage2Dataset};
+use super::encode::encode_episode;
+use super::objective::{Stage2Model, draw_noise, stage2_loss};
+use super::variant::Stage2Variant;
+use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
+use crate::optim::clip_global_norm;
+use crate::run::{prepare_run_dir, progress_bar, rayon_pool};
+use crate::stage1::data::{episode_files, epoch_order, split_by_task};
+use crate::stage1::{RunOptions, Stage1Config};
+use crate::{TrainError, config, init};
+
+/// The loss terms, by name (`video`, `action`, `tac_latent`, `tac_decoded`, `contact`, `total`).
+pub type Terms = BTreeMap<String, f64>;
+
+/// What a finished Stage 2 run reports.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct Stage2Report {
+    /// The variant.
+    pub variant: String,
+    /// The run folder.
+    pub run_dir: PathBuf,
+    /// The final checkpoint.
+    pub checkpoint: PathBuf,
+    /// Optimizer steps in total.
+    pub steps: u64,
+    /// Training and held-out chunks.
+    pub samples: [usize; 2],
+    /// Episodes read from / written to the latent cache in this invocation.
+    pub cache: [usize; 2],
+    /// Held-out terms at step 0.
+    pub initial: Terms,
+    /// Held-out terms at the end.
+    pub last: Terms,
+    /// Wall time of this invocation, s.
+    pub wall_s: f64,
+    /// Training samples per second of optimizer steps.
+    pub samples_per_s: f64,
+}
+
+const TERMS: [&str; 6] = ["video", "action", "tac_latent", "tac_decoded", "contact", "total"];
+
+/// Resolves a Stage 1 run folder to its latest checkpoint (or takes a checkpoint folder).
+pub fn stage1_checkpoint(path: &Path) -> Result<PathBuf, TrainError> {
+    if path.join(checkpoint::INFO_FILE).is_file() {
+        return Ok(path.to_path_buf());
+    }
+    CheckpointSet::new(path.join("checkpoints")).latest()?.ok_or_else(|| TrainError::Data {
+        what: path.display().to_string(),
+        detail: "no Stage 1 checkpoint (train one with `cargo xtask train --stage 1`)".into(),
+    })
+}
+
+fn terms_of(t: &losses::objective::Stage2Terms) -> Terms {
+    t.named().into_iter().map(|(k, v)| (k.to_string(), f64::from(v))).collect()
+}
+
+fn add_terms(sum: &mut Terms, t: &Terms, w: f64) {
+    for (k, v) in t {
+        *sum.entry(k.clone()).or_default() += w * v;
+    }
+}
+
+fn row(step: u64, t: &Terms, extra: &[(&str, f64)]) -> Row {
+    let mut r: Row = vec![("step".into(), step as f64)];
+    r.extend(t.iter().map(|(k, v)| (k.clone(), *v)));
+    r.extend(extra.iter().map(|(k, v)| (k.to_string(), *v)));
+    r
+}
+
+/// Mean held-out terms of `model` (a validation copy on a plain device) over `samples`, with
+/// fixed noise so evaluations at different steps are comparable.
+#[allow(clippy::too_many_arguments)]
+pub fn held_out_terms(
+    model: &Stage2Model,
+    decoder: &SafDecoder,
+    data: &Stage2Dataset,
+    samples: &[usize],
+    variant: Stage2Variant,
+    cfg: &Stage2Config,
+    device: &Device,
+) -> Result<Terms, TrainError> {
+    let mut sum = Terms::new();
+    let bs = cfg.train.batch_size.max(1);
+    for (k, chunk) in samples.chunks(bs).enumerate() {
+        let batch = data.batch(chunk, device);
+        let noise = draw_noise(&batch, cfg.train.seed ^ 0x5eed_e7a1, k as u64, device);
+        let t = stage2_loss(model, decoder, batch, noise, variant, cfg.weights())
+            .map_err(|e| TrainError::Data { what: "stage 2 evaluation".into(), detail: e.to_string() })?;
+        add_terms(&mut sum, &terms_of(&t), chunk.len() as f64);
+    }
+    let n = samples.len().max(1) as f64;
+    Ok(sum.into_iter().map(|(k, v)| (k, v / n)).collect())
+}
+
+/// Trains Stage 2 as `cfg` says.
+pub fn train(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
+    let pool = rayon_pool(cfg.train.threads)?;
+    pool.install(|| train_inner(cfg, opts))
+}
+
+fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
+    let started = Instant::now();
+    let variant: Stage2Variant = cfg.variant.parse().map_err(config::ConfigError::Invalid)?;
+    let mot_cfg = MotConfig::preset(&cfg.model.preset).ok_or_else(|| {
+        config::ConfigError::Invalid(format!("model.preset {:?}: expected tiny or paper", cfg.model.preset))
+    })?;
+    if cfg.train.batch_size == 0 || cfg.train.grad_accumulation == 0 {
+        return Err(config::ConfigError::Invalid(
+            "train.batch_size and train.grad_accumulation must be at least 1".into(),
+        )
+        .into());
+    }
+    let run_dir = PathBuf::from(cfg.run_dir());
+    let ckpts = CheckpointSet::new(run_dir.join("checkpoints"));
+    let resume_from = prepare_run_dir(&run_dir, &ckpts, opts)?;
+    let config_toml = config::to_toml(cfg)?;
+    std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(crate::io(&run_dir, "writing config.toml"))?;
+
+    // Frozen Stage 1 modules.
+    let s1_dir = stage1_checkpoint(Path::new(&cfg.data.stage1))?;
+    let s1 = Checkpoint::open(&s1_dir)?;
+    let s1_cfg: Stage1Config = toml::from_str(&s1.config_toml).map_err(|e| TrainError::Data {
+        what: s1_dir.join(checkpoint::CONFIG_FILE).display().to_string(),
+        detail: e.to_string(),
+    })?;
+    let plain = opts.device.clone();
+    let ad = plain.clone().autodiff();
+    let saf = init::with_path_ids(s1.load_weights(s1_cfg.saf().init_autoencoder(&plain))?);
+    let decoder_eval = saf.decoder.clone();
+    let decoder_train = s1.load_weights(s1_cfg.saf().init_autoencoder(&ad))?.decoder.freeze();
+    let stats = s1.stats.clone();
+
+    // The latent cache.
+    let episodes = episode_files(Path::new(&cfg.data.dir))?;
+    let key = format!("{}-pixel_unshuffle-v1", s1.info.weights_fnv64);
+    let mut cache = LatentCache::open(&cfg.data.cache_dir, &key)?;
+    let contact = ContactThreshold { force_n: cfg.data.contact_threshold_n };
+    let bar = progress_bar(opts.progress, episodes.len() as u64, "latent cache");
+    let (mut hits, mut misses) = (0usize, 0usize);
+    let mut latents = Vec::with_capacity(episodes.len());
+    for path in &episodes {
+        let (shard, status) = cache.get_or_build(path, || {
+            encode_episode(path, &stats, &saf.encoder, &PixelUnshuffleEncoder, contact, &plain)
+        })?;
+        match status {
+            CacheStatus::Hit => hits += 1,
+            CacheStatus::Miss => misses += 1,
+        }
+        latents.push(EpisodeLatents::from_shard(&shard, &path.display().to_string())?);
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    let tasks: Vec<String> = latents.iter().map(|e| e.task.clone()).collect();
+    let (train_eps, held_eps) = split_by_task(&tasks, cfg.data.held_out_fraction, cfg.train.seed);
+    let data = Stage2Dataset::new(latents, ChunkGeometry::paper(), cfg.data.chunk_stride as usize)
+        .with_decoded(cfg.loss.decoded_steps);
+    let train_samples = data.samples_of(&train_eps);
+    let held_all = data.samples_of(&held_eps);
+    let held_all = if held_all.is_empty() { train_samples.clone() } else { held_all };
+    let k = (cfg.data.eval_samples as usize).clamp(1, held_all.len().max(1));
+    let eval_samples: Vec<usize> = (0..k).map(|i| held_all[i * held_all.len() / k]).collect();
+    if train_samples.is_empty() {
+        return Err(TrainError::Data { what: cfg.data.dir.clone(), detail: "no training chunks".into() });
+    }
+
+    // Model and optimizer.
+    let mut model = init::seeded(Stage2Model::new(mot_cfg, variant, cfg.model.text_len, &ad), cfg.train.seed);
+    let mut optim = cfg.optim.adamw();
+    let mut step = 0u64;
+    if let Some(dir) = &resume_from {
+        let ckpt = Checkpoint::open(dir)?;
+        model = init::with_path_ids(ckpt.load_weights(model)?);
+        let bytes = ckpt.optimizer_state()?.ok_or_else(|| TrainError::Resume {
+            dir: dir.clone(),
+            detail: "the checkpoint has no optimizer state".into(),
+        })?;
+        optim = optim
+            .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+            .map_err(|e| TrainError::Resume { dir: dir.clone(), detail: format!("optimizer state: {e}") })?;
+        step = ckpt.info.step;
+    }
+
+    let (bs, accum) = (cfg.train.batch_size, cfg.train.grad_accumulation);
+    let per_step = bs * accum;
+    let steps_per_epoch = train_samples.len().div_ceil(per_step) as u64;
+    let mut total = cfg.train.epochs * steps_per_epoch;
+    if cfg.train.max_steps > 0 {
+        total = if cfg.train.epochs > 0 { total.min(cfg.train.max_steps) } else { cfg.train.max_steps };
+    }
+    let resume_after = resume_from.as_ref().map(|_| step);
+    let mut train_cols = vec!["step", "lr", "grad_norm", "samples_per_s"];
+    train_cols.extend(TERMS);
+    let mut eval_cols = vec!["step"];
+    eval_cols.extend(TERMS);
+    let mut train_log = MetricsLog::open(&run_dir, "train", &train_cols, resume_after)?;
+    let mut eval_log = MetricsLog::open(&run_dir, "eval", &eval_cols, resume_after)?;
+    let eval_now =
+        |model: &Stage2Model| held_out_terms(&model.valid(), &decoder_eval, &data, &eval_samples, variant, cfg, &plain);
+    if step == 0 {
+        eval_log.write(&row(0, &eval_now(&model)?, &[]))?;
+    }
+    let save = |model: &Stage2Model, optim: &ModuleOptimizer, step: u64| {
+        let mut info = CheckpointInfo::new("stage2", step, step / steps_per_epoch);
+        info.extra = serde_json::json!({
+            "variant": variant.name(),
+            "stage1_checkpoint": s1_dir.display().to_string(),
+            "stage1_weights_fnv64": s1.info.weights_fnv64,
+            "total_steps": total,
+        });
+        let bytes = optim
+            .into_bytes()
+            .map_err(|e| TrainError::Data { what: "optimizer state".into(), detail: e.to_string() })?;
+        Ok::<_, TrainError>(ckpts.save(&info, model, &config_toml, &stats, Some(&bytes), cfg.train.keep_checkpoints)?)
+    };
+
+    let stop = opts.stop_after.map_or(total, |s| s.min(total));
+    let bar = progress_bar(opts.progress, total, variant.name());
+    bar.set_position(step);
+    let (mut order_epoch, mut order) = (u64::MAX, Vec::new());
+    let (mut trained, mut train_time) = (0usize, 0f64);
+    let mut last_ckpt = resume_from.clone();
+    while step < stop {
+        let epoch = step / steps_per_epoch;
+        if epoch != order_epoch {
+            order = epoch_order(train_samples.len(), cfg.train.seed, epoch);
+            order_epoch = epoch;
+        }
+        let t0 = Instant::now();
+        let pos = (step % steps_per_epoch) as usize * per_step;
+        let mut acc = GradientsAccumulator::<Stage2Model>::new();
+        let mut sum = Terms::new();
+        let mut n_step = 0usize;
+        for micro in 0..accum {
+            let lo = pos + micro * bs;
+            if lo >= order.len() {
+                break;
+            }
+            let idx: Vec<usize> = order[lo..(lo + bs).min(order.len())].iter().map(|&i| train_samples[i]).collect();
+            let batch = data.batch(&idx, &ad);
+            let noise = draw_noise(&batch, cfg.train.seed, step * accum as u64 + micro as u64, &ad);
+            let t = stage2_loss(&model, &decoder_train, batch, noise, variant, cfg.weights())
+                .map_err(|e| TrainError::Data { what: "stage 2 step".into(), detail: e.to_string() })?;
+            let named = terms_of(&t);
+            if !named["total"].is_finite() {
+                return Err(TrainError::Diverged { step, loss: named["total"] as f32 });
+            }
+            add_terms(&mut sum, &named, idx.len() as f64);
+            n_step += idx.len();
+            let grads = GradientsParams::from_grads(t.total.div_scalar(accum as f64).backward(), &model);
+            acc.accumulate(&model, grads);
+        }
+        let mut grads = acc.grads();
+        let grad_norm = clip_global_norm(&model, &mut grads, cfg.optim.max_grad_norm);
+        let lr = cfg.optim.lr_at(step, total);
+        model = optim.step(lr, model, grads);
+        let dt = t0.elapsed().as_secs_f64();
+        step += 1;
+        trained += n_step;
+        train_time += dt;
+        let mean: Terms = sum.into_iter().map(|(k, v)| (k, v / n_step.max(1) as f64)).collect();
+        train_log.write(&row(
+            step,
+            &mean,
+            &[("lr", lr), ("grad_norm", f64::from(grad_norm)), ("samples_per_s", n_step as f64 / dt)],
+        ))?;
+        bar.set_position(step);
+        bar.set_message(format!(
+            "loss {:.4} | action {:.4} | {:.1} samples/s",
+            mean["total"],
+            mean["action"],
+            trained as f64 / train_time
+        ));
+        let at_end = step == stop;
+        if at_end || (cfg.train.eval_every > 0 && step.is_multiple_of(cfg.train.eval_every)) {
+            eval_log.write(&row(step, &eval_now(&model)?, &[]))?;
+        }
+        if at_end || (cfg.train.checkpoint_every > 0 && step.is_multiple_of(cfg.train.checkpoint_every)) {
+            train_log.flush()?;
+            eval_log.flush()?;
+            last_ckpt = Some(save(&model, &optim, step)?);
+        }
+    }
+    bar.finish_and_clear();
+    train_log.flush()?;
+    eval_log.flush()?;
+    let last_ckpt = match last_ckpt {
+        Some(c) => c,
+        None => save(&model, &optim, step)?,
+    };
+    let eval_rows = read_rows(&run_dir.join("eval.jsonl"))?;
+    let to_terms = |r: &Row| -> Terms { r.iter().filter(|(k, _)| k != "step").cloned().collect() };
+    write_figures(&run_dir, variant)?;
+    let report = Stage2Report {
+        variant: variant.name().into(),
+        run_dir: run_dir.clone(),
+        checkpoint: last_ckpt,
+        steps: step,
+        samples: [train_samples.len(), held_all.len()],
+        cache: [hits, misses],
+        initial: eval_rows.first().map(to_terms).unwrap_or_default(),
+        last: eval_rows.last().map(to_terms).unwrap_or_default(),
+        wall_s: started.elapsed().as_secs_f64(),
+        samples_per_s: if train_time > 0.0 { trained as f64 / train_time } else { 0.0 },
+    };
+    let json = serde_json::to_string_pretty(&report)
+        .map_err(|e| TrainError::Data { what: "report".into(), detail: e.to_string() })?;
+    std::fs::write(run_dir.join("report.json"), json).map_err(crate::io(&run_dir, "writing report.json"))?;
+    Ok(report)
+}
+
+/// `loss.{png,svg}` (training and held-out totals) and `loss_terms.{png,svg}` (every held-out
+/// term) of a Stage 2 run folder.
+pub fn write_figures(run_dir: &Path, variant: Stage2Variant) -> Result<(), TrainError> {
+    let train = read_rows(&run_dir.join("train.jsonl"))?;
+    let eval = read_rows(&run_dir.join("eval.jsonl"))?;
+    let raw = column(&train, "total");
+    let window = (raw.len() / 50).max(1) | 1;
+    plots::LineChart::new(format!("Stage 2 loss ({variant})"), "optimizer step", "weighted total")
+        .log_y()
+        .with(plots::Series::new(format!("train (moving mean of {window})"), smooth(&raw, window)))
+        .with(plots::Series::new("held-out", column(&eval, "total")))
+        .save(run_dir.join("loss"))?;
+    let mut chart =
+        plots::LineChart::new(format!("Stage 2 held-out terms ({variant})"), "optimizer step", "loss term").log_y();
+    for term in ["video", "action", "tac_latent", "tac_decoded", "contact"] {
+        let points = column(&eval, term);
+        if !points.is_empty() && points.iter().all(|p| p.1 > 0.0) {
+            chart = chart.with(plots::Series::new(term, points));
+        }
+    }
+    chart.save(run_dir.join("loss_terms"))?;
+    Ok(())
+}

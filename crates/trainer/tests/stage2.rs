@@ -1,0 +1,98 @@
+//! Stage 2 end to end on small procedural episodes: the latent cache is reused, runs are
+//! deterministic, resume is exact, and a variant without touch trains too.
+
+use std::path::{Path, PathBuf};
+
+use tactile_io::demo::DemoConfig;
+use tactile_io::episode::{EpisodeWriter, WriterConfig};
+use tactile_io::payload::EpisodeOutcome;
+use trainer::metrics::{column, read_rows};
+use trainer::stage1::{RunOptions, Stage1Config};
+use trainer::stage2::{Stage2Config, train};
+
+fn episodes(dir: &Path) -> PathBuf {
+    let data = dir.join("data");
+    std::fs::create_dir_all(&data).unwrap();
+    for (i, task) in ["a", "a", "b", "b"].iter().enumerate() {
+        let demo = DemoConfig { n_frames: 40, seed: i as u64, ..DemoConfig::tiny() };
+        let mut meta = demo.meta();
+        meta.task = task.to_string();
+        let mut w =
+            EpisodeWriter::create(data.join(format!("{task}_{i}.mcap")), meta, &WriterConfig::default()).unwrap();
+        for f in demo.frames() {
+            w.write_frame(&f).unwrap();
+        }
+        w.finish(&EpisodeOutcome { success: Some(true), failure_reason: None }).unwrap();
+    }
+    data
+}
+
+fn stage1(data: &Path, out: &Path) {
+    let mut c = Stage1Config::smoke();
+    c.data.dir = data.display().to_string();
+    c.data.held_out_fraction = 0.5;
+    c.train.max_steps = 2;
+    c.train.threads = 1;
+    c.output.dir = out.display().to_string();
+    trainer::stage1::train(&c, &RunOptions::quiet_cpu()).unwrap();
+}
+
+fn config(data: &Path, s1: &Path, root: &Path, variant: &str) -> Stage2Config {
+    let mut c = Stage2Config::smoke();
+    c.variant = variant.into();
+    c.data.dir = data.display().to_string();
+    c.data.stage1 = s1.display().to_string();
+    c.data.cache_dir = root.join("cache").display().to_string();
+    c.data.held_out_fraction = 0.5;
+    c.data.chunk_stride = 8;
+    c.train.max_steps = 4;
+    c.train.epochs = 10;
+    c.train.grad_accumulation = 2;
+    c.output_dir = root.join("runs/{variant}").display().to_string();
+    c
+}
+
+fn totals(run: &Path) -> Vec<f64> {
+    column(&read_rows(&run.join("train.jsonl")).unwrap(), "total").into_iter().map(|p| p.1).collect()
+}
+
+#[test]
+fn stage2_is_deterministic_resumable_and_cached() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = episodes(tmp.path());
+    let s1 = tmp.path().join("stage1");
+    stage1(&data, &s1);
+
+    let a_root = tmp.path().join("a");
+    let ra = train(&config(&data, &s1, &a_root, "tacwam"), &RunOptions::quiet_cpu()).unwrap();
+    assert_eq!(ra.steps, 4);
+    assert_eq!(ra.cache, [0, 4], "first run encodes every episode");
+    for term in ["video", "action", "tac_latent", "tac_decoded", "contact", "total"] {
+        assert!(ra.last.contains_key(term), "{term} evaluated");
+    }
+
+    // Same seed, shared cache: the same curve, every episode read from the cache.
+    let mut b = config(&data, &s1, &a_root, "tacwam");
+    b.output_dir = tmp.path().join("b/{variant}").display().to_string();
+    let rb = train(&b, &RunOptions::quiet_cpu()).unwrap();
+    assert_eq!(rb.cache, [4, 0], "warm cache");
+    assert_eq!(totals(&ra.run_dir), totals(&rb.run_dir));
+
+    // Interrupted after 2 steps and resumed: exactly the uninterrupted losses.
+    let mut c = config(&data, &s1, &a_root, "tacwam");
+    c.output_dir = tmp.path().join("c/{variant}").display().to_string();
+    train(&c, &RunOptions { stop_after: Some(2), ..RunOptions::quiet_cpu() }).unwrap();
+    let rc = train(&c, &RunOptions { resume: true, ..RunOptions::quiet_cpu() }).unwrap();
+    assert_eq!(rc.steps, 4);
+    assert_eq!(totals(&rc.run_dir), totals(&ra.run_dir));
+    assert_eq!(rc.last, ra.last);
+    assert!(rc.run_dir.join("loss_terms.png").is_file());
+
+    // fast_wam has no tactile terms.
+    let rf = train(&config(&data, &s1, &a_root, "fast_wam"), &RunOptions::quiet_cpu()).unwrap();
+    assert!(!rf.last.contains_key("tac_latent") && !rf.last.contains_key("contact"));
+    assert!(rf.last.contains_key("video"));
+    // Unknown variants are named.
+    let e = train(&config(&data, &s1, &a_root, "tac_wam"), &RunOptions::quiet_cpu()).unwrap_err().to_string();
+    assert!(e.contains("tac_wam") && e.contains("tacwam"), "{e}");
+}
