@@ -71,6 +71,15 @@ pub struct Mods {
     pub mlp: [Tensor<3>; 3],
 }
 
+impl Mods {
+    /// Applies `f` to every chunk.
+    pub fn map(self, f: impl Fn(Tensor<3>) -> Tensor<3>) -> Self {
+        let [a, b, c] = self.msa;
+        let [d, e, g] = self.mlp;
+        Self { msa: [f(a), f(b), f(c)], mlp: [f(d), f(e), f(g)] }
+    }
+}
+
 /// Per-head q, k, v of one stream, `[B, H, S, head_dim]`.
 #[derive(Clone, Debug)]
 pub struct Qkv {

@@ -107,7 +107,12 @@ pub struct MotModel {
 struct Slot {
     stream: Stream,
     x: Tensor<3>,
+    /// `[B, S, 6, D]`, `[B, 1, 6, D]`, or with `spread` the two per-sample values (anchor, rest).
     t_mod: Tensor<4>,
+    /// `(anchor tokens, all tokens)` when `t_mod` holds two values per sample: the modulation
+    /// chunks are spread over the tokens after the table is added (cheaper than per-token
+    /// `[B, S, 6, D]` tensors, whose narrowing costs a full-size zero-padded gradient each).
+    spread: Option<(usize, usize)>,
     t_emb: Option<Tensor<3>>,
     rope: RopeTables,
     cross: Vec<CrossKv>,
@@ -228,11 +233,12 @@ impl MotModel {
         let ts: Vec<f64> = video_t.iter().flat_map(|&t| [0.0, f64::from(t)]).collect();
         let (e2, m2) = self.video.time(self.time_features(&ts, b, 2));
         let t_emb = spread(e2, tpf, s);
-        let t_mod = spread(m2, tpf, s);
+        let t_mod = m2;
         Slot {
             stream: Stream::Video,
             x: self.video.patch_embedding.forward(video),
             t_mod,
+            spread: Some((tpf, s)),
             t_emb: Some(t_emb),
             rope: RopeTables::video_3d([f, gh, gw], self.config.video_rope_split(), &self.device()),
             cross: self.cross_kvs(&self.video, ctx),
@@ -250,20 +256,21 @@ impl MotModel {
         let [b, n, _] = tactile.dims();
         let ts: Vec<f64> = tactile_t.iter().flat_map(|&t| [0.0, f64::from(t)]).collect();
         let (_, m2) = e.time(self.time_features(&ts, b, 2));
-        let t_mod = spread(m2, 1, n);
         let d = e.encoder.weight.dims()[1];
-        // History modulation on the future tactile tokens only, never T0 (SPEC 4.2 decision).
+        // History modulation on the future tactile tokens only, never T0 (SPEC 4.2 decision):
+        // added to the second of the two per-sample values.
         let t_mod = if n > 1 {
             let c = history.unwrap_or_else(|| Tensor::zeros([b, self.config.history_dim], &self.device()));
             let h = hm.forward_silu(c).reshape([b, 1, 6, d]);
-            Tensor::cat(vec![t_mod.clone().narrow(1, 0, 1), t_mod.narrow(1, 1, n - 1) + h], 1)
+            Tensor::cat(vec![m2.clone().narrow(1, 0, 1), m2.narrow(1, 1, 1) + h], 1)
         } else {
-            t_mod
+            m2
         };
         Some(Slot {
             stream: Stream::Tactile,
             x: e.encoder.forward(tactile),
             t_mod,
+            spread: Some((1, n)),
             t_emb: None,
             rope: RopeTables::positions_1d(n, self.config.head_dim, &self.device()),
             cross: self.cross_kvs(e, ctx),
@@ -282,6 +289,7 @@ impl MotModel {
             stream: Stream::Action,
             x: self.action.encoder.forward(action),
             t_mod,
+            spread: None,
             t_emb: None,
             rope: RopeTables::positions_1d(n, self.config.head_dim, &self.device()),
             cross,
@@ -310,7 +318,10 @@ impl MotModel {
             let mut qkvs: Vec<Qkv> = Vec::with_capacity(slots.len());
             for s in slots.iter() {
                 let block = &self.expert_blocks(s.stream)[l];
-                let m = block.mods(s.t_mod.clone());
+                let mut m = block.mods(s.t_mod.clone());
+                if let Some((anchor, n)) = s.spread {
+                    m = m.map(|c| spread(c, anchor, n));
+                }
                 qkvs.push(block.qkv(s.x.clone(), &m, &s.rope, heads, eps));
                 mods.push(m);
             }
