@@ -2,7 +2,9 @@
 
 use std::path::{Path, PathBuf};
 
-use checkpoint::CheckpointSet;
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use checkpoint::{Checkpoint, CheckpointSet};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::TrainError;
@@ -46,4 +48,22 @@ pub(crate) fn prepare_run_dir(
     }
     std::fs::create_dir_all(run_dir).map_err(crate::io(run_dir, "creating"))?;
     Ok(resume_from)
+}
+
+/// Restores `model` and `optim` from the checkpoint in `dir` and returns them with its step.
+pub(crate) fn resume<M: Module>(
+    dir: &Path,
+    model: M,
+    optim: ModuleOptimizer,
+) -> Result<(M, ModuleOptimizer, u64), TrainError> {
+    let ckpt = Checkpoint::open(dir)?;
+    let model = crate::init::with_path_ids(ckpt.load_weights(model)?);
+    let bytes = ckpt.optimizer_state()?.ok_or_else(|| TrainError::Resume {
+        dir: dir.to_path_buf(),
+        detail: "the checkpoint has no optimizer state".into(),
+    })?;
+    let optim = optim
+        .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
+        .map_err(|e| TrainError::Resume { dir: dir.to_path_buf(), detail: format!("optimizer state: {e}") })?;
+    Ok((model, optim, ckpt.info.step))
 }

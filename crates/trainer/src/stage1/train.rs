@@ -8,7 +8,7 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
-use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
+use checkpoint::{CheckpointInfo, CheckpointSet};
 use losses::objective::{Stage1Weights, stage1_loss};
 use saf::appearance::PixelUnshuffleEncoder;
 use saf::network::SafAutoencoder;
@@ -20,7 +20,7 @@ use super::config::Stage1Config;
 use super::data::{LoadOptions, Stage1Batch, TactileDataset, episode_files, epoch_order, split_by_task};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
-use crate::run::{prepare_run_dir, progress_bar, rayon_pool};
+use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume};
 use crate::{TrainError, config, init};
 
 /// Runtime choices that are not hyper-parameters.
@@ -238,16 +238,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     let mut optim = cfg.optim.adamw();
     let mut step = 0u64;
     if let Some(dir) = &resume_from {
-        let ckpt = Checkpoint::open(dir)?;
-        model = init::with_path_ids(ckpt.load_weights(model)?);
-        let bytes = ckpt.optimizer_state()?.ok_or_else(|| TrainError::Resume {
-            dir: dir.clone(),
-            detail: "the checkpoint has no optimizer state".into(),
-        })?;
-        optim = optim
-            .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
-            .map_err(|e| TrainError::Resume { dir: dir.clone(), detail: format!("optimizer state: {e}") })?;
-        step = ckpt.info.step;
+        (model, optim, step) = resume(dir, model, optim)?;
     }
 
     let bs = cfg.train.batch_size;

@@ -26,7 +26,7 @@ use super::objective::{Stage2Model, draw_noise, stage2_loss};
 use super::variant::Stage2Variant;
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
-use crate::run::{prepare_run_dir, progress_bar, rayon_pool};
+use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume};
 use crate::stage1::data::{episode_files, epoch_order, split_by_task};
 use crate::stage1::{RunOptions, Stage1Config};
 use crate::{TrainError, config, init};
@@ -190,16 +190,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let mut optim = cfg.optim.adamw();
     let mut step = 0u64;
     if let Some(dir) = &resume_from {
-        let ckpt = Checkpoint::open(dir)?;
-        model = init::with_path_ids(ckpt.load_weights(model)?);
-        let bytes = ckpt.optimizer_state()?.ok_or_else(|| TrainError::Resume {
-            dir: dir.clone(),
-            detail: "the checkpoint has no optimizer state".into(),
-        })?;
-        optim = optim
-            .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
-            .map_err(|e| TrainError::Resume { dir: dir.clone(), detail: format!("optimizer state: {e}") })?;
-        step = ckpt.info.step;
+        (model, optim, step) = resume(dir, model, optim)?;
     }
 
     let (bs, accum) = (cfg.train.batch_size, cfg.train.grad_accumulation);
