@@ -4,7 +4,6 @@
 use std::path::PathBuf;
 
 use backend::DeviceChoice;
-use checkpoint::CheckpointSet;
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
@@ -23,16 +22,7 @@ pub(crate) struct Args {
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
-    let dir = if args.checkpoint.join(checkpoint::INFO_FILE).exists() {
-        args.checkpoint.clone()
-    } else {
-        CheckpointSet::new(args.checkpoint.join("checkpoints")).latest()?.ok_or_else(|| {
-            anyhow::anyhow!(
-                "{}: no checkpoint (train one with `cargo xtask train --stage 1`)",
-                args.checkpoint.display()
-            )
-        })?
-    };
+    let dir = trainer::stage1::stage1_checkpoint(&args.checkpoint)?;
     let e = trainer::stage1::evaluate(&dir, args.data.as_deref(), &args.device.device()?)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&e)?);

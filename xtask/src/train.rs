@@ -127,7 +127,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     let opts = RunOptions { device, resume: args.resume, fresh: args.fresh, progress: true, stop_after: None };
     if run1 {
         ensure_demos(Path::new(&s1.data.dir))?;
-        let has_checkpoint = trainer::stage2::stage1_checkpoint(Path::new(&s1.output.dir)).is_ok();
+        let has_checkpoint = trainer::stage1::stage1_checkpoint(Path::new(&s1.output.dir)).is_ok();
         if args.stage == "all" && has_checkpoint && !args.fresh && !args.resume {
             println!("stage 1: reusing {} (pass --fresh to retrain it)", s1.output.dir);
         } else {

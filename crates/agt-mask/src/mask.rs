@@ -113,10 +113,21 @@ impl Visibility {
     /// A stream's query rows and the key ranges they read (merged where adjacent).
     pub fn stream_rows(&self, stream: Stream) -> Option<StreamRows> {
         let rows = self.layout.stream_range(stream)?;
+        let keys = self.key_ranges(|query| query.stream() == stream);
+        Some(StreamRows { stream, rows, keys })
+    }
+
+    /// Key ranges (contiguous runs merged) that tokens of `segment` may read at all; blocked
+    /// key segments are left out.
+    pub fn segment_keys(&self, segment: Segment) -> Vec<Range<usize>> {
+        self.key_ranges(|query| query == segment)
+    }
+
+    /// Key segments that any query segment accepted by `queries` reads, as merged ranges.
+    fn key_ranges(&self, queries: impl Fn(Segment) -> bool) -> Vec<Range<usize>> {
         let mut keys: Vec<Range<usize>> = Vec::new();
         for k in self.layout.spans() {
-            let read =
-                self.blocks.iter().any(|b| b.query.stream() == stream && b.key == k.segment && b.reach != Reach::None);
+            let read = self.blocks.iter().any(|b| queries(b.query) && b.key == k.segment && b.reach != Reach::None);
             if read {
                 match keys.last_mut() {
                     Some(last) if last.end == k.range.start => last.end = k.range.end,
@@ -124,7 +135,7 @@ impl Visibility {
                 }
             }
         }
-        Some(StreamRows { stream, rows, keys })
+        keys
     }
 
     /// The sub-matrix of `rows` x `cols` (e.g. the action rows against cached keys).

@@ -117,6 +117,10 @@ fn blocks_and_stream_rows() {
     let t = m.stream_rows(Stream::Tactile).unwrap();
     assert_eq!((t.rows, t.keys), (3..6, vec![0..1, 3..6]));
     assert!(Variant::FastWam.visibility(&Variant::FastWam.layout(G).unwrap()).stream_rows(Stream::Tactile).is_none());
+    // Per segment: T0 reads only itself, the tactile futures also read V0.
+    assert_eq!(m.segment_keys(Segment::T0), vec![3..4]);
+    assert_eq!(m.segment_keys(Segment::TFuture), vec![0..1, 3..6]);
+    assert_eq!(m.segment_keys(Segment::V0), vec![0..1]);
 }
 
 #[test]

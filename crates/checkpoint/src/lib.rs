@@ -364,6 +364,15 @@ impl CheckpointSet {
     }
 }
 
+/// A checkpoint folder given either itself or a run folder (its `checkpoints/` set's latest);
+/// `None` when `path` is a run folder without a checkpoint yet.
+pub fn resolve(path: &Path) -> Result<Option<PathBuf>, CheckpointError> {
+    if path.join(INFO_FILE).is_file() {
+        return Ok(Some(path.to_path_buf()));
+    }
+    CheckpointSet::new(path.join("checkpoints")).latest()
+}
+
 /// Small statistics for examples and tests of crates that write checkpoints.
 #[doc(hidden)]
 pub fn doc_stats() -> DatasetStats {
@@ -432,7 +441,7 @@ mod tests {
     fn incomplete_folders_are_rejected_and_replacement_is_whole() {
         let device = Device::flex();
         let dir = tempfile::tempdir().unwrap();
-        let set = CheckpointSet::new(dir.path().join("ckpt"));
+        let set = CheckpointSet::new(dir.path().join("checkpoints"));
         assert!(set.latest().unwrap().is_none());
         let stats = doc_stats();
         for step in [10, 20, 30] {
@@ -441,6 +450,9 @@ mod tests {
         let steps: Vec<u64> = set.steps().unwrap().into_iter().map(|(s, _)| s).collect();
         assert_eq!(steps, [20, 30], "pruned to the newest two");
         assert_eq!(set.latest().unwrap().unwrap(), set.dir_for(30));
+        assert_eq!(resolve(dir.path()).unwrap(), Some(set.dir_for(30)), "a run folder resolves to its latest");
+        assert_eq!(resolve(&set.dir_for(20)).unwrap(), Some(set.dir_for(20)), "a checkpoint folder to itself");
+        assert_eq!(resolve(&dir.path().join("nothing")).unwrap(), None);
         // Re-saving a step replaces it whole.
         set.save(&CheckpointInfo::new("t", 30, 5), &two(&device, 2), "", &stats, None, 0).unwrap();
         assert_eq!(Checkpoint::open(set.dir_for(30)).unwrap().info.epoch, 5);

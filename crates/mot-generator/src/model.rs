@@ -133,15 +133,7 @@ fn plan(vis: &Visibility, layout: &TokenLayout, device: &Device) -> Vec<SegmentP
     for q in layout.spans() {
         let stream = q.segment.stream();
         let start = layout.stream_range(stream).map_or(0, |r| r.start);
-        let mut keys: Vec<Range<usize>> = Vec::new();
-        for k in layout.spans() {
-            if vis.reach(q.segment, k.segment).is_some_and(|r| r != Reach::None) {
-                match keys.last_mut() {
-                    Some(last) if last.end == k.range.start => last.end = k.range.end,
-                    _ => keys.push(k.range.clone()),
-                }
-            }
-        }
+        let keys = vis.segment_keys(q.segment);
         let cols: usize = keys.iter().map(|r| r.len()).sum();
         let sub = vis.submatrix(q.range.clone(), &keys);
         let mask = (!sub.iter().all(|&m| m)).then(|| attention_mask(&sub, q.range.len(), cols, device));
@@ -439,8 +431,9 @@ impl MotModel {
         for s in slots {
             match s.stream {
                 Stream::Video => {
-                    let t_emb = s.t_emb.unwrap_or_else(|| s.x.clone());
-                    out_video = Some(self.video.unpatchify_head(s.x, t_emb, [f, h / ph, w / pw], self.config.eps));
+                    out_video = s
+                        .t_emb
+                        .map(|t_emb| self.video.unpatchify_head(s.x, t_emb, [f, h / ph, w / pw], self.config.eps));
                 }
                 Stream::Tactile => out_tactile = self.tactile.as_ref().map(|e| e.head.forward(s.x)),
                 Stream::Action => out_action = Some(self.action.head.forward(s.x)),

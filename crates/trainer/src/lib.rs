@@ -30,7 +30,7 @@ pub mod config;
 pub mod init;
 pub mod metrics;
 pub mod optim;
-mod run;
+pub mod run;
 pub mod stage1;
 pub mod stage2;
 
@@ -94,6 +94,11 @@ pub enum TrainError {
         /// The loss value.
         loss: f32,
     },
+}
+
+/// A tensor's values on the host as f32 (any float dtype).
+pub(crate) fn host_values<const D: usize>(t: burn::tensor::Tensor<D>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
 }
 
 /// Maps an OS error on `path` during `op` to [`TrainError::Io`] (for `map_err`).

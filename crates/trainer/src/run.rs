@@ -1,4 +1,5 @@
-//! Pieces of a training run shared by both stages: the kernel thread pool and progress bars.
+//! Pieces of a training run shared by both stages: runtime options, the run folder, resume,
+//! the step count, the kernel thread pool and progress bars.
 
 use std::path::{Path, PathBuf};
 
@@ -7,8 +8,32 @@ use burn::optim::ModuleOptimizer;
 use checkpoint::{Checkpoint, CheckpointSet};
 use indicatif::{ProgressBar, ProgressStyle};
 
+use burn::tensor::Device;
+
 use crate::TrainError;
-use crate::stage1::RunOptions;
+
+/// Runtime choices that are not hyper-parameters.
+#[derive(Clone, Debug)]
+pub struct RunOptions {
+    /// Compute device (without autodiff; training adds it).
+    pub device: Device,
+    /// Continue from the run folder's latest checkpoint.
+    pub resume: bool,
+    /// Delete an earlier run in the output folder first.
+    pub fresh: bool,
+    /// Draw a progress bar on stderr.
+    pub progress: bool,
+    /// Stop with a checkpoint once this many steps are done in total, as an interruption
+    /// would; the schedule still spans the whole configured run, so a `resume` continues it.
+    pub stop_after: Option<u64>,
+}
+
+impl RunOptions {
+    /// CPU, new run, no progress bar (tests, examples).
+    pub fn quiet_cpu() -> Self {
+        Self { device: backend::cpu(), resume: false, fresh: false, progress: false, stop_after: None }
+    }
+}
 
 /// A rayon pool of `threads` threads (0 = all cores) for the CPU kernels of a run.
 pub(crate) fn rayon_pool(threads: usize) -> Result<rayon::ThreadPool, TrainError> {
@@ -66,4 +91,14 @@ pub(crate) fn resume<M: Module>(
         .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
         .map_err(|e| TrainError::Resume { dir: dir.to_path_buf(), detail: format!("optimizer state: {e}") })?;
     Ok((model, optim, ckpt.info.step))
+}
+
+/// Optimizer steps of a run: `epochs` passes of `steps_per_epoch`, capped by `max_steps` when
+/// set (`epochs = 0` with `max_steps` set runs exactly `max_steps`).
+pub(crate) fn total_steps(epochs: u64, max_steps: u64, steps_per_epoch: u64) -> u64 {
+    match (epochs, max_steps) {
+        (_, 0) => epochs * steps_per_epoch,
+        (0, m) => m,
+        (e, m) => (e * steps_per_epoch).min(m),
+    }
 }

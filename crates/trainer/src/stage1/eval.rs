@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Device;
 use checkpoint::Checkpoint;
 use saf::appearance::PixelUnshuffleEncoder;
 use serde::{Deserialize, Serialize};
@@ -15,7 +15,7 @@ use tactile_io::stats::{DatasetStats, Quantity};
 use super::config::Stage1Config;
 use super::data::{LoadOptions, TactileDataset, episode_files};
 use super::train::{EvalLoss, Split, held_out_loss};
-use crate::{TrainError, init};
+use crate::{TrainError, host_values, init};
 
 /// Error of one reconstructed quantity over the held-out frames, in physical units.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -183,10 +183,6 @@ fn field_physical(stats: &DatasetStats, q: Quantity, normalized: &[f32]) -> Resu
     Ok(out)
 }
 
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
-}
-
 /// Nearest-centroid contact classification of latents.
 fn latent_check(train: &[(Vec<f32>, bool)], held: &[(Vec<f32>, bool)]) -> Option<LatentCheck> {
     let centroid = |set: &[(Vec<f32>, bool)], class: bool| -> Option<Vec<f64>> {
@@ -295,8 +291,8 @@ pub fn evaluate(checkpoint_dir: &Path, data_dir: Option<&Path>, device: &Device)
     for chunk in all.chunks(64) {
         let batch = held.batch(chunk, device);
         let (z, recon) = model.forward(&PixelUnshuffleEncoder, batch.input);
-        let z = to_vec(z);
-        let (pf, pm, pw) = (to_vec(recon.force), to_vec(recon.flow), to_vec(recon.wrench));
+        let z = host_values(z);
+        let (pf, pm, pw) = (host_values(recon.force), host_values(recon.flow), host_values(recon.wrench));
         let latent = z.len() / chunk.len();
         for (k, &i) in chunk.iter().enumerate() {
             let contact = held.samples[i].contact;
@@ -326,7 +322,7 @@ pub fn evaluate(checkpoint_dir: &Path, data_dir: Option<&Path>, device: &Device)
     let mut train_latents = Vec::new();
     for chunk in train_idx.chunks(64) {
         let batch = train.batch(chunk, device);
-        let z = to_vec(model.encoder.forward(&PixelUnshuffleEncoder, batch.input));
+        let z = host_values(model.encoder.forward(&PixelUnshuffleEncoder, batch.input));
         let latent = z.len() / chunk.len();
         for (k, &i) in chunk.iter().enumerate() {
             train_latents.push((z[k * latent..(k + 1) * latent].to_vec(), train.samples[i].contact));

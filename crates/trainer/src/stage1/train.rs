@@ -20,30 +20,16 @@ use super::config::Stage1Config;
 use super::data::{LoadOptions, Stage1Batch, TactileDataset, episode_files, epoch_order, split_by_task};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
-use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume};
+pub use crate::run::RunOptions;
+use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps};
 use crate::{TrainError, config, init};
 
-/// Runtime choices that are not hyper-parameters.
-#[derive(Clone, Debug)]
-pub struct RunOptions {
-    /// Compute device (without autodiff; training adds it).
-    pub device: Device,
-    /// Continue from the run folder's latest checkpoint.
-    pub resume: bool,
-    /// Delete an earlier run in the output folder first.
-    pub fresh: bool,
-    /// Draw a progress bar on stderr.
-    pub progress: bool,
-    /// Stop with a checkpoint once this many steps are done in total, as an interruption
-    /// would; the schedule still spans the whole configured run, so a `resume` continues it.
-    pub stop_after: Option<u64>,
-}
-
-impl RunOptions {
-    /// CPU, new run, no progress bar (tests, examples).
-    pub fn quiet_cpu() -> Self {
-        Self { device: backend::cpu(), resume: false, fresh: false, progress: false, stop_after: None }
-    }
+/// Resolves a Stage 1 run folder to its latest checkpoint (or takes a checkpoint folder).
+pub fn stage1_checkpoint(path: &Path) -> Result<PathBuf, TrainError> {
+    checkpoint::resolve(path)?.ok_or_else(|| TrainError::Data {
+        what: path.display().to_string(),
+        detail: "no Stage 1 checkpoint (train one with `cargo xtask train --stage 1`)".into(),
+    })
 }
 
 /// Mean Stage 1 loss terms over a set of frames (normalized units).
@@ -243,10 +229,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
 
     let bs = cfg.train.batch_size;
     let steps_per_epoch = train_frames.len().div_ceil(bs) as u64;
-    let mut total = cfg.train.epochs * steps_per_epoch;
-    if cfg.train.max_steps > 0 {
-        total = if cfg.train.epochs > 0 { total.min(cfg.train.max_steps) } else { cfg.train.max_steps };
-    }
+    let total = total_steps(cfg.train.epochs, cfg.train.max_steps, steps_per_epoch);
     let weights = cfg.weights();
     let resume_after = resume_from.as_ref().map(|_| step);
     let mut train_log = MetricsLog::open(&run_dir, "train", &TRAIN_COLUMNS, resume_after)?;

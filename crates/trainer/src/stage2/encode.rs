@@ -13,8 +13,8 @@ use tactile_io::payload::{ContactThreshold, N_JOINTS, RgbImage};
 use tactile_io::stats::{DatasetStats, Quantity};
 
 use super::cache::Shard;
-use crate::TrainError;
 use crate::stage1::data::{LoadOptions, TactileDataset};
+use crate::{TrainError, host_values};
 
 /// Frames encoded per forward call.
 const CHUNK: usize = 64;
@@ -37,10 +37,6 @@ fn side_by_side(overhead: &RgbImage, wrist: &RgbImage, out: &mut Vec<f32>) -> Re
         }
     }
     Ok([h, 2 * w])
-}
-
-fn to_vec<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
 }
 
 /// Encodes one episode into a shard: tensors `video` `[n, 48, H/16, 2W/16]`, `z_tac` `[n, 128]`,
@@ -70,7 +66,7 @@ pub fn encode_episode(
         let z = appearance.encode(x);
         let [_, c, h, w] = z.dims();
         latent_dims = [c, h, w];
-        video.extend(to_vec(z));
+        video.extend(host_values(z));
     };
     for frame in reader.frames(SyncConfig::default())? {
         let frame = frame?;
@@ -113,7 +109,7 @@ pub fn encode_episode(
     let all: Vec<usize> = (0..n).collect();
     for chunk in all.chunks(CHUNK) {
         let batch = tactile.batch(chunk, device);
-        z_tac.extend(to_vec(encoder.forward(appearance, batch.input)));
+        z_tac.extend(host_values(encoder.forward(appearance, batch.input)));
     }
     let latent = z_tac.len() / n.max(1);
     let mut shard = Shard::default();
@@ -175,7 +171,7 @@ mod tests {
             |_, _| {},
         )
         .unwrap();
-        let alone = to_vec(enc.forward(&PixelUnshuffleEncoder, tactile.batch(&[66], &device).input));
+        let alone = host_values(enc.forward(&PixelUnshuffleEncoder, tactile.batch(&[66], &device).input));
         let z = &s.get("z_tac").unwrap().1[66 * 128..67 * 128];
         let diff = alone.iter().zip(z).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
         assert!(diff < 1e-5, "{diff}");

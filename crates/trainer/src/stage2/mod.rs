@@ -14,5 +14,5 @@ pub mod variant;
 pub use cache::{CacheStatus, LatentCache, Shard};
 pub use chunk::{ChunkGeometry, ChunkIndices};
 pub use config::{Stage2Config, Stage2Data, Stage2Loop, Stage2Loss, Stage2Model as Stage2ModelConfig};
-pub use train::{Stage2Report, Terms, held_out_terms, stage1_checkpoint, train, write_figures};
+pub use train::{Stage2Report, Terms, held_out_terms, train, write_figures};
 pub use variant::{LossSet, Stage2Variant};

@@ -26,9 +26,9 @@ use super::objective::{Stage2Model, draw_noise, stage2_loss};
 use super::variant::Stage2Variant;
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
-use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume};
+use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps};
 use crate::stage1::data::{episode_files, epoch_order, split_by_task};
-use crate::stage1::{RunOptions, Stage1Config};
+use crate::stage1::{RunOptions, Stage1Config, stage1_checkpoint};
 use crate::{TrainError, config, init};
 
 /// The loss terms, by name (`video`, `action`, `tac_latent`, `tac_decoded`, `contact`, `total`).
@@ -60,17 +60,6 @@ pub struct Stage2Report {
 }
 
 const TERMS: [&str; 6] = ["video", "action", "tac_latent", "tac_decoded", "contact", "total"];
-
-/// Resolves a Stage 1 run folder to its latest checkpoint (or takes a checkpoint folder).
-pub fn stage1_checkpoint(path: &Path) -> Result<PathBuf, TrainError> {
-    if path.join(checkpoint::INFO_FILE).is_file() {
-        return Ok(path.to_path_buf());
-    }
-    CheckpointSet::new(path.join("checkpoints")).latest()?.ok_or_else(|| TrainError::Data {
-        what: path.display().to_string(),
-        detail: "no Stage 1 checkpoint (train one with `cargo xtask train --stage 1`)".into(),
-    })
-}
 
 fn terms_of(t: &losses::objective::Stage2Terms) -> Terms {
     t.named().into_iter().map(|(k, v)| (k.to_string(), f64::from(v))).collect()
@@ -196,10 +185,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let (bs, accum) = (cfg.train.batch_size, cfg.train.grad_accumulation);
     let per_step = bs * accum;
     let steps_per_epoch = train_samples.len().div_ceil(per_step) as u64;
-    let mut total = cfg.train.epochs * steps_per_epoch;
-    if cfg.train.max_steps > 0 {
-        total = if cfg.train.epochs > 0 { total.min(cfg.train.max_steps) } else { cfg.train.max_steps };
-    }
+    let total = total_steps(cfg.train.epochs, cfg.train.max_steps, steps_per_epoch);
     let resume_after = resume_from.as_ref().map(|_| step);
     let mut train_cols = vec!["step", "lr", "grad_norm", "samples_per_s"];
     train_cols.extend(TERMS);
