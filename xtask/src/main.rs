@@ -5,6 +5,7 @@ mod check_parity;
 mod ci;
 mod demo_episode;
 mod eval_stage1;
+mod eval_trials;
 mod gen_broken_corpus;
 mod gen_demos;
 mod info;
@@ -49,6 +50,9 @@ enum Command {
     Train(train::Args),
     /// Evaluate a Stage 1 checkpoint: per-head errors in physical units, z_tac contact separation.
     EvalStage1(eval_stage1::Args),
+    /// Closed-loop trials of trained policies on the simulator: results, tables with Wilson
+    /// intervals, force-rollout figures, per-trial MCAP records.
+    EvalTrials(eval_trials::Args),
     /// The generator presets' widths and parameter counts.
     MotInfo(mot_info::Args),
     /// Show the compute device a run would use, and check it with a small computation.
@@ -66,6 +70,7 @@ fn main() -> anyhow::Result<()> {
         Command::MotInfo(args) => mot_info::run(&args),
         Command::Train(args) => train::run(&args),
         Command::EvalStage1(args) => eval_stage1::run(&args),
+        Command::EvalTrials(args) => eval_trials::run(&args),
         Command::ShowMask(args) => show_mask::run(&args),
         Command::SensorProbe(args) => sensor_probe::run(&args),
         Command::SimSnapshot(args) => sim_snapshot::run(&args),

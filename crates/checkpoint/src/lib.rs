@@ -267,7 +267,14 @@ impl Checkpoint {
         problems.extend(result.unused.iter().map(|k| format!("unexpected {k}")));
         problems.extend(result.errors.iter().map(|e| e.to_string()));
         if !problems.is_empty() {
-            return Err(CheckpointError::Mismatch { path, detail: problems.join("; ") });
+            // Name the first few; a model of the wrong size would otherwise list hundreds.
+            const SHOWN: usize = 12;
+            let n = problems.len();
+            let mut detail = problems.into_iter().take(SHOWN).collect::<Vec<_>>().join("; ");
+            if n > SHOWN {
+                detail.push_str(&format!("; and {} more ({n} problems in all)", n - SHOWN));
+            }
+            return Err(CheckpointError::Mismatch { path, detail });
         }
         Ok(model)
     }

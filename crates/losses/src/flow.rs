@@ -145,6 +145,22 @@ impl TimestepSampler {
     }
 }
 
+/// `n` standard normal draws from `rng` (Box-Muller in f64): the same values on every backend
+/// and thread count, so seeded noise is reproducible wherever a model runs.
+pub fn standard_normals(rng: &mut impl Rng, n: usize) -> Vec<f32> {
+    let mut out = Vec::with_capacity(n + 1);
+    while out.len() < n {
+        let u1: f64 = rng.random::<f64>().max(1e-300);
+        let u2: f64 = rng.random::<f64>();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let a = std::f64::consts::TAU * u2;
+        out.push((r * a.cos()) as f32);
+        out.push((r * a.sin()) as f32);
+    }
+    out.truncate(n);
+    out
+}
+
 /// `x_t = (1 - sigma) x0 + sigma eps`, with one `sigma` per sample (`sigma`: `[B]`).
 pub fn add_noise<const D: usize>(x0: Tensor<D>, eps: Tensor<D>, sigma: Tensor<1>) -> Tensor<D> {
     let s = per_sample::<D>(sigma);

@@ -24,6 +24,7 @@ pub mod grip;
 pub mod piper;
 pub mod render;
 pub mod rig;
+pub mod robot;
 pub mod snapshot;
 pub mod tasks;
 pub mod trial;

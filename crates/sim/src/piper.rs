@@ -33,46 +33,10 @@ pub const PIPER_DH: [DhRow; 6] = [
 /// Distance from the flange (link 6) to the finger origin and the pad centres along link 6's z, mm.
 pub const FINGER_ORIGIN_MM: f64 = 135.03;
 /// Largest gripper opening, m (each finger travels 0..35 mm of its 38 mm joint).
-pub const GRIPPER_MAX_M: f64 = 0.070;
+pub const GRIPPER_MAX_M: f64 = tactile_io::robot::PIPER_GRIPPER_MAX_M;
 
-fn deg(d: f64) -> f64 {
-    d.to_radians()
-}
-
-/// Joint limits: 6 arm joints (rad) and the gripper opening (m).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct JointLimits {
-    /// Lower bounds.
-    pub lower: [f64; 7],
-    /// Upper bounds.
-    pub upper: [f64; 7],
-}
-
-impl Default for JointLimits {
-    /// The SDK's limits: J1 +-150, J2 0..180, J3 -170..0, J4 +-100, J5 +-70, J6 +-120 deg; gripper 0..70 mm.
-    fn default() -> Self {
-        Self {
-            lower: [deg(-150.0), 0.0, deg(-170.0), deg(-100.0), deg(-70.0), deg(-120.0), 0.0],
-            upper: [deg(150.0), deg(180.0), 0.0, deg(100.0), deg(70.0), deg(120.0), GRIPPER_MAX_M],
-        }
-    }
-}
-
-impl JointLimits {
-    /// Clamps `q` into the limits; returns the indices that were outside.
-    pub fn clamp(&self, q: &mut [f64; 7]) -> Vec<usize> {
-        let mut clamped = Vec::new();
-        for (i, (v, (lo, hi))) in q.iter_mut().zip(self.lower.iter().zip(&self.upper)).enumerate() {
-            let c = v.clamp(*lo, *hi);
-            if c != *v || !v.is_finite() {
-                clamped.push(i);
-            }
-            // NaN stays NaN through clamp: put it at the value nearest zero inside the limits.
-            *v = if c.is_finite() { c } else { lo.max(0.0).min(*hi) };
-        }
-        clamped
-    }
-}
+/// The Piper's joint limits (they live with the `Robot` trait in `tactile-io`).
+pub use tactile_io::robot::JointLimits;
 
 /// Base-from-link transforms of links 1..6 (index 0 = link 1), mm.
 pub fn link_poses(q: &[f64; 6]) -> [Isometry3<f64>; 6] {
@@ -215,7 +179,7 @@ impl ArmController {
     /// A controller at `q` with default limits, speeds (3 rad/s for J1-3, 4 rad/s for J4-6,
     /// 0.1 m/s for the gripper; est. from the SDK demos) and lag (tau = 50 ms, est.).
     pub fn new(q: [f64; 7]) -> Self {
-        Self { q, limits: JointLimits::default(), max_speed: [3.0, 3.0, 3.0, 4.0, 4.0, 4.0, 0.1], tau_s: 0.05 }
+        Self { q, limits: JointLimits::default(), max_speed: tactile_io::robot::PIPER_MAX_SPEED, tau_s: 0.05 }
     }
 
     /// Advances by `dt_s` toward `target`.

@@ -121,3 +121,38 @@ fn dataset_statistics_are_computed_saved_and_loaded_next_to_the_episodes() {
     // Force statistics count every node of both sensors: 40 frames x 2 sensors x 700 nodes.
     assert_eq!(stats.force.count, 40 * 2 * 700);
 }
+
+#[test]
+fn extra_json_channels_are_written_and_skipped_by_the_reader() {
+    let demo = DemoConfig { n_frames: 5, ..DemoConfig::tiny() };
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("trial.mcap");
+    let mut w = EpisodeWriter::create(&path, demo.meta(), &WriterConfig::default()).unwrap();
+    let schema = r#"{"type":"object","properties":{"kind":{"type":"string"}}}"#;
+    let events = w.add_json_channel("/deploy/events", "tacwam.Event", schema).unwrap();
+    assert!(w.add_json_channel("/deploy/events", "tacwam.Event", schema).is_err(), "topics are unique");
+    assert!(w.add_json_channel("/action", "x", schema).is_err(), "the layout's topics are reserved");
+    let frames: Vec<Frame> = demo.frames().collect();
+    for f in &frames {
+        w.write_frame(f).unwrap();
+        w.write_json(events, f.time, br#"{"kind":"hold"}"#).unwrap();
+        w.write_json(events, f.time, br#"{"kind":"clamp"}"#).unwrap();
+    }
+    let e = w.write_json(events, frames[0].time, b"{}").unwrap_err().to_string();
+    assert!(e.contains("/deploy/events"), "{e}");
+    w.finish(&EpisodeOutcome::default()).unwrap();
+
+    let bytes = std::fs::read(&path).unwrap();
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let ch = summary.channels.values().find(|c| c.topic == "/deploy/events").unwrap();
+    assert_eq!(ch.message_encoding, "json");
+    assert_eq!(ch.schema.as_ref().unwrap().encoding, "jsonschema");
+    let n = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .filter(|m| m.as_ref().unwrap().channel.topic == "/deploy/events")
+        .count();
+    assert_eq!(n, 10);
+    let back: Vec<Frame> =
+        EpisodeReader::open(&path).unwrap().frames(SyncConfig::default()).unwrap().map(|f| f.unwrap()).collect();
+    assert_eq!(back, frames);
+}

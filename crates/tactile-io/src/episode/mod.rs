@@ -12,4 +12,4 @@ pub use error::{EpisodeError, ErrorKind, Location};
 pub use index::{EpisodeIndex, StreamIndex};
 pub(crate) use metadata::to_record as metadata_record;
 pub use reader::{EpisodeReader, Frames, Gap, GapPolicy, Sample, Samples, SyncConfig, SyncReport};
-pub use writer::{EpisodeWriter, WriterConfig};
+pub use writer::{EpisodeWriter, ExtraChannel, WriterConfig};

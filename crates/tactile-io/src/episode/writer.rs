@@ -42,6 +42,20 @@ pub struct EpisodeWriter<W: Write + Seek> {
     counts: [u64; Stream::ALL.len()],
     first_ns: Option<u64>,
     scratch: Vec<u8>,
+    extras: Vec<Extra>,
+}
+
+/// A channel outside the episode layout (e.g. a trial's interventions or predictions), with
+/// JSON messages described by a JSON schema, so Foxglove shows and plots them. Readers of the
+/// episode skip it.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ExtraChannel(usize);
+
+struct Extra {
+    id: u16,
+    topic: String,
+    count: u64,
+    last_ns: u64,
 }
 
 impl EpisodeWriter<BufWriter<File>> {
@@ -132,12 +146,79 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             counts: [0; Stream::ALL.len()],
             first_ns: None,
             scratch: Vec::with_capacity(64 << 10),
+            extras: Vec::new(),
         })
     }
 
     /// The episode's metadata.
     pub fn meta(&self) -> &EpisodeMeta {
         &self.meta
+    }
+
+    /// Adds a JSON channel on `topic` (which must not be one of the episode's own) whose
+    /// messages follow `json_schema` (a JSON Schema document named `schema_name`).
+    pub fn add_json_channel(
+        &mut self,
+        topic: &str,
+        schema_name: &str,
+        json_schema: &str,
+    ) -> Result<ExtraChannel, EpisodeError> {
+        if Stream::from_topic(topic).is_some() || self.extras.iter().any(|e| e.topic == topic) {
+            return Err(EpisodeError::Write {
+                path: self.name.clone(),
+                what: topic.into(),
+                detail: "the topic is already taken".into(),
+            });
+        }
+        let werr = |e: mcap::McapError| EpisodeError::Write {
+            path: self.name.clone(),
+            what: topic.into(),
+            detail: e.to_string(),
+        };
+        let schema_id = self.mcap.add_schema(schema_name, "jsonschema", json_schema.as_bytes()).map_err(werr)?;
+        let id = self
+            .mcap
+            .add_channel(schema_id, topic, "json", &BTreeMap::new())
+            .map_err(|e| EpisodeError::Write { path: self.name.clone(), what: topic.into(), detail: e.to_string() })?;
+        self.extras.push(Extra { id, topic: topic.into(), count: 0, last_ns: 0 });
+        Ok(ExtraChannel(self.extras.len() - 1))
+    }
+
+    /// One JSON message (`json`, UTF-8) on an extra channel at `t` (times never decrease).
+    pub fn write_json(&mut self, channel: ExtraChannel, t: Timestamp, json: &[u8]) -> Result<(), EpisodeError> {
+        let Some(extra) = self.extras.get_mut(channel.0) else {
+            return Err(EpisodeError::Write {
+                path: self.name.clone(),
+                what: format!("extra channel {}", channel.0),
+                detail: "not a channel of this writer".into(),
+            });
+        };
+        // Annotations may share a time (several events in one tick), but never go back.
+        if t.0 < extra.last_ns {
+            return Err(EpisodeError::InvalidInput {
+                path: self.name.clone(),
+                topic: extra.topic.clone(),
+                source: crate::payload::PayloadError::NonMonotonic {
+                    stream: extra.topic.clone(),
+                    previous_ns: extra.last_ns,
+                    got_ns: t.0,
+                },
+            });
+        }
+        extra.last_ns = t.0;
+        let header = mcap::records::MessageHeader {
+            channel_id: extra.id,
+            sequence: extra.count as u32,
+            log_time: t.0,
+            publish_time: t.0,
+        };
+        self.mcap.write_to_known_channel(&header, json).map_err(|e| EpisodeError::Write {
+            path: self.name.clone(),
+            what: format!("{} message {}", extra.topic, extra.count),
+            detail: e.to_string(),
+        })?;
+        extra.count += 1;
+        Ok(())
     }
 
     /// Messages written so far on `stream`.

@@ -7,19 +7,18 @@ use std::path::{Path, PathBuf};
 
 use burn::tensor::{Device, Tensor, TensorData};
 use losses::objective::TactileRecon;
+use policy::features::TactileFeatures;
 use rand::SeedableRng;
 use rand::seq::SliceRandom;
 use rand_chacha::ChaCha8Rng;
 use saf::network::SafInput;
 use tactile_io::episode::{EpisodeIndex, EpisodeReader, SyncConfig};
 use tactile_io::payload::{
-    BILATERAL_WRENCH_LEN, ContactThreshold, GRID_CHANNELS, GRID_COLS, GRID_LEN, GRID_ROWS, N_SENSORS, TactileFrame,
+    BILATERAL_WRENCH_LEN, ContactThreshold, GRID_COLS, GRID_LEN, GRID_ROWS, N_SENSORS, TactileFrame,
 };
-use tactile_io::stats::{DatasetStats, Quantity};
+use tactile_io::stats::DatasetStats;
 
 use crate::TrainError;
-
-const CELLS: usize = GRID_ROWS * GRID_COLS;
 
 /// Where a sample came from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -59,12 +58,6 @@ pub struct Stage1Batch {
 }
 
 /// `35 x 20 x 3` (channels innermost) -> `3 x 35 x 20` appended to `out`.
-fn channels_first(field: &[f32], out: &mut Vec<f32>) {
-    for c in 0..GRID_CHANNELS {
-        out.extend((0..CELLS).map(|n| field[n * GRID_CHANNELS + c]));
-    }
-}
-
 /// Every `*.mcap` file in `dir`, sorted by name; or `dir` itself when it is one episode file.
 pub fn episode_files(dir: &Path) -> Result<Vec<PathBuf>, TrainError> {
     if dir.is_file() {
@@ -194,22 +187,11 @@ impl TactileDataset {
                 size[0], size[1], self.image_size[0], self.image_size[1]
             ));
         }
-        let [h, w] = size;
-        for s in tactile.sensors() {
-            let px = s.image.data();
-            for c in 0..3 {
-                self.images.extend((0..h * w).map(|i| px[i * 3 + c]));
-            }
-            let mut f = s.force.as_slice().to_vec();
-            stats.normalize(Quantity::Force, &mut f).map_err(|e| e.to_string())?;
-            channels_first(&f, &mut self.force);
-            let mut m = s.flow.as_slice().to_vec();
-            stats.normalize(Quantity::Flow, &mut m).map_err(|e| e.to_string())?;
-            channels_first(&m, &mut self.flow);
-        }
-        let mut r = tactile.bilateral_wrench().to_vec();
-        stats.normalize(Quantity::Wrench, &mut r).map_err(|e| e.to_string())?;
-        self.wrench.extend_from_slice(&r);
+        let f = TactileFeatures::from_frame(tactile, stats).map_err(|e| e.to_string())?;
+        self.images.extend_from_slice(&f.image);
+        self.force.extend_from_slice(&f.force);
+        self.flow.extend_from_slice(&f.flow);
+        self.wrench.extend_from_slice(&f.wrench);
         self.samples.push(SampleRef { episode, frame, contact: tactile.contact(contact) });
         Ok(())
     }
@@ -306,15 +288,5 @@ mod tests {
         assert_eq!(s, (0..100).collect::<Vec<_>>());
         assert_eq!(a, epoch_order(100, 42, 0));
         assert_ne!(a, epoch_order(100, 42, 1));
-    }
-
-    #[test]
-    fn channels_first_transposes() {
-        let field: Vec<f32> = (0..GRID_LEN).map(|i| i as f32).collect();
-        let mut out = Vec::new();
-        channels_first(&field, &mut out);
-        assert_eq!(out[0], 0.0);
-        assert_eq!(out[1], 3.0, "next node, same channel");
-        assert_eq!(out[CELLS], 1.0, "channel 1 of node 0");
     }
 }

@@ -6,10 +6,11 @@
 use std::path::Path;
 
 use burn::tensor::{Device, Tensor, TensorData};
+use policy::features::camera_pair;
 use saf::appearance::AppearanceEncoder;
 use saf::network::SafEncoder;
 use tactile_io::episode::{EpisodeReader, SyncConfig};
-use tactile_io::payload::{ContactThreshold, N_JOINTS, RgbImage};
+use tactile_io::payload::{ContactThreshold, N_JOINTS};
 use tactile_io::stats::{DatasetStats, Quantity};
 
 use super::cache::Shard;
@@ -18,26 +19,6 @@ use crate::{TrainError, host_values};
 
 /// Frames encoded per forward call.
 const CHUNK: usize = 64;
-
-/// `[3, H, 2W]` in [0, 1]: overhead left, wrist right (SPEC 2).
-fn side_by_side(overhead: &RgbImage, wrist: &RgbImage, out: &mut Vec<f32>) -> Result<[usize; 2], String> {
-    let (w, h) = (overhead.width() as usize, overhead.height() as usize);
-    if (wrist.width() as usize, wrist.height() as usize) != (w, h) {
-        return Err(format!(
-            "wrist image {} x {} differs from the overhead's {w} x {h}",
-            wrist.width(),
-            wrist.height()
-        ));
-    }
-    let (a, b) = (overhead.data(), wrist.data());
-    for c in 0..3 {
-        for y in 0..h {
-            out.extend((0..w).map(|x| f32::from(a[(y * w + x) * 3 + c]) / 255.0));
-            out.extend((0..w).map(|x| f32::from(b[(y * w + x) * 3 + c]) / 255.0));
-        }
-    }
-    Ok([h, 2 * w])
-}
 
 /// Encodes one episode into a shard: tensors `video` `[n, 48, H/16, 2W/16]`, `z_tac` `[n, 128]`,
 /// `force`/`flow` `[n, 2, 3, 35, 20]`, `wrench` `[n, 12]`, `joints`/`actions` `[n, 7]`
@@ -70,8 +51,9 @@ pub fn encode_episode(
     };
     for frame in reader.frames(SyncConfig::default())? {
         let frame = frame?;
-        let size = side_by_side(&frame.cameras.overhead, &frame.cameras.wrist, &mut pending)
-            .map_err(|detail| TrainError::Data { what: format!("{} frame {}", path.display(), frame.index), detail })?;
+        let size = camera_pair(&frame.cameras.overhead, &frame.cameras.wrist, &mut pending).map_err(|e| {
+            TrainError::Data { what: format!("{} frame {}", path.display(), frame.index), detail: e.to_string() }
+        })?;
         match image_size {
             None => image_size = Some(size),
             Some(s) if s != size => {

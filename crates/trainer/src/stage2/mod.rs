@@ -3,16 +3,18 @@
 //! its frozen-encoder shard builder, batches, the objective and the loop.
 
 pub mod cache;
-pub mod chunk;
 mod config;
 pub mod data;
 pub mod encode;
 pub mod objective;
 mod train;
-pub mod variant;
 
 pub use cache::{CacheStatus, LatentCache, Shard};
-pub use chunk::{ChunkGeometry, ChunkIndices};
 pub use config::{Stage2Config, Stage2Data, Stage2Loop, Stage2Loss, Stage2Model as Stage2ModelConfig};
+/// The chunk geometry (it lives in `policy`, shared with the runtime).
+pub use policy::chunk;
+pub use policy::chunk::{ChunkGeometry, ChunkIndices};
+/// The variants (they live in `policy`, below the trainer and the runtime).
+pub use policy::variant;
+pub use policy::{LossSet, Stage2Variant};
 pub use train::{Stage2Report, Terms, held_out_terms, train, write_figures};
-pub use variant::{LossSet, Stage2Variant};

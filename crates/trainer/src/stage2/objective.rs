@@ -3,48 +3,21 @@
 //! clean tactile latents, the contact BCE on the history head; every noise draw is a function of
 //! `(seed, step)` so a resumed run repeats an uninterrupted one.
 
-use burn::module::Module;
 use burn::tensor::{Device, Tensor, TensorData};
-use history::{HistoryConfig, HistoryEncoder};
 use losses::flow::{FlowMatching, TimestepDraw, add_noise, predicted_x0, velocity_target};
 use losses::objective::{
     Stage2Terms, Stage2Weights, action_flow_loss, bce_with_logits, mse, tactile_flow_loss, video_flow_loss,
 };
-use mot_generator::config::MotConfig;
-use mot_generator::model::{JointInput, Mixing, MotError, MotModel};
-use mot_generator::text::{BuiltinTextEncoder, TextEncoder};
+use mot_generator::model::{JointInput, Mixing, MotError};
+use mot_generator::text::TextEncoder;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use saf::network::SafDecoder;
 
 use super::data::Stage2Batch;
-use super::variant::Stage2Variant;
+use policy::Stage2Variant;
 
-/// Vocabulary of the built-in text table.
-pub const TEXT_VOCAB: usize = 1024;
-
-/// What Stage 2 trains (Stage 1 modules stay outside, frozen).
-#[derive(Module, Debug)]
-pub struct Stage2Model {
-    /// The generator.
-    pub mot: MotModel,
-    /// `E_hist` with its contact head (variants with history).
-    pub history: Option<HistoryEncoder>,
-    /// The prompt embedding table.
-    pub text: BuiltinTextEncoder,
-}
-
-impl Stage2Model {
-    /// Fresh weights for `variant` at `cfg`'s widths, prompts of `text_len` tokens.
-    pub fn new(cfg: MotConfig, variant: Stage2Variant, text_len: usize, device: &Device) -> Self {
-        let cfg = if variant.has_tactile() { cfg } else { cfg.without_tactile() };
-        Self {
-            mot: MotModel::new(cfg, device),
-            history: variant.uses_history().then(|| HistoryConfig::paper().init(device)),
-            text: BuiltinTextEncoder::new(TEXT_VOCAB, cfg.text_dim, text_len, device),
-        }
-    }
-}
+pub use policy::{Stage2Model, TEXT_VOCAB};
 
 /// One step's noise: Gaussian draws and per-stream timesteps.
 #[derive(Clone, Debug)]
@@ -64,18 +37,7 @@ pub struct Noise {
 }
 
 fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
-    // Box-Muller on the seeded stream: identical on every backend and thread count.
-    let mut out = Vec::with_capacity(n + 1);
-    while out.len() < n {
-        let u1: f64 = rng.random::<f64>().max(1e-300);
-        let u2: f64 = rng.random::<f64>();
-        let r = (-2.0 * u1.ln()).sqrt();
-        let a = std::f64::consts::TAU * u2;
-        out.push((r * a.cos()) as f32);
-        out.push((r * a.sin()) as f32);
-    }
-    out.truncate(n);
-    out
+    losses::flow::standard_normals(rng, n)
 }
 
 fn draw_t(fm: FlowMatching, rng: &mut ChaCha8Rng, b: usize) -> TimestepDraw {
@@ -212,7 +174,9 @@ mod tests {
     use crate::stage2::cache::Shard;
     use crate::stage2::chunk::ChunkGeometry;
     use crate::stage2::data::{EpisodeLatents, Stage2Dataset};
+    use burn::module::Module;
     use burn::optim::GradientsParams;
+    use mot_generator::config::MotConfig;
 
     fn dataset() -> Stage2Dataset {
         let n = 40;

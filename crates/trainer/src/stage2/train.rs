@@ -23,13 +23,13 @@ use super::config::Stage2Config;
 use super::data::{EpisodeLatents, Stage2Dataset};
 use super::encode::encode_episode;
 use super::objective::{Stage2Model, draw_noise, stage2_loss};
-use super::variant::Stage2Variant;
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
 use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps};
 use crate::stage1::data::{episode_files, epoch_order, split_by_task};
 use crate::stage1::{RunOptions, Stage1Config, stage1_checkpoint};
 use crate::{TrainError, config, init};
+use policy::{PolicySpec, SafWidths, Stage2Variant};
 
 /// The loss terms, by name (`video`, `action`, `tac_latent`, `tac_decoded`, `contact`, `total`).
 pub type Terms = BTreeMap<String, f64>;
@@ -198,6 +198,17 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     if step == 0 {
         eval_log.write(&row(0, &eval_now(&model)?, &[]))?;
     }
+    let policy_spec = PolicySpec {
+        variant: variant.name().into(),
+        preset: cfg.model.preset.clone(),
+        layers: mot_cfg.layers,
+        text_len: cfg.model.text_len,
+        contact_threshold_n: cfg.data.contact_threshold_n,
+        appearance: s1_cfg.model.appearance.clone(),
+        saf: SafWidths::of(&s1_cfg.saf()),
+        stage1_checkpoint: s1_dir.display().to_string(),
+        stage1_weights_fnv64: s1.info.weights_fnv64.clone(),
+    };
     let save = |model: &Stage2Model, optim: &ModuleOptimizer, step: u64| {
         let mut info = CheckpointInfo::new("stage2", step, step / steps_per_epoch);
         info.extra = serde_json::json!({
@@ -205,6 +216,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             "stage1_checkpoint": s1_dir.display().to_string(),
             "stage1_weights_fnv64": s1.info.weights_fnv64,
             "total_steps": total,
+            policy::spec::EXTRA_KEY: policy_spec,
         });
         let bytes = optim
             .into_bytes()

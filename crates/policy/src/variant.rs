@@ -1,6 +1,6 @@
-//! The Stage 2 training variants: TacWAM, the paper's staged ablations and the baselines, each
-//! as a mask, a history switch, a stream set and a loss set (SPEC 3, 4.5; paper appendix
-//! "Ablation Training Protocol").
+//! The Stage 2 variants: TacWAM, the paper's staged ablations and the baselines, each as a mask,
+//! a history switch, a stream set and a loss set (SPEC 3, 4.5; paper appendix "Ablation Training
+//! Protocol").
 
 use std::fmt;
 use std::str::FromStr;

@@ -1,0 +1,427 @@
+//! The receding-horizon control loop (SPEC 5): observe, infer a chunk, execute its first
+//! `n_action_steps` actions at the control rate, repeat; the safety layer between policy and
+//! robot; the watchdog that holds position when a chunk is late or a sensor stream stalls.
+//!
+//! Two pacings share every rule:
+//! - [`Pacing::RealTime`]: ticks follow the wall clock, inference runs on its own thread, and a
+//!   chunk that is not back by the tick that needs it means holding; when it arrives, the
+//!   actions whose ticks have passed are skipped (latency compensation).
+//! - [`Pacing::Virtual`]: for simulated trials. The world waits while the policy computes, so
+//!   outcomes do not depend on the machine; an inference call slower than `deadline_s` (when
+//!   set) is charged to the world as the ticks it would have taken, held exactly as in real time.
+
+use std::sync::mpsc;
+use std::thread;
+use std::time::{Duration, Instant};
+
+use serde::Serialize;
+use tactile_io::payload::{Action, EpisodeOutcome, Observation};
+use tactile_io::robot::{Robot, RobotError, RobotObservation};
+
+use crate::DeployError;
+use crate::runtime::{Chunk, PolicyRuntime, Sampler, TactilePrediction};
+use crate::safety::{Counts, Intervention, InterventionKind, SafetyConfig, SafetyLayer};
+
+/// What the loop asks of a policy: the [`PolicyRuntime`], a scripted controller, a fault
+/// injector around either.
+pub trait ChunkPolicy: Send {
+    /// Starts an episode.
+    fn reset(&mut self, prompt: &str) -> Result<(), DeployError>;
+    /// Sees the observation of every tick (for its rolling history).
+    fn observe(&mut self, obs: &Observation) -> Result<(), DeployError>;
+    /// The chunk for `obs`, its first action for `obs`'s tick; `seed` fixes its noise.
+    fn infer(&mut self, obs: &Observation, seed: u64) -> Result<Chunk, DeployError>;
+}
+
+impl ChunkPolicy for PolicyRuntime {
+    fn reset(&mut self, prompt: &str) -> Result<(), DeployError> {
+        PolicyRuntime::reset(self, prompt)
+    }
+
+    fn observe(&mut self, obs: &Observation) -> Result<(), DeployError> {
+        PolicyRuntime::observe(self, obs)
+    }
+
+    fn infer(&mut self, obs: &Observation, seed: u64) -> Result<Chunk, DeployError> {
+        PolicyRuntime::infer(self, obs, seed)
+    }
+}
+
+/// How ticks relate to time.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Pacing {
+    /// Ticks follow the wall clock; inference runs on its own thread.
+    RealTime,
+    /// The world waits for the policy (simulation); see the module docs.
+    Virtual,
+}
+
+/// Knobs of the loop.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoopConfig {
+    /// Control rate, Hz (30).
+    pub rate_hz: f64,
+    /// Actions executed per chunk before the next inference (default = H = 32).
+    pub n_action_steps: usize,
+    /// Pacing.
+    pub pacing: Pacing,
+    /// Longest an inference call may take before the chunk counts as late, s. Real time:
+    /// `None` means one control period. Virtual: `None` means the world always waits.
+    pub deadline_s: Option<f64>,
+    /// A stream whose newest sample is older than this is stalled, s.
+    pub stall_timeout_s: f64,
+    /// Stop after this many ticks if the robot has not ended the episode.
+    pub max_ticks: u64,
+    /// Seed of the chunks' sampler noise (chunk `k` uses a hash of this and `k`).
+    pub seed: u64,
+    /// Consecutive failed inference calls before the loop gives up.
+    pub max_policy_errors: u32,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 30.0,
+            n_action_steps: 32,
+            pacing: Pacing::Virtual,
+            deadline_s: None,
+            stall_timeout_s: 0.1,
+            max_ticks: 100_000,
+            seed: 0,
+            max_policy_errors: 30,
+        }
+    }
+}
+
+impl LoopConfig {
+    /// The control period, s.
+    pub fn period_s(&self) -> f64 {
+        1.0 / self.rate_hz
+    }
+}
+
+/// One inference call as the loop saw it.
+#[derive(Clone, Debug, Serialize)]
+pub struct ChunkRecord {
+    /// Tick whose observation it used.
+    pub requested_tick: u64,
+    /// Tick from which its actions were executed.
+    pub adopted_tick: u64,
+    /// Sampler.
+    pub sampler: Sampler,
+    /// Latency of the call (wall clock), s.
+    pub latency_s: f64,
+    /// The predicted tactile future, when the policy made one.
+    pub prediction: Option<TactilePrediction>,
+}
+
+/// What one tick did, handed to a [`TickSink`].
+pub struct TickRecord<'a> {
+    /// The tick.
+    pub tick: u64,
+    /// The observation.
+    pub observation: &'a RobotObservation,
+    /// The command sent.
+    pub command: &'a Action,
+    /// Interventions of this tick.
+    pub interventions: &'a [Intervention],
+    /// A chunk adopted this tick.
+    pub chunk: Option<&'a ChunkRecord>,
+}
+
+/// Receives every tick (the trial recorder; tests).
+pub trait TickSink {
+    /// One tick.
+    fn tick(&mut self, record: &TickRecord<'_>) -> Result<(), DeployError>;
+}
+
+/// A sink that keeps nothing.
+pub struct NoSink;
+
+impl TickSink for NoSink {
+    fn tick(&mut self, _: &TickRecord<'_>) -> Result<(), DeployError> {
+        Ok(())
+    }
+}
+
+/// What a finished loop reports.
+#[derive(Clone, Debug)]
+pub struct LoopReport {
+    /// Ticks executed.
+    pub ticks: u64,
+    /// The robot's outcome, if it ended the episode.
+    pub outcome: Option<EpisodeOutcome>,
+    /// Interventions by kind.
+    pub counts: Counts,
+    /// Every intervention.
+    pub interventions: Vec<Intervention>,
+    /// Every inference call.
+    pub chunks: Vec<ChunkRecord>,
+    /// Every command sent, in tick order.
+    pub commands: Vec<Action>,
+}
+
+enum Request {
+    Observe(Observation),
+    Infer { obs: Observation, seed: u64, tick: u64 },
+}
+
+struct Answer {
+    tick: u64,
+    result: Result<Chunk, DeployError>,
+    latency_s: f64,
+}
+
+/// Where inference runs: inline with a modelled delay (virtual) or on a thread (real time).
+enum Worker<P: ChunkPolicy> {
+    Inline { policy: P, ready: Option<(u64, Answer)> },
+    Threaded { tx: mpsc::Sender<Request>, rx: mpsc::Receiver<Answer>, handle: thread::JoinHandle<P> },
+}
+
+fn chunk_seed(seed: u64, k: u64) -> u64 {
+    checkpoint::fnv64(&[seed.to_le_bytes(), k.to_le_bytes()].concat())
+}
+
+struct Plan {
+    actions: Vec<Action>,
+    start_tick: u64,
+}
+
+/// Drives `robot` with `policy` until the robot ends the episode (or `max_ticks`). The policy
+/// is reset with `prompt` first. Returns the policy (it may be reused for the next trial).
+pub fn run_loop<P: ChunkPolicy + 'static>(
+    robot: &mut dyn Robot,
+    mut policy: P,
+    prompt: &str,
+    config: &LoopConfig,
+    sink: &mut dyn TickSink,
+) -> Result<(LoopReport, P), DeployError> {
+    policy.reset(prompt)?;
+    let period = config.period_s();
+    let n_steps = config.n_action_steps.max(1);
+    let mut safety =
+        SafetyLayer::new(SafetyConfig { limits: robot.limits(), max_speed: robot.max_speed(), dt_s: period });
+    let mut worker = match config.pacing {
+        Pacing::Virtual => Worker::Inline { policy, ready: None },
+        Pacing::RealTime => {
+            let (tx, req_rx) = mpsc::channel::<Request>();
+            let (ans_tx, rx) = mpsc::channel::<Answer>();
+            let handle = thread::spawn(move || {
+                for req in req_rx {
+                    match req {
+                        Request::Observe(obs) => {
+                            // An observe failure shows up in the next infer (the history lacks it).
+                            let _ = policy.observe(&obs);
+                        }
+                        Request::Infer { obs, seed, tick } => {
+                            let t = Instant::now();
+                            let result = policy.infer(&obs, seed);
+                            let answer = Answer { tick, result, latency_s: t.elapsed().as_secs_f64() };
+                            if ans_tx.send(answer).is_err() {
+                                break;
+                            }
+                        }
+                    }
+                }
+                policy
+            });
+            Worker::Threaded { tx, rx, handle }
+        }
+    };
+    let deadline = config.deadline_s;
+    let mut plan: Option<Plan> = None;
+    let mut pending: Option<u64> = None;
+    let mut n_chunks = 0u64;
+    let mut policy_errors = 0u32;
+    let mut report = LoopReport {
+        ticks: 0,
+        outcome: None,
+        counts: Counts::new(),
+        interventions: Vec::new(),
+        chunks: Vec::new(),
+        commands: Vec::new(),
+    };
+    let started = Instant::now();
+    let mut failure: Option<DeployError> = None;
+    for tick in 0..config.max_ticks {
+        if config.pacing == Pacing::RealTime {
+            let due = started + Duration::from_secs_f64(tick as f64 * period);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                thread::sleep(wait);
+            }
+        }
+        let ro = match robot.observe() {
+            Ok(o) => o,
+            Err(e) => {
+                failure = Some(fatal(robot, e));
+                break;
+            }
+        };
+        let first_log = safety.log().len();
+        let stale: Vec<&str> = ro
+            .stamps
+            .named()
+            .into_iter()
+            .filter(|(_, t)| ro.obs.time.secs() - t.secs() > config.stall_timeout_s + 1e-9)
+            .map(|(name, _)| name)
+            .collect();
+        let stalled = !stale.is_empty();
+        if !stalled {
+            let r = match &mut worker {
+                Worker::Inline { policy, .. } => policy.observe(&ro.obs),
+                Worker::Threaded { tx, .. } => {
+                    tx.send(Request::Observe(ro.obs.clone())).map_err(|_| DeployError::WorkerGone)
+                }
+            };
+            if let Err(e) = r {
+                failure = Some(e);
+                break;
+            }
+        } else {
+            // Whatever was planned from before the stall is stale too.
+            plan = None;
+        }
+
+        // A new chunk is due when the plan has run its n_action_steps (or there is none).
+        let exhausted = plan.as_ref().is_none_or(|p| tick - p.start_tick >= n_steps as u64);
+        if exhausted {
+            plan = None;
+        }
+        if exhausted && pending.is_none() && !stalled {
+            let seed = chunk_seed(config.seed, n_chunks);
+            n_chunks += 1;
+            pending = Some(tick);
+            match &mut worker {
+                Worker::Inline { policy, ready } => {
+                    let t = Instant::now();
+                    let result = policy.infer(&ro.obs, seed);
+                    let latency_s = t.elapsed().as_secs_f64();
+                    let late = match deadline {
+                        Some(d) if latency_s > d => ((latency_s / period).ceil() as u64).saturating_sub(1).max(1),
+                        _ => 0,
+                    };
+                    *ready = Some((tick + late, Answer { tick, result, latency_s }));
+                }
+                Worker::Threaded { tx, .. } => {
+                    if tx.send(Request::Infer { obs: ro.obs.clone(), seed, tick }).is_err() {
+                        failure = Some(DeployError::WorkerGone);
+                        break;
+                    }
+                }
+            }
+        }
+        // Collect a finished chunk.
+        let mut adopted: Option<ChunkRecord> = None;
+        let mut held: Option<Action> = None;
+        if let Some(req_tick) = pending {
+            let answer = match &mut worker {
+                Worker::Inline { ready, .. } => match ready {
+                    Some((at, _)) if *at <= tick => ready.take().map(|(_, a)| a),
+                    _ => None,
+                },
+                Worker::Threaded { rx, .. } => {
+                    let wait = if req_tick == tick {
+                        let budget = deadline.unwrap_or(period);
+                        let due = started + Duration::from_secs_f64(tick as f64 * period + budget);
+                        due.saturating_duration_since(Instant::now())
+                    } else {
+                        Duration::ZERO
+                    };
+                    match rx.recv_timeout(wait) {
+                        Ok(a) => Some(a),
+                        Err(mpsc::RecvTimeoutError::Timeout) => None,
+                        Err(mpsc::RecvTimeoutError::Disconnected) => {
+                            failure = Some(DeployError::WorkerGone);
+                            break;
+                        }
+                    }
+                }
+            };
+            if let Some(answer) = answer {
+                pending = None;
+                match answer.result {
+                    Ok(chunk) => {
+                        policy_errors = 0;
+                        let record = ChunkRecord {
+                            requested_tick: answer.tick,
+                            adopted_tick: tick,
+                            sampler: chunk.sampler,
+                            latency_s: answer.latency_s,
+                            prediction: chunk.prediction.clone(),
+                        };
+                        // A chunk computed from before a stall began is dropped.
+                        if !stalled {
+                            plan = Some(Plan { actions: chunk.actions, start_tick: answer.tick });
+                        }
+                        adopted = Some(record);
+                    }
+                    Err(e) => {
+                        policy_errors += 1;
+                        held = Some(safety.hold(tick, InterventionKind::PolicyError, e.to_string(), &ro.obs.joints));
+                        if policy_errors >= config.max_policy_errors {
+                            failure = Some(e);
+                        }
+                    }
+                }
+            }
+        }
+        if failure.is_some() {
+            break;
+        }
+        let measured = &ro.obs.joints;
+        let command = if let Some(hold) = held {
+            hold
+        } else if stalled {
+            safety.hold(tick, InterventionKind::SensorStall, format!("stale: {}", stale.join(", ")), measured)
+        } else {
+            let index = plan.as_ref().map(|p| (tick - p.start_tick) as usize);
+            match (plan.as_ref(), index) {
+                (Some(p), Some(i)) if i < p.actions.len().min(n_steps) => safety.filter(tick, &p.actions[i], measured),
+                _ => safety.hold(tick, InterventionKind::LateChunk, "no action ready".into(), measured),
+            }
+        };
+        if let Err(e) = robot.command(&command) {
+            failure = Some(fatal(robot, e));
+            break;
+        }
+        report.commands.push(command.clone());
+        report.ticks = tick + 1;
+        let tick_log = &safety.log()[first_log..];
+        sink.tick(&TickRecord {
+            tick,
+            observation: &ro,
+            command: &command,
+            interventions: tick_log,
+            chunk: adopted.as_ref(),
+        })?;
+        if let Some(r) = adopted {
+            report.chunks.push(r);
+        }
+        if let Some(outcome) = robot.outcome() {
+            report.outcome = Some(outcome);
+            break;
+        }
+    }
+    let policy = match worker {
+        Worker::Inline { policy, .. } => policy,
+        Worker::Threaded { tx, rx, handle } => {
+            drop(tx);
+            drop(rx);
+            handle.join().map_err(|_| DeployError::WorkerGone)?
+        }
+    };
+    if let Some(e) = failure {
+        return Err(e);
+    }
+    report.counts = safety.counts();
+    report.interventions = safety.log().to_vec();
+    Ok((report, policy))
+}
+
+fn fatal(robot: &mut dyn Robot, e: RobotError) -> DeployError {
+    if matches!(e, RobotError::Fatal { .. }) {
+        // Best effort: the error that stopped us is the one to report.
+        let _ = robot.emergency_stop();
+    }
+    DeployError::Robot(e)
+}

@@ -1,0 +1,344 @@
+//! [`PolicyRuntime`]: a trained policy on the robot computer. It loads a Stage 2 checkpoint and
+//! the frozen Stage 1 checkpoint it names (weights, config, statistics), keeps the rolling
+//! tactile history, and turns the current observation into an action chunk: with the
+//! action-only fast path where the variant allows it (SPEC 5), with the joint sampler where it
+//! does not, and with the joint sampler plus `R_tac` when predicted tactile futures are asked for.
+
+use std::collections::VecDeque;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::tensor::{Device, Tensor, TensorData};
+use checkpoint::Checkpoint;
+use losses::flow::{FlowMatching, Schedule, standard_normals};
+use mot_generator::model::{JointInput, Mixing};
+use mot_generator::sampler::{ActionQuery, sample_actions, sample_joint};
+use mot_generator::text::TextEncoder;
+use policy::features::{TactileFeatures, camera_pair, normalized, saf_input};
+use policy::{ChunkGeometry, PolicySpec, Stage2Model, Stage2Variant};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use saf::appearance::{AppearanceEncoder, PixelUnshuffleEncoder};
+use saf::network::{SafDecoder, SafEncoder};
+use tactile_io::payload::{Action, N_JOINTS, Observation, Timestamp};
+use tactile_io::stats::{DatasetStats, Quantity};
+
+use crate::DeployError;
+
+/// Which sampler produced a chunk.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Sampler {
+    /// The action-only fast path.
+    Fast,
+    /// All streams denoised together.
+    Joint,
+}
+
+/// Knobs of the runtime.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RuntimeOptions {
+    /// Flow-matching steps per chunk (SPEC 4.4: 20).
+    pub n_steps: usize,
+    /// Also predict the tactile future (joint sampling + `R_tac`) with every chunk.
+    pub predict_tactile: bool,
+}
+
+impl Default for RuntimeOptions {
+    fn default() -> Self {
+        Self { n_steps: 20, predict_tactile: false }
+    }
+}
+
+/// The decoded tactile future of one chunk.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct TactilePrediction {
+    /// Predicted `|F_resultant|` per future step `T1..TH`, left and right pad, N.
+    pub force_n: Vec<[f32; 2]>,
+    /// Contact probability of the history head's first event (stable contact now), when the
+    /// variant has the head.
+    pub contact_prob: Option<f32>,
+}
+
+/// One inference call's result.
+#[derive(Clone, Debug)]
+pub struct Chunk {
+    /// Joint targets for the ticks from the observation on, `a_t0 .. a_t0+H-1`.
+    pub actions: Vec<Action>,
+    /// The tactile future, when asked for.
+    pub prediction: Option<TactilePrediction>,
+    /// The sampler used for the actions.
+    pub sampler: Sampler,
+    /// Wall time of the call, s.
+    pub compute_s: f64,
+}
+
+struct HistoryEntry {
+    time: Timestamp,
+    features: TactileFeatures,
+    z: Option<Vec<f32>>,
+}
+
+/// A loaded policy.
+pub struct PolicyRuntime {
+    spec: PolicySpec,
+    variant: Stage2Variant,
+    checkpoint: PathBuf,
+    device: Device,
+    model: Stage2Model,
+    encoder: SafEncoder,
+    decoder: SafDecoder,
+    appearance: PixelUnshuffleEncoder,
+    stats: DatasetStats,
+    geometry: ChunkGeometry,
+    schedule: Schedule,
+    options: RuntimeOptions,
+    history: VecDeque<HistoryEntry>,
+    context: Option<Tensor<3>>,
+}
+
+fn host(t: Tensor<2>) -> Vec<f32> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
+}
+
+impl PolicyRuntime {
+    /// Loads the Stage 2 checkpoint at `path` (a checkpoint folder, or a run folder: its latest)
+    /// with the frozen Stage 1 checkpoint it names, which must have the recorded weights hash.
+    pub fn load(path: &Path, device: &Device, options: RuntimeOptions) -> Result<Self, DeployError> {
+        let bad = |what: &Path, detail: String| DeployError::Checkpoint { path: what.to_path_buf(), detail };
+        let dir = checkpoint::resolve(path)?
+            .ok_or_else(|| bad(path, "neither a checkpoint folder nor a run folder with checkpoints".into()))?;
+        let ck = Checkpoint::open(&dir)?;
+        if ck.info.kind != "stage2" {
+            return Err(bad(&dir, format!("a {:?} checkpoint; a policy is a stage2 checkpoint", ck.info.kind)));
+        }
+        let spec = PolicySpec::from_extra(&ck.info.extra).map_err(|d| bad(&dir.join(checkpoint::INFO_FILE), d))?;
+        let variant: Stage2Variant = spec.variant.parse().map_err(|d| bad(&dir, d))?;
+        let mot = spec.mot_config().ok_or_else(|| bad(&dir, format!("unknown generator preset {:?}", spec.preset)))?;
+        if spec.appearance != "pixel_unshuffle" {
+            return Err(bad(
+                &dir,
+                format!("appearance encoder {:?}: only pixel_unshuffle is built in", spec.appearance),
+            ));
+        }
+        let s1_path = PathBuf::from(&spec.stage1_checkpoint);
+        let s1 = Checkpoint::open(&s1_path)
+            .map_err(|e| bad(&dir, format!("its frozen Stage 1 checkpoint {}: {e}", s1_path.display())))?;
+        if s1.info.weights_fnv64 != spec.stage1_weights_fnv64 {
+            return Err(bad(
+                &s1_path,
+                format!(
+                    "weights hash {} differs from {} that the policy was trained against",
+                    s1.info.weights_fnv64, spec.stage1_weights_fnv64
+                ),
+            ));
+        }
+        let saf = s1.load_weights(spec.saf.config().init_autoencoder(device))?;
+        let model = ck.load_weights(Stage2Model::new(mot, variant, spec.text_len, device))?;
+        Ok(Self {
+            variant,
+            checkpoint: dir,
+            device: device.clone(),
+            model,
+            encoder: saf.encoder,
+            decoder: saf.decoder,
+            appearance: PixelUnshuffleEncoder,
+            stats: ck.stats,
+            geometry: ChunkGeometry::paper(),
+            schedule: FlowMatching::default().inference_schedule(options.n_steps.max(1)),
+            options,
+            history: VecDeque::new(),
+            context: None,
+            spec,
+        })
+    }
+
+    /// The variant.
+    pub fn variant(&self) -> Stage2Variant {
+        self.variant
+    }
+
+    /// The spec the checkpoint carries.
+    pub fn spec(&self) -> &PolicySpec {
+        &self.spec
+    }
+
+    /// The checkpoint folder loaded.
+    pub fn checkpoint(&self) -> &Path {
+        &self.checkpoint
+    }
+
+    /// The statistics the policy normalizes with.
+    pub fn stats(&self) -> &DatasetStats {
+        &self.stats
+    }
+
+    /// The sampler that produces actions: the fast path where actions read only the anchors.
+    pub fn sampler(&self) -> Sampler {
+        if self.variant.fast_path() && !self.options.predict_tactile { Sampler::Fast } else { Sampler::Joint }
+    }
+
+    /// Starts an episode with `prompt`: clears the history, embeds the prompt once.
+    pub fn reset(&mut self, prompt: &str) -> Result<(), DeployError> {
+        self.history.clear();
+        let ctx = self
+            .model
+            .text
+            .encode(&[prompt], &self.device)
+            .map_err(|e| DeployError::Input { what: "prompt".into(), detail: e.to_string() })?;
+        self.context = Some(ctx);
+        Ok(())
+    }
+
+    /// Adds `obs`'s tactile frame to the rolling history (call once per control tick).
+    pub fn observe(&mut self, obs: &Observation) -> Result<(), DeployError> {
+        if self.history.back().is_some_and(|h| h.time >= obs.time) {
+            return Err(DeployError::Input {
+                what: format!("observation at {} s", obs.time.secs()),
+                detail: "not later than the last one observed".into(),
+            });
+        }
+        let features = TactileFeatures::from_frame(&obs.tactile, &self.stats)
+            .map_err(|e| DeployError::Input { what: "tactile frame".into(), detail: e.to_string() })?;
+        self.history.push_back(HistoryEntry { time: obs.time, features, z: None });
+        while self.history.len() > self.geometry.history {
+            self.history.pop_front();
+        }
+        Ok(())
+    }
+
+    /// Encodes the history entries `from..` that have no latent yet, in one batch.
+    fn encode_history(&mut self, from: usize) {
+        let missing: Vec<usize> = (from..self.history.len()).filter(|&i| self.history[i].z.is_none()).collect();
+        if missing.is_empty() {
+            return;
+        }
+        let feats: Vec<&TactileFeatures> = missing.iter().map(|&i| &self.history[i].features).collect();
+        let z = host(self.encoder.forward(&self.appearance, saf_input(&feats, &self.device)));
+        let d = z.len() / missing.len();
+        for (k, &i) in missing.iter().enumerate() {
+            self.history[i].z = Some(z[k * d..(k + 1) * d].to_vec());
+        }
+    }
+
+    /// The action chunk for `obs` (observed first if it is not the history's newest frame);
+    /// `seed` fixes the sampler's initial noise.
+    pub fn infer(&mut self, obs: &Observation, seed: u64) -> Result<Chunk, DeployError> {
+        let started = Instant::now();
+        if self.history.back().is_none_or(|h| h.time != obs.time) {
+            self.observe(obs)?;
+        }
+        let context = match &self.context {
+            Some(c) => c.clone(),
+            None => {
+                return Err(DeployError::Input { what: "policy".into(), detail: "call reset(prompt) first".into() });
+            }
+        };
+        let input = |what: &str| {
+            let what = what.to_string();
+            move |e: policy::features::FeatureError| DeployError::Input { what, detail: e.to_string() }
+        };
+        let g = self.geometry;
+        let device = self.device.clone();
+        let d = &device;
+        // Anchors: the video latent of the camera pair, z_tac of the current frame, the joints.
+        let mut pixels = Vec::new();
+        let [h, w] = camera_pair(&obs.cameras.overhead, &obs.cameras.wrist, &mut pixels).map_err(input("cameras"))?;
+        let v0 = self.appearance.encode(Tensor::<4>::from_data(TensorData::new(pixels, [1, 3, h, w]), d));
+        let [_, c, lh, lw] = v0.dims();
+        let video0: Tensor<5> = v0.reshape([1, c, 1, lh, lw]);
+        let sampler = self.sampler();
+        let needs_history = sampler == Sampler::Joint && self.variant.uses_history();
+        let last = self.history.len() - 1;
+        self.encode_history(if needs_history { 0 } else { last });
+        let z_dim = self.spec.saf.latent_dim;
+        let z0 = self.history[last].z.clone().unwrap_or_default();
+        let tactile0 = Tensor::<1>::from_floats(z0.as_slice(), d).reshape([1, 1, z_dim]);
+        let q = normalized(&self.stats, Quantity::Joints, &obs.joints.position()).map_err(input("joints"))?;
+        let proprio = Tensor::<1>::from_floats(q.as_slice(), d).reshape([1, N_JOINTS]);
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let ha = g.action_horizon;
+        let noise = Tensor::<1>::from_floats(standard_normals(&mut rng, ha * N_JOINTS).as_slice(), d)
+            .reshape([1, ha, N_JOINTS]);
+        let mixing = Mixing::new(self.variant.mask());
+        let has_tactile = self.variant.has_tactile();
+        let model_err = |e: mot_generator::model::MotError| DeployError::Model(e.to_string());
+
+        let (action, prediction) = match sampler {
+            Sampler::Fast => {
+                let query = ActionQuery { video0, tactile0: has_tactile.then_some(tactile0), noise, context, proprio };
+                (sample_actions(&self.model.mot, query, &self.schedule, mixing).map_err(model_err)?, None)
+            }
+            Sampler::Joint => {
+                let vf = g.video_frames - 1;
+                let video_noise = Tensor::<1>::from_floats(standard_normals(&mut rng, c * vf * lh * lw).as_slice(), d)
+                    .reshape([1, c, vf, lh, lw]);
+                let tactile = has_tactile.then(|| {
+                    let n =
+                        Tensor::<1>::from_floats(standard_normals(&mut rng, g.tactile_horizon * z_dim).as_slice(), d)
+                            .reshape([1, g.tactile_horizon, z_dim]);
+                    Tensor::cat(vec![tactile0.clone(), n], 1)
+                });
+                let (c_tac, contact_prob) = match (&self.model.history, needs_history) {
+                    (Some(enc), true) => {
+                        // The window, oldest first; at the episode start frame 0 repeats (SPEC 4.2).
+                        let mut window: Vec<f32> = Vec::with_capacity(g.history * z_dim);
+                        let pad = g.history - self.history.len();
+                        let first = self.history[0].z.clone().unwrap_or_default();
+                        for _ in 0..pad {
+                            window.extend_from_slice(&first);
+                        }
+                        for e in &self.history {
+                            window.extend_from_slice(e.z.as_deref().unwrap_or_default());
+                        }
+                        let out =
+                            enc.forward(Tensor::<1>::from_floats(window.as_slice(), d).reshape([1, g.history, z_dim]));
+                        let p = host(burn::tensor::activation::sigmoid(out.contact_logits));
+                        (Some(out.c_tac), p.first().copied())
+                    }
+                    _ => (None, None),
+                };
+                let start = JointInput {
+                    video: Tensor::cat(vec![video0, video_noise], 2),
+                    video_t: vec![0.0],
+                    tactile,
+                    tactile_t: vec![0.0],
+                    action: noise,
+                    action_t: vec![0.0],
+                    context,
+                    proprio,
+                    history: c_tac,
+                };
+                let out = sample_joint(&self.model.mot, start, &self.schedule, mixing).map_err(model_err)?;
+                let prediction = match (&out.tactile, self.options.predict_tactile) {
+                    (Some(t), true) => Some(self.decode_future(t.clone(), contact_prob)?),
+                    _ => None,
+                };
+                (out.action, prediction)
+            }
+        };
+        let mut values = action.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default();
+        self.stats
+            .denormalize(Quantity::Actions, &mut values)
+            .map_err(|e| DeployError::Model(format!("denormalizing actions: {e}")))?;
+        let actions = values
+            .chunks(N_JOINTS)
+            .enumerate()
+            .map(|(i, a)| Action::new(a).map_err(|e| DeployError::Model(format!("action {i} of the chunk: {e}"))))
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(Chunk { actions, prediction, sampler, compute_s: started.elapsed().as_secs_f64() })
+    }
+
+    /// `R_tac` on the predicted futures `T1..TH`: per step and pad `|F_resultant|` in N.
+    fn decode_future(&self, tactile: Tensor<3>, contact_prob: Option<f32>) -> Result<TactilePrediction, DeployError> {
+        let [_, n, dim] = tactile.dims();
+        let futures = tactile.narrow(1, 1, n - 1).reshape([n - 1, dim]);
+        let mut wrench = host(self.decoder.forward(futures).wrench);
+        self.stats
+            .denormalize(Quantity::Wrench, &mut wrench)
+            .map_err(|e| DeployError::Model(format!("denormalizing wrenches: {e}")))?;
+        let norm = |w: &[f32]| (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+        let force_n = wrench.chunks(12).map(|w| [norm(&w[0..6]), norm(&w[6..12])]).collect();
+        Ok(TactilePrediction { force_n, contact_prob })
+    }
+}

@@ -1,0 +1,124 @@
+//! The policy runtime on random-weight checkpoints it writes itself: loading, the fast path
+//! against the joint sampler, predictions, and refusals that name the problem.
+
+use deploy::testing::write_untrained_policy;
+use deploy::{DeployError, PolicyRuntime, RuntimeOptions, Sampler};
+use mot_generator::config::MotConfig;
+use policy::Stage2Variant;
+use sim::env::EnvConfig;
+use sim::robot::SimRobot;
+use sim::tasks::TaskKind;
+use tactile_io::robot::Robot;
+
+fn tiny() -> MotConfig {
+    let mut c = MotConfig::tiny();
+    c.layers = 2;
+    c
+}
+
+fn observations(n: usize) -> Vec<tactile_io::payload::Observation> {
+    let mut robot = SimRobot::new(TaskKind::Chip, 5, EnvConfig::tiny());
+    let mut out = Vec::new();
+    for _ in 0..n {
+        let o = robot.observe().unwrap().obs;
+        let a = tactile_io::payload::Action::new(&o.joints.position()).unwrap();
+        out.push(o);
+        robot.command(&a).unwrap();
+    }
+    out
+}
+
+fn max_diff(a: &[tactile_io::payload::Action], b: &[tactile_io::payload::Action]) -> f32 {
+    a.iter()
+        .zip(b)
+        .flat_map(|(x, y)| x.target().into_iter().zip(y.target()).map(|(p, q)| (p - q).abs()))
+        .fold(0.0, f32::max)
+}
+
+#[test]
+fn the_fast_path_equals_joint_sampling_and_joint_sampling_predicts_forces() {
+    let device = backend::cpu();
+    let dir = tempfile::tempdir().unwrap();
+    let stats = checkpoint::doc_stats();
+    let path = write_untrained_policy(dir.path(), Stage2Variant::Tacwam, tiny(), "tiny", &stats, &device).unwrap();
+    let obs = observations(40);
+    let mut fast = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
+    let mut joint =
+        PolicyRuntime::load(&path, &device, RuntimeOptions { predict_tactile: true, ..Default::default() }).unwrap();
+    assert_eq!((fast.sampler(), joint.sampler()), (Sampler::Fast, Sampler::Joint));
+    for rt in [&mut fast, &mut joint] {
+        rt.reset("pick up the chip").unwrap();
+        for o in &obs[..39] {
+            rt.observe(o).unwrap();
+        }
+    }
+    let a = fast.infer(&obs[39], 7).unwrap();
+    let b = joint.infer(&obs[39], 7).unwrap();
+    assert_eq!(a.actions.len(), 32);
+    let d = max_diff(&a.actions, &b.actions);
+    assert!(d <= 1e-4, "fast path vs joint sampler: {d}");
+    assert!(a.prediction.is_none());
+    let p = b.prediction.unwrap();
+    assert_eq!(p.force_n.len(), 32);
+    assert!(p.force_n.iter().flatten().all(|f| f.is_finite() && *f >= 0.0));
+    assert!(p.contact_prob.is_some_and(|c| (0.0..=1.0).contains(&c)));
+    // The noise seed matters; the same seed repeats.
+    let c = fast.infer(&obs[39], 8).unwrap();
+    assert!(max_diff(&a.actions, &c.actions) > 1e-4);
+    let again = fast.infer(&obs[39], 7).unwrap();
+    assert_eq!(max_diff(&a.actions, &again.actions), 0.0);
+}
+
+#[test]
+fn variants_that_read_future_tokens_sample_jointly_and_fast_wam_has_no_touch() {
+    let device = backend::cpu();
+    let stats = checkpoint::doc_stats();
+    let obs = observations(2);
+    for (v, sampler) in [(Stage2Variant::VtWam, Sampler::Joint), (Stage2Variant::FastWam, Sampler::Fast)] {
+        let dir = tempfile::tempdir().unwrap();
+        let path = write_untrained_policy(dir.path(), v, tiny(), "tiny", &stats, &device).unwrap();
+        let mut rt = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
+        assert_eq!(rt.sampler(), sampler, "{v}");
+        rt.reset("x").unwrap();
+        let c = rt.infer(&obs[1], 1).unwrap();
+        assert_eq!((c.actions.len(), c.sampler), (32, sampler), "{v}");
+    }
+}
+
+#[test]
+fn unusable_checkpoints_and_inputs_are_named() {
+    let device = backend::cpu();
+    let dir = tempfile::tempdir().unwrap();
+    let stats = checkpoint::doc_stats();
+    let path = write_untrained_policy(dir.path(), Stage2Variant::Tacwam, tiny(), "tiny", &stats, &device).unwrap();
+    let load = |p: &std::path::Path| PolicyRuntime::load(p, &device, RuntimeOptions::default()).err().unwrap();
+    let e = load(&dir.path().join("stage1")).to_string();
+    assert!(e.contains("stage1") && e.contains("stage2 checkpoint"), "{e}");
+    let e = load(dir.path()).to_string();
+    assert!(e.contains("neither a checkpoint"), "{e}");
+    // A different Stage 1 checkpoint in the recorded place is refused by its hash.
+    let other = saf::network::SafConfig::paper().init_autoencoder(&device);
+    std::fs::remove_dir_all(dir.path().join("stage1")).unwrap();
+    checkpoint::save(
+        &dir.path().join("stage1"),
+        &checkpoint::CheckpointInfo::new("stage1", 1, 0),
+        &other,
+        "",
+        &stats,
+        None,
+    )
+    .unwrap();
+    let e = load(&path);
+    assert!(matches!(e, DeployError::Checkpoint { .. }) && e.to_string().contains("weights hash"), "{e}");
+
+    let dir = tempfile::tempdir().unwrap();
+    let path = write_untrained_policy(dir.path(), Stage2Variant::WoHistory, tiny(), "tiny", &stats, &device).unwrap();
+    let mut rt = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
+    let obs = observations(2);
+    let e = rt.infer(&obs[0], 0).unwrap_err().to_string();
+    assert!(e.contains("reset"), "{e}");
+    rt.reset("x").unwrap();
+    rt.observe(&obs[1]).unwrap();
+    let e = rt.observe(&obs[0]).unwrap_err().to_string();
+    assert!(e.contains("not later"), "{e}");
+}

@@ -1,0 +1,41 @@
+//! `policy`: the assembled TacWAM network and everything training and deployment must agree on
+//! about it, below both `trainer` and `deploy` (SPEC 9).
+//!
+//! - [`chunk`]: the chunk geometry (9 video frames at stride 4, 32 tactile futures, 32 actions,
+//!   a 32-frame history) and its padding at episode edges.
+//! - [`variant`]: TacWAM, the paper's staged ablations and the baselines, each as a mask, a
+//!   history switch, a stream set and a loss set.
+//! - [`model`]: [`Stage2Model`], the generator with its history encoder and prompt table, the
+//!   unit a Stage 2 checkpoint stores.
+//! - [`features`]: how payloads become network inputs (camera pair side by side, normalized
+//!   tactile fields in channel-first layout, normalized joints), used by the latent cache at
+//!   training time and by the runtime on the robot, so the two can never drift apart.
+//! - [`spec`]: [`PolicySpec`], the description a Stage 2 checkpoint carries of how to rebuild
+//!   its network and which frozen Stage 1 checkpoint it was trained against.
+//!
+//! Main design decision: one definition of every payload-to-tensor conversion. A policy is only
+//! as good as the agreement between the tensors it was trained on and the tensors it sees, so
+//! the trainer and the runtime call the same functions here rather than each having its own.
+//!
+//! ```
+//! use policy::{Stage2Variant, features::camera_pair};
+//! use tactile_io::payload::RgbImage;
+//!
+//! let v: Stage2Variant = "tacwam".parse().unwrap();
+//! assert!(v.fast_path() && v.uses_history());
+//! let (a, b) = (RgbImage::filled(4, 2, [255, 0, 0]).unwrap(), RgbImage::filled(4, 2, [0, 0, 255]).unwrap());
+//! let mut pixels = Vec::new();
+//! assert_eq!(camera_pair(&a, &b, &mut pixels).unwrap(), [2, 8], "two 4 x 2 views side by side");
+//! assert_eq!((pixels[0], pixels[4]), (1.0, 0.0), "red channel: overhead left, wrist right");
+//! ```
+
+pub mod chunk;
+pub mod features;
+pub mod model;
+pub mod spec;
+pub mod variant;
+
+pub use chunk::ChunkGeometry;
+pub use model::{Stage2Model, TEXT_VOCAB};
+pub use spec::{PolicySpec, SafWidths};
+pub use variant::{LossSet, Stage2Variant};

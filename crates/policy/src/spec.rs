@@ -1,0 +1,114 @@
+//! [`PolicySpec`]: what a Stage 2 checkpoint says about rebuilding its network. The trainer
+//! writes it into `checkpoint.json` (`extra.policy`); the runtime reads it back, so a robot
+//! computer needs no training config to load a policy.
+
+use serde::{Deserialize, Serialize};
+
+/// Key of the spec inside a checkpoint's `extra` object.
+pub const EXTRA_KEY: &str = "policy";
+
+/// Widths of the frozen SAF encoder and reconstructor (mirrors `saf::network::SafConfig`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SafWidths {
+    /// Force and flow branch channels.
+    pub grid_channels: usize,
+    /// Per-side fused channels.
+    pub side_channels: usize,
+    /// `z_tac` width.
+    pub latent_dim: usize,
+    /// Reconstructor trunk width.
+    pub trunk: usize,
+    /// Channels of the decoder's 7 x 5 grid.
+    pub decoder_channels: usize,
+}
+
+impl SafWidths {
+    /// The widths of `cfg`.
+    pub fn of(cfg: &saf::network::SafConfig) -> Self {
+        Self {
+            grid_channels: cfg.grid_channels,
+            side_channels: cfg.side_channels,
+            latent_dim: cfg.latent_dim,
+            trunk: cfg.trunk,
+            decoder_channels: cfg.decoder_channels,
+        }
+    }
+
+    /// The SAF config with these widths.
+    pub fn config(&self) -> saf::network::SafConfig {
+        saf::network::SafConfig::new()
+            .with_grid_channels(self.grid_channels)
+            .with_side_channels(self.side_channels)
+            .with_latent_dim(self.latent_dim)
+            .with_trunk(self.trunk)
+            .with_decoder_channels(self.decoder_channels)
+    }
+}
+
+/// How to rebuild a trained policy.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicySpec {
+    /// The variant's name (`tacwam`, `wo_history`, `fast_wam`, ...).
+    pub variant: String,
+    /// The generator preset (`tiny`, `paper`).
+    pub preset: String,
+    /// Transformer layers (the preset's, unless the run changed them).
+    pub layers: usize,
+    /// Prompt length in tokens.
+    pub text_len: usize,
+    /// Contact threshold on `|F_resultant|`, N.
+    pub contact_threshold_n: f32,
+    /// The frozen appearance encoder (`pixel_unshuffle`).
+    pub appearance: String,
+    /// Widths of the frozen SAF modules.
+    pub saf: SafWidths,
+    /// The Stage 1 checkpoint folder the generator was trained against.
+    pub stage1_checkpoint: String,
+    /// FNV-1a 64 (hex) of that checkpoint's weights: a policy refuses any other encoder.
+    pub stage1_weights_fnv64: String,
+}
+
+impl PolicySpec {
+    /// The generator config: the preset with the recorded layer count.
+    pub fn mot_config(&self) -> Option<mot_generator::config::MotConfig> {
+        let mut cfg = mot_generator::config::MotConfig::preset(&self.preset)?;
+        cfg.layers = self.layers;
+        Some(cfg)
+    }
+
+    /// The spec inside a checkpoint's `extra` object, or an explanation of why it is not there.
+    pub fn from_extra(extra: &serde_json::Value) -> Result<Self, String> {
+        let value = extra.get(EXTRA_KEY).ok_or_else(|| {
+            format!("no `extra.{EXTRA_KEY}` entry: not a Stage 2 policy checkpoint (or written before policies carried one; retrain Stage 2)")
+        })?;
+        serde_json::from_value(value.clone()).map_err(|e| format!("extra.{EXTRA_KEY}: {e}"))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_spec_round_trips_through_extra_and_names_what_is_missing() {
+        let spec = PolicySpec {
+            variant: "tacwam".into(),
+            preset: "tiny".into(),
+            layers: 4,
+            text_len: 16,
+            contact_threshold_n: 0.3,
+            appearance: "pixel_unshuffle".into(),
+            saf: SafWidths::of(&saf::network::SafConfig::paper()),
+            stage1_checkpoint: "runs/stage1/checkpoints/000136".into(),
+            stage1_weights_fnv64: "00ff".into(),
+        };
+        let extra = serde_json::json!({ "variant": "tacwam", EXTRA_KEY: spec });
+        assert_eq!(PolicySpec::from_extra(&extra).unwrap(), spec);
+        assert_eq!(spec.saf.config().latent_dim, 128);
+        assert!(PolicySpec::from_extra(&serde_json::json!({})).unwrap_err().contains("extra.policy"));
+        let bad = serde_json::json!({ EXTRA_KEY: { "variant": "tacwam" } });
+        assert!(PolicySpec::from_extra(&bad).unwrap_err().contains("preset"));
+    }
+}
