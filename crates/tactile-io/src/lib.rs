@@ -38,6 +38,7 @@ pub mod corpus;
 pub mod demo;
 pub mod episode;
 pub mod payload;
+pub mod piper;
 pub mod robot;
 pub mod schema;
 pub mod source;

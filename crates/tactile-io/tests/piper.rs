@@ -1,0 +1,277 @@
+//! The Piper protocol against byte vectors worked out from HARDWARE.md's layout, exhaustive
+//! round trips, malformed frames, and the driver against the simulated firmware.
+
+use std::time::{Duration, Instant};
+
+use proptest::prelude::*;
+use tactile_io::piper::protocol::{
+    Angle, ArmStatus, Current, EStop, Effort, EffortCommand, GripperCode, JointSpeed, ProtocolError, Stroke,
+};
+use tactile_io::piper::{ArmConfig, ArmError, CanBus, CanFrame, Command, Faults, Feedback, MemoryBus, PiperArm, SimulatedPiper};
+
+fn hex(f: &CanFrame) -> String {
+    format!("{f:?}")
+}
+
+#[test]
+fn commands_match_the_documented_bytes() {
+    let deg = |d: f64| Angle::from_si(d.to_radians()).unwrap();
+    let c = Command::JointTargets { first: 1, angles: [deg(90.0), deg(-45.5)] };
+    assert_eq!(hex(&c.encode().unwrap()), "155#00015F90FFFF4E44");
+    let c = Command::JointTargets { first: 5, angles: [deg(0.001), deg(0.0)] };
+    assert_eq!(hex(&c.encode().unwrap()), "157#0000000100000000");
+    let g = Command::Gripper {
+        stroke: Stroke::from_si(0.035).unwrap(),
+        effort: EffortCommand::from_si(1.0).unwrap(),
+        code: GripperCode::Enable,
+        set_zero: false,
+    };
+    assert_eq!(hex(&g.encode().unwrap()), "159#000088B803E80100");
+    let z = Command::Gripper { stroke: Stroke(0), effort: EffortCommand(0), code: GripperCode::Keep, set_zero: true };
+    assert_eq!(hex(&z.encode().unwrap()), "159#00000000000000AE");
+    assert_eq!(hex(&Command::Enable { motor: 7, enable: true }.encode().unwrap()), "471#0702000000000000");
+    assert_eq!(hex(&Command::Enable { motor: 7, enable: false }.encode().unwrap()), "471#0701000000000000");
+    let m = Command::MotionControl { control_mode: 1, move_mode: 1, speed_percent: 50, mit: false };
+    assert_eq!(hex(&m.encode().unwrap()), "151#0101320000000000");
+    assert_eq!(hex(&Command::EmergencyStop(EStop::Stop).encode().unwrap()), "150#0100000000000000");
+    assert_eq!(hex(&Command::EmergencyStop(EStop::Resume).encode().unwrap()), "150#0200000000000000");
+    assert_eq!(hex(&Command::SetFollower.encode().unwrap()), "470#FC00000000000000");
+}
+
+#[test]
+fn feedback_decodes_from_the_documented_bytes() {
+    let f = |id: u16, b: [u8; 8]| Feedback::decode(&CanFrame::new(id, &b).unwrap()).unwrap().unwrap();
+    match f(0x2A5, [0xFF, 0xFF, 0xFA, 0x24, 0x00, 0x01, 0x87, 0x9A]) {
+        Feedback::Joints { first: 1, angles } => {
+            assert_eq!(angles, [Angle(-1500), Angle(100_250)]);
+            assert!((angles[1].si().to_degrees() - 100.25).abs() < 1e-9);
+        }
+        other => panic!("{other:?}"),
+    }
+    match f(0x253, [0xF6, 0x3C, 0x04, 0xB0, 0, 0, 0, 0]) {
+        Feedback::HighSpeed { joint: 3, speed, current } => {
+            assert_eq!((speed, current), (JointSpeed(-2500), Current(1200)));
+            assert!((current.torque_nm(3) - 1.4175).abs() < 1e-9);
+            assert!((current.torque_nm(4) - 1.2 * 0.95844).abs() < 1e-9);
+        }
+        other => panic!("{other:?}"),
+    }
+    match f(0x2A1, [0x01, 0x07, 0, 0, 0x02, 0, 0b0000_0100, 0b0010_0000]) {
+        Feedback::Status { arm_status, angle_limit, comm_error, motion_status, .. } => {
+            assert_eq!(arm_status, ArmStatus::Collision);
+            assert!(arm_status.is_fatal());
+            assert_eq!((angle_limit, comm_error, motion_status), (4, 32, 2), "J3 at its limit, J6 not talking");
+        }
+        other => panic!("{other:?}"),
+    }
+    match f(0x264, [0x00, 0xF0, 0x00, 0x2A, 0xE2, 0x40, 0x01, 0x2C]) {
+        Feedback::LowSpeed { joint: 4, voltage_dv: 240, driver_temp_c: 42, motor_temp_c: -30, status: 0x40, bus_current_ma: 300 } => {}
+        other => panic!("{other:?}"),
+    }
+    match f(0x2A8, [0x00, 0x00, 0x4E, 0x20, 0xFF, 0x38, 0x40, 0]) {
+        Feedback::Gripper { stroke: Stroke(20_000), effort: Effort(-200), status: 0x40 } => {}
+        other => panic!("{other:?}"),
+    }
+    // Ids the driver does not read are skipped, not errors.
+    assert_eq!(Feedback::decode(&CanFrame::new(0x481, &[0; 8]).unwrap()).unwrap(), None);
+}
+
+#[test]
+fn malformed_frames_are_errors_that_name_the_frame() {
+    let short = CanFrame::new(0x2A5, &[0, 1, 2]).unwrap();
+    assert_eq!(Feedback::decode(&short).unwrap_err(), ProtocolError::Length { id: 0x2A5, expected: 8, got: 3 });
+    let e = Command::decode(&CanFrame::new(0x151, &[1, 1, 101, 0, 0, 0, 0, 0]).unwrap()).unwrap_err().to_string();
+    assert!(e.contains("0x151") && e.contains("byte 2"), "{e}");
+    let e = Command::decode(&CanFrame::new(0x471, &[9, 2, 0, 0, 0, 0, 0, 0]).unwrap()).unwrap_err().to_string();
+    assert!(e.contains("0x471") && e.contains("motor 9"), "{e}");
+    assert!(Command::decode(&CanFrame::new(0x2A1, &[0; 8]).unwrap()).is_err());
+    assert!(CanFrame::new(0x800, &[]).is_err());
+    assert!(CanFrame::new(0x100, &[0; 9]).is_err());
+    assert!(Angle::from_si(f64::NAN).is_err());
+    assert!(Angle::from_si(1e9).is_err());
+    assert!(EffortCommand::from_si(-1.0).is_err());
+    let big = Command::Gripper { stroke: Stroke(0), effort: EffortCommand(6000), code: GripperCode::Keep, set_zero: false };
+    assert!(big.encode().is_err());
+    assert!(Command::JointTargets { first: 2, angles: [Angle(0); 2] }.encode().is_err());
+}
+
+fn command() -> impl Strategy<Value = Command> {
+    let angle = any::<i32>().prop_map(Angle);
+    prop_oneof![
+        prop_oneof![Just(EStop::Stop), Just(EStop::Resume)].prop_map(Command::EmergencyStop),
+        (any::<u8>(), any::<u8>(), 0u8..=100, any::<bool>()).prop_map(|(c, m, s, mit)| Command::MotionControl {
+            control_mode: c,
+            move_mode: m,
+            speed_percent: s,
+            mit
+        }),
+        (prop_oneof![Just(1u8), Just(3), Just(5)], angle.clone(), angle)
+            .prop_map(|(first, a, b)| Command::JointTargets { first, angles: [a, b] }),
+        (any::<i32>(), 0u16..=5000, 0u8..4, any::<bool>()).prop_map(|(s, e, c, z)| Command::Gripper {
+            stroke: Stroke(s),
+            effort: EffortCommand(e),
+            code: [GripperCode::Keep, GripperCode::Enable, GripperCode::DisableClear, GripperCode::EnableClear]
+                [usize::from(c)],
+            set_zero: z
+        }),
+        Just(Command::SetFollower),
+        (1u8..=7, any::<bool>()).prop_map(|(motor, enable)| Command::Enable { motor, enable }),
+    ]
+}
+
+fn feedback() -> impl Strategy<Value = Feedback> {
+    prop_oneof![
+        (any::<u8>(), any::<u8>(), any::<u8>(), any::<u8>(), any::<u8>()).prop_map(|(c, s, m, a, e)| {
+            Feedback::Status {
+                control_mode: c,
+                arm_status: match s {
+                    0 => ArmStatus::Normal,
+                    1 => ArmStatus::EmergencyStop,
+                    2 => ArmStatus::NoSolution,
+                    3 => ArmStatus::Singularity,
+                    4 => ArmStatus::TargetBeyondLimit,
+                    5 => ArmStatus::JointCommError,
+                    6 => ArmStatus::BrakeNotReleased,
+                    7 => ArmStatus::Collision,
+                    c => ArmStatus::Other(c),
+                },
+                motion_status: m,
+                angle_limit: a,
+                comm_error: e,
+            }
+        }),
+        (prop_oneof![Just(1u8), Just(3), Just(5)], any::<i32>(), any::<i32>())
+            .prop_map(|(first, a, b)| Feedback::Joints { first, angles: [Angle(a), Angle(b)] }),
+        (any::<i32>(), any::<i16>(), any::<u8>()).prop_map(|(s, e, st)| Feedback::Gripper {
+            stroke: Stroke(s),
+            effort: Effort(e),
+            status: st
+        }),
+        (1u8..=6, any::<i16>(), any::<i16>()).prop_map(|(joint, s, c)| Feedback::HighSpeed {
+            joint,
+            speed: JointSpeed(s),
+            current: Current(c)
+        }),
+        (1u8..=6, any::<u16>(), any::<i16>(), any::<i8>(), any::<u8>(), any::<u16>()).prop_map(
+            |(joint, v, dt, mt, st, bc)| Feedback::LowSpeed {
+                joint,
+                voltage_dv: v,
+                driver_temp_c: dt,
+                motor_temp_c: mt,
+                status: st,
+                bus_current_ma: bc
+            }
+        ),
+    ]
+}
+
+proptest! {
+    #[test]
+    fn every_command_round_trips(c in command()) {
+        prop_assert_eq!(Command::decode(&c.encode().unwrap()).unwrap(), c);
+    }
+
+    #[test]
+    fn every_feedback_round_trips(f in feedback()) {
+        prop_assert_eq!(Feedback::decode(&f.encode().unwrap()).unwrap(), Some(f));
+    }
+
+    #[test]
+    fn arbitrary_frames_never_panic(id in 0u16..0x800, data in proptest::collection::vec(any::<u8>(), 0..=8)) {
+        let f = CanFrame::new(id, &data).unwrap();
+        let _ = Command::decode(&f);
+        let _ = Feedback::decode(&f);
+    }
+
+    #[test]
+    fn angles_round_trip_within_half_a_millidegree(rad in -3.2f64..3.2) {
+        let a = Angle::from_si(rad).unwrap();
+        prop_assert!((a.si() - rad).abs() <= (0.0005f64).to_radians() + 1e-12);
+    }
+}
+
+const HOME: [f64; 7] = [0.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.03];
+
+fn connected() -> (PiperArm, SimulatedPiper) {
+    let (host, device) = MemoryBus::pair();
+    let peer = SimulatedPiper::spawn(device, HOME);
+    let arm = PiperArm::connect(host, ArmConfig { enable_timeout: Duration::from_millis(800), ..ArmConfig::default() })
+        .unwrap();
+    (arm, peer)
+}
+
+fn wait_for(what: &str, mut ok: impl FnMut() -> bool) {
+    let t = Instant::now();
+    while !ok() {
+        assert!(t.elapsed() < Duration::from_secs(3), "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[test]
+fn the_driver_enables_follows_targets_and_disables_on_drop() {
+    let (arm, peer) = connected();
+    arm.enable().unwrap();
+    let st = arm.state();
+    assert!(st.enabled.iter().all(|e| *e) && st.status == Some(ArmStatus::Normal));
+    assert!((st.q[1] - 1.0).abs() < 1e-4, "feedback cached: {:?}", st.q);
+    wait_for("the gripper enable and the first control cycle", || peer.state().gripper_enabled && peer.state().can_mode);
+    let target = [0.2, 1.1, -0.9, 0.1, 0.4, -0.1, 0.05];
+    arm.set_target(target).unwrap();
+    wait_for("the arm to reach the target", || arm.state().q.iter().zip(&target).all(|(a, b)| (a - b).abs() < 2e-3));
+    assert!(peer.state().speed_percent == 50);
+    // A target outside the limits is refused and names the joint.
+    let e = arm.set_target([0.0, -0.2, -1.0, 0.0, 0.0, 0.0, 0.0]).unwrap_err().to_string();
+    assert!(e.contains("J2"), "{e}");
+    // About 200 Hz of control cycles, 5 frames each.
+    let before = peer.state().commands;
+    std::thread::sleep(Duration::from_millis(500));
+    let rate = (peer.state().commands - before) as f64 / 0.5 / 5.0;
+    assert!((120.0..=230.0).contains(&rate), "{rate} cycles/s");
+    drop(arm);
+    assert!(peer.state().enabled.iter().all(|e| !e), "dropping the driver disables the arm");
+}
+
+#[test]
+fn stale_feedback_and_fatal_status_latch_a_fault_and_send_the_e_stop() {
+    let (arm, peer) = connected();
+    arm.enable().unwrap();
+    peer.inject(Faults { drop_feedback: true, ..Faults::default() });
+    wait_for("the stale fault", || arm.fault().is_some());
+    assert!(arm.fault().unwrap().contains("stale"), "{:?}", arm.fault());
+    wait_for("the e-stop frame", || peer.state().estopped);
+    let e = arm.set_target(HOME).unwrap_err();
+    assert!(matches!(e, ArmError::Fault(_)), "{e}");
+
+    let (arm, peer) = connected();
+    arm.enable().unwrap();
+    peer.inject(Faults { status: Some(ArmStatus::Collision), ..Faults::default() });
+    wait_for("the collision fault", || arm.fault().is_some());
+    assert!(arm.fault().unwrap().contains("Collision"));
+    wait_for("the e-stop frame", || peer.state().estopped);
+}
+
+#[test]
+fn enable_times_out_with_the_reason() {
+    let (arm, peer) = connected();
+    peer.inject(Faults { refuse_enable: true, ..Faults::default() });
+    let e = arm.enable().unwrap_err().to_string();
+    assert!(e.contains("J1") && e.contains("J6"), "{e}");
+    // No arm at all.
+    let (host, _device) = MemoryBus::pair();
+    let lonely = PiperArm::connect(host, ArmConfig { enable_timeout: Duration::from_millis(200), ..ArmConfig::default() }).unwrap();
+    let e = lonely.enable().unwrap_err().to_string();
+    assert!(e.contains("no feedback"), "{e}");
+}
+
+#[test]
+fn a_missing_can_interface_is_a_clear_error() {
+    #[cfg(target_os = "linux")]
+    {
+        let e = tactile_io::piper::bus::SocketCanBus::open("tacwam-no-such-can9").err().unwrap().to_string();
+        assert!(e.contains("tacwam-no-such-can9") && e.contains("bitrate 1000000"), "{e}");
+    }
+    let (mut a, b) = MemoryBus::pair();
+    drop(b);
+    assert!(a.send(&CanFrame::new(0x150, &[1]).unwrap()).is_err());
+}
