@@ -44,3 +44,5 @@ pub mod schema;
 pub mod source;
 pub mod stats;
 pub mod synthetic;
+#[cfg(unix)]
+pub mod xense;

@@ -13,6 +13,14 @@ pub enum TactileSourceError {
         /// What was wrong.
         source: PayloadError,
     },
+    /// The sensor's transport broke its protocol (bad header, wrong sizes, a broken link).
+    #[error("{sensor}: protocol error: {detail}")]
+    Protocol {
+        /// The sensor.
+        sensor: String,
+        /// What was wrong.
+        detail: String,
+    },
     /// The sensor stopped delivering frames.
     #[error("{sensor}: stream stalled: {detail}")]
     Stalled {

@@ -1,0 +1,257 @@
+//! The Xense sensors through an SDK bridge. The SDK (`xensesdk`) is closed and Python/C++ only,
+//! so a small sidecar (`tools/xense_bridge.py`) calls it and serves frames over a local Unix
+//! socket; [`XenseBridge`] is the Rust end, a [`TactileSource`] like the synthetic pad.
+//!
+//! Bridge protocol, version 1 (one socket per sensor):
+//! 1. the client sends one JSON line: `{"version": 1, "image_height": H, "image_width": W}`;
+//! 2. the sidecar answers one JSON line: `{"version": 1, "sensor": "<serial>", "fps": 30}`
+//!    (or `{"error": "..."}` and closes);
+//! 3. then frames, each a 32-byte little-endian header and a payload:
+//!
+//! | offset | size | field |
+//! |---|---|---|
+//! | 0 | 4 | magic `XBF1` |
+//! | 4 | 2 | header length (32) |
+//! | 6 | 2 | flags (0) |
+//! | 8 | 8 | sequence number (+1 per frame the SDK produced) |
+//! | 16 | 8 | sensor time stamp, ns (monotonic) |
+//! | 24 | 2 | image height |
+//! | 26 | 2 | image width |
+//! | 28 | 4 | payload length = `H*W*3 + 4206*4` |
+//!
+//! Payload: the rectified image (RGB, row-major, u8), then force `35x20x3`, mesh flow
+//! `35x20x3` and the resultant `[Fx, Fy, Fz, Tx, Ty, Tz]`, all f32 little-endian.
+//!
+//! Every frame is validated (magic, version, sizes, finiteness, strictly increasing time);
+//! sequence gaps are counted as dropped frames; a broken link is reconnected once per read.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::os::unix::net::UnixStream;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use crate::payload::{GRID_LEN, NodeField, RgbImage, SensorReading, Side, Timestamp, Wrench};
+use crate::source::{TactileSource, TactileSourceError};
+
+/// Frame magic.
+pub const MAGIC: &[u8; 4] = b"XBF1";
+/// Protocol version.
+pub const VERSION: u32 = 1;
+/// Header bytes.
+pub const HEADER_LEN: usize = 32;
+const FLOATS: usize = 2 * GRID_LEN + 6;
+const MAX_PAYLOAD: usize = 64 << 20;
+
+/// A parsed frame header.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FrameHeader {
+    /// Sequence number.
+    pub seq: u64,
+    /// Sensor time, ns.
+    pub t_ns: u64,
+    /// Image height and width.
+    pub image_hw: (u32, u32),
+    /// Payload bytes that follow.
+    pub payload_len: usize,
+}
+
+/// Why a frame's bytes are not a frame.
+#[derive(Debug, thiserror::Error)]
+pub enum FrameError {
+    /// Header or sizes wrong.
+    #[error("{0}")]
+    Layout(String),
+    /// A value fails validation (NaN, ...).
+    #[error(transparent)]
+    Invalid(#[from] crate::payload::PayloadError),
+}
+
+impl FrameHeader {
+    /// Parses and checks the 32 header bytes.
+    pub fn parse(header: &[u8; HEADER_LEN]) -> Result<Self, String> {
+        if &header[0..4] != MAGIC {
+            return Err(format!("bad magic {:02X?} (expected XBF1)", &header[0..4]));
+        }
+        let u16_at = |o: usize| u16::from_le_bytes([header[o], header[o + 1]]);
+        let u64_at = |o: usize| {
+            let mut b = [0u8; 8];
+            b.copy_from_slice(&header[o..o + 8]);
+            u64::from_le_bytes(b)
+        };
+        if usize::from(u16_at(4)) != HEADER_LEN {
+            return Err(format!("header length {} (expected {HEADER_LEN})", u16_at(4)));
+        }
+        let (seq, t_ns) = (u64_at(8), u64_at(16));
+        let (h, w) = (u32::from(u16_at(24)), u32::from(u16_at(26)));
+        let len = u32::from_le_bytes([header[28], header[29], header[30], header[31]]) as usize;
+        let expected = (h as usize) * (w as usize) * 3 + FLOATS * 4;
+        if len != expected || len > MAX_PAYLOAD {
+            return Err(format!("frame {seq}: payload {len} bytes, expected {expected} for a {h} x {w} image"));
+        }
+        Ok(Self { seq, t_ns, image_hw: (h, w), payload_len: len })
+    }
+
+    /// The reading in `payload` (which must be `payload_len` bytes), for a stream of
+    /// `image_hw` images.
+    pub fn reading(&self, payload: &[u8], image_hw: (u32, u32)) -> Result<SensorReading, FrameError> {
+        let (h, w) = self.image_hw;
+        if (h, w) != image_hw {
+            return Err(FrameError::Layout(format!("frame {}: image {h} x {w}, expected {image_hw:?}", self.seq)));
+        }
+        if payload.len() != self.payload_len {
+            return Err(FrameError::Layout(format!("frame {}: {} payload bytes, header says {}", self.seq, payload.len(), self.payload_len)));
+        }
+        let n_img = (h as usize) * (w as usize) * 3;
+        let floats: Vec<f32> =
+            payload[n_img..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect();
+        let image = RgbImage::new(w, h, payload[..n_img].to_vec())?;
+        let force = NodeField::new("force field", floats[..GRID_LEN].to_vec())?;
+        let flow = NodeField::new("flow field", floats[GRID_LEN..2 * GRID_LEN].to_vec())?;
+        let wrench = Wrench::from_slice(&floats[2 * GRID_LEN..])?;
+        Ok(SensorReading { image, force, flow, wrench })
+    }
+}
+
+/// Where and how to reach one sidecar.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BridgeConfig {
+    /// The sidecar's socket.
+    pub socket: PathBuf,
+    /// Which side the sensor is mounted on.
+    pub side: Side,
+    /// Image height and width the sidecar must serve.
+    pub image_hw: (u32, u32),
+    /// Longest wait for a frame before the stream counts as stalled.
+    pub read_timeout: Duration,
+}
+
+/// One Xense sensor through its sidecar.
+pub struct XenseBridge {
+    config: BridgeConfig,
+    name: String,
+    reader: Option<BufReader<UnixStream>>,
+    last_seq: Option<u64>,
+    last_t: Option<u64>,
+    dropped: u64,
+    reconnects: u64,
+}
+
+impl XenseBridge {
+    /// Connects and handshakes.
+    pub fn connect(config: BridgeConfig) -> Result<Self, TactileSourceError> {
+        let mut b = Self {
+            name: format!("xense-{}@{}", config.side.name(), config.socket.display()),
+            config,
+            reader: None,
+            last_seq: None,
+            last_t: None,
+            dropped: 0,
+            reconnects: 0,
+        };
+        b.open()?;
+        Ok(b)
+    }
+
+    /// Frames the sidecar reported produced but never delivered (sequence gaps).
+    pub fn dropped(&self) -> u64 {
+        self.dropped
+    }
+
+    /// Reconnections so far.
+    pub fn reconnects(&self) -> u64 {
+        self.reconnects
+    }
+
+    fn err(&self, detail: impl Into<String>) -> TactileSourceError {
+        TactileSourceError::Protocol { sensor: self.name.clone(), detail: detail.into() }
+    }
+
+    fn open(&mut self) -> Result<(), TactileSourceError> {
+        let stream = UnixStream::connect(&self.config.socket)
+            .map_err(|e| self.err(format!("connecting: {e} (is tools/xense_bridge.py running?)")))?;
+        stream.set_read_timeout(Some(self.config.read_timeout)).map_err(|e| self.err(e.to_string()))?;
+        let mut w = stream.try_clone().map_err(|e| self.err(e.to_string()))?;
+        let (h, wd) = self.config.image_hw;
+        let hello = format!("{{\"version\": {VERSION}, \"image_height\": {h}, \"image_width\": {wd}}}\n");
+        w.write_all(hello.as_bytes()).map_err(|e| self.err(format!("sending the request: {e}")))?;
+        let mut reader = BufReader::new(stream);
+        let mut line = String::new();
+        reader.read_line(&mut line).map_err(|e| self.err(format!("reading the hello: {e}")))?;
+        let v: serde_json::Value =
+            serde_json::from_str(line.trim()).map_err(|e| self.err(format!("hello {:?}: {e}", line.trim())))?;
+        if let Some(e) = v.get("error") {
+            return Err(self.err(format!("the sidecar refused: {e}")));
+        }
+        if v.get("version").and_then(serde_json::Value::as_u64) != Some(u64::from(VERSION)) {
+            return Err(self.err(format!("hello {}: protocol version {VERSION} expected", line.trim())));
+        }
+        if let Some(s) = v.get("sensor").and_then(serde_json::Value::as_str) {
+            self.name = format!("xense-{}:{s}", self.config.side.name());
+        }
+        self.reader = Some(reader);
+        Ok(())
+    }
+
+    fn read_frame(&mut self) -> Result<(u64, u64, SensorReading), TactileSourceError> {
+        let name = self.name.clone();
+        let Some(reader) = self.reader.as_mut() else { return Err(self.err("not connected")) };
+        let io = |what: &str, e: std::io::Error| {
+            if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) {
+                TactileSourceError::Stalled { sensor: name.clone(), detail: format!("no {what} within the read timeout") }
+            } else {
+                TactileSourceError::Protocol { sensor: name.clone(), detail: format!("reading the {what}: {e}") }
+            }
+        };
+        let mut header = [0u8; HEADER_LEN];
+        reader.read_exact(&mut header).map_err(|e| io("frame header", e))?;
+        let head = FrameHeader::parse(&header).map_err(|d| self.err(d))?;
+        let mut payload = vec![0u8; head.payload_len];
+        let Some(reader) = self.reader.as_mut() else { return Err(self.err("not connected")) };
+        reader.read_exact(&mut payload).map_err(|e| io("frame payload", e))?;
+        let reading = head.reading(&payload, self.config.image_hw).map_err(|e| match e {
+            FrameError::Invalid(source) => TactileSourceError::InvalidFrame { sensor: self.name.clone(), source },
+            FrameError::Layout(d) => self.err(d),
+        })?;
+        Ok((head.seq, head.t_ns, reading))
+    }
+}
+
+impl TactileSource for XenseBridge {
+    fn side(&self) -> Side {
+        self.config.side
+    }
+
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn next_reading(&mut self, _now: Timestamp) -> Result<(Timestamp, SensorReading), TactileSourceError> {
+        let r = match self.read_frame() {
+            Err(TactileSourceError::Protocol { detail, .. }) if detail.contains("reading the") => {
+                // The link broke (sidecar restarted): reconnect once, then read again.
+                self.reader = None;
+                self.open()?;
+                self.reconnects += 1;
+                // A restarted sidecar starts a new stream: time and sequence start over.
+                self.last_t = None;
+                self.last_seq = None;
+                self.read_frame()
+            }
+            other => other,
+        };
+        let (seq, t_ns, reading) = r?;
+        if let Some(prev) = self.last_t
+            && t_ns <= prev
+        {
+            return Err(self.err(format!("frame {seq}: time {t_ns} ns not after the previous {prev} ns")));
+        }
+        if let Some(prev) = self.last_seq
+            && seq > prev + 1
+        {
+            self.dropped += seq - prev - 1;
+        }
+        self.last_seq = Some(seq);
+        self.last_t = Some(t_ns);
+        Ok((Timestamp(t_ns), reading))
+    }
+}
