@@ -4,7 +4,7 @@
 //! references, 20 trials per task. The logic lives in the `eval` and `deploy` crates.
 
 use std::path::{Path, PathBuf};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use backend::DeviceChoice;
@@ -55,6 +55,13 @@ pub(crate) struct Args {
     /// Compute device: cpu, wgpu (`--features gpu`), cuda (`--features cuda`).
     #[arg(long, default_value = "cpu")]
     device: DeviceChoice,
+    /// Where trials run: `sim` (the simulator), or `piper` (the real rig, real time; the
+    /// operator resets the scene before each trial and marks success or failure).
+    #[arg(long, default_value = "sim")]
+    robot: String,
+    /// The real rig's devices (with `--robot piper`).
+    #[command(flatten)]
+    hardware: crate::hardware::HardwareArgs,
 }
 
 fn parse_tasks(s: &str) -> anyhow::Result<Vec<TaskKind>> {
@@ -89,8 +96,101 @@ fn method_name(path: &Path) -> anyhow::Result<String> {
     Ok(spec.variant)
 }
 
+/// Trials on the real arm: every method, task and trial in turn, the operator in the loop.
+fn run_piper(
+    args: &Args,
+    methods: &[Method],
+    tasks: &[TaskKind],
+    cfg: &EvalConfig,
+    device: &burn::tensor::Device,
+) -> anyhow::Result<Vec<eval::run::TrialRow>> {
+    use std::io::BufRead;
+    use tactile_io::piper::{ArmConfig, PiperArm, robot::PiperRobot};
+    let arm = PiperArm::connect(args.hardware.bus()?, ArmConfig::default())?;
+    arm.enable()?;
+    let mut robot = PiperRobot::new(format!("piper@{}", args.hardware.can), arm, args.hardware.sensor_hub()?);
+    let verdict = robot.outcome_handle();
+    let mut rows = Vec::new();
+    let stdin = std::io::stdin();
+    for m in methods {
+        let MethodSource::Checkpoint(path) = &m.source else { continue };
+        let mut runtime = Some(deploy::PolicyRuntime::load(path, device, deploy::RuntimeOptions::default())?);
+        for &task in tasks {
+            for trial in 0..args.trials {
+                println!("{} / {} / trial {trial}: reset the scene, then Enter (q Enter quits)", m.name, task.name());
+                let mut line = String::new();
+                stdin.lock().read_line(&mut line)?;
+                if line.trim() == "q" {
+                    return Ok(rows);
+                }
+                robot.reset_outcome();
+                println!("running: press s (success) or f (failure) to end the trial");
+                let v = verdict.clone();
+                let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+                let d = done.clone();
+                let keys = std::thread::spawn(move || -> anyhow::Result<()> {
+                    use crossterm::event::{self, Event, KeyCode};
+                    crossterm::terminal::enable_raw_mode()?;
+                    while !d.load(std::sync::atomic::Ordering::SeqCst) {
+                        if event::poll(Duration::from_millis(50))?
+                            && let Event::Key(k) = event::read()?
+                        {
+                            let success = match k.code {
+                                KeyCode::Char('s') => Some(true),
+                                KeyCode::Char('f') => Some(false),
+                                _ => None,
+                            };
+                            if let Some(success) = success {
+                                *v.lock().unwrap_or_else(|p| p.into_inner()) =
+                                    Some(tactile_io::payload::EpisodeOutcome {
+                                        success: Some(success),
+                                        failure_reason: (!success).then(|| "operator: failure".to_string()),
+                                    });
+                                break;
+                            }
+                        }
+                    }
+                    crossterm::terminal::disable_raw_mode()?;
+                    Ok(())
+                });
+                let meta = tactile_io::payload::EpisodeMeta {
+                    seed: 0,
+                    robot: robot_name(&args.hardware.can),
+                    ..sim::demos::episode_meta(task, 0)
+                };
+                let loop_cfg = EvalConfig {
+                    loop_config: LoopConfig {
+                        pacing: Pacing::RealTime,
+                        max_ticks: u64::from(task.episode_frames()),
+                        ..cfg.loop_config.clone()
+                    },
+                    ..cfg.clone()
+                };
+                let rt = runtime.take().context("policy runtime")?;
+                let result = eval::run::robot_trial(&m.name, rt, &mut robot, meta, trial, &loop_cfg);
+                done.store(true, std::sync::atomic::Ordering::SeqCst);
+                keys.join().map_err(|_| anyhow::anyhow!("the key thread panicked"))??;
+                let (row, rt) = result?;
+                runtime = Some(rt);
+                println!(
+                    "  {}: {}",
+                    if row.success { "success" } else { "failure" },
+                    row.failure_reason.clone().unwrap_or_default()
+                );
+                rows.push(row);
+            }
+        }
+    }
+    Ok(rows)
+}
+
+fn robot_name(can: &str) -> String {
+    format!("agilex-piper@{can}")
+}
+
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     let started = Instant::now();
+    anyhow::ensure!(matches!(args.robot.as_str(), "sim" | "piper"), "--robot `{}`: expected sim or piper", args.robot);
     let tasks = parse_tasks(&args.tasks)?;
     let record = match args.record.as_str() {
         "all" => RecordMode::All,
@@ -160,6 +260,14 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         .progress_chars("=> "),
     );
     bar.set_prefix("trials");
+    if args.robot == "piper" {
+        bar.finish_and_clear();
+        let rows = run_piper(args, &methods, &tasks, &cfg, &device)?;
+        let header = format!("Real Piper, {} trials per task and method, real-time pacing.", args.trials);
+        eval::report::write_results(&args.out, &rows, &tasks, &header)?;
+        print!("{}", std::fs::read_to_string(args.out.join("tables.md"))?);
+        return Ok(());
+    }
     let rows = eval::run::run_trials(&cfg, &device, &|done, _, row| {
         bar.set_position(done as u64);
         bar.set_message(format!(

@@ -8,8 +8,10 @@ mod eval_stage1;
 mod eval_trials;
 mod gen_broken_corpus;
 mod gen_demos;
+mod hardware;
 mod info;
 mod mot_info;
+mod record;
 mod sensor_probe;
 mod show_mask;
 mod sim_check;
@@ -34,6 +36,8 @@ enum Command {
     /// Write a procedurally generated demo episode to MCAP, read it back, print its index,
     /// synchronization report and statistics.
     DemoEpisode(demo_episode::Args),
+    /// Record demonstrations to MCAP from the Piper + Xense rig (or `--sim`), with a terminal UI.
+    Record(record::Args),
     /// Record expert demonstrations in the simulator (MCAP episodes + stats.json).
     GenDemos(gen_demos::Args),
     /// Regenerate the corpus of broken episodes under fixtures/broken-episodes/.
@@ -68,6 +72,7 @@ fn main() -> anyhow::Result<()> {
         Command::GenDemos(args) => gen_demos::run(&args),
         Command::Info(args) => info::run(&args),
         Command::MotInfo(args) => mot_info::run(&args),
+        Command::Record(args) => record::run(&args),
         Command::Train(args) => train::run(&args),
         Command::EvalStage1(args) => eval_stage1::run(&args),
         Command::EvalTrials(args) => eval_trials::run(&args),

@@ -21,14 +21,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let reader = EpisodeReader::open(&episode)?;
     rt.reset(&reader.index().meta.prompt)?;
     let frames: Vec<_> = reader.frames(SyncConfig::default())?.collect::<Result<_, _>>()?;
-    println!("{} on {} ({} frames): max |error| per joint over each chunk", rt.variant(), episode.display(), frames.len());
+    println!(
+        "{} on {} ({} frames): max |error| per joint over each chunk",
+        rt.variant(),
+        episode.display(),
+        frames.len()
+    );
     println!("t0    J1..J6 (deg)                                   gripper (mm)");
     for (t, f) in frames.iter().enumerate() {
         let obs = Observation {
             time: f.time,
             cameras: f.cameras.clone(),
             tactile: f.tactile.clone(),
-            joints: f.joints.clone(),
+            joints: f.joints,
             contact: false,
         };
         rt.observe(&obs)?;

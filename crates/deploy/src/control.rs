@@ -384,7 +384,7 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
             failure = Some(fatal(robot, e));
             break;
         }
-        report.commands.push(command.clone());
+        report.commands.push(command);
         report.ticks = tick + 1;
         let tick_log = &safety.log()[first_log..];
         sink.tick(&TickRecord {

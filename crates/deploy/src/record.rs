@@ -72,8 +72,8 @@ impl TickSink for TrialRecorder {
             time: obs.time,
             cameras: obs.cameras.clone(),
             tactile: obs.tactile.clone(),
-            joints: obs.joints.clone(),
-            action: r.command.clone(),
+            joints: obs.joints,
+            action: *r.command,
         };
         let w = self.writer.as_mut().ok_or(DeployError::WorkerGone)?;
         w.write_frame(&frame).map_err(Box::new)?;

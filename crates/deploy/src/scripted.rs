@@ -37,7 +37,7 @@ impl ChunkPolicy for ScriptedChunks {
             return Err(DeployError::Input { what: "script".into(), detail: "no actions".into() });
         };
         let k = (obs.time.secs() * self.rate_hz).round() as usize;
-        let actions = (k..k + self.horizon).map(|i| self.actions.get(i).unwrap_or(last).clone()).collect();
+        let actions = (k..k + self.horizon).map(|i| *self.actions.get(i).unwrap_or(last)).collect();
         Ok(Chunk { actions, prediction: None, sampler: Sampler::Fast, compute_s: 0.0 })
     }
 }

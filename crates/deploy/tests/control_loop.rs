@@ -17,7 +17,7 @@ use tactile_io::robot::{JointLimits, PIPER_MAX_SPEED};
 
 fn expert_actions(task: TaskKind, seed: u64) -> (Vec<Action>, sim::trial::TrialResult) {
     let mut actions = Vec::new();
-    let r = run_trial(task, Policy::Expert, seed, EnvConfig::tiny(), |_, a| actions.push(a.clone())).unwrap();
+    let r = run_trial(task, Policy::Expert, seed, EnvConfig::tiny(), |_, a| actions.push(*a)).unwrap();
     (actions, r)
 }
 

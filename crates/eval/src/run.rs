@@ -161,27 +161,42 @@ fn scripted_trial(method: &Method, policy: Scripted, c: Condition, env: EnvConfi
     })
 }
 
-/// Runs one learned-policy trial of `c`, recording it under `out_dir` as `mode` says.
+/// Runs one learned-policy trial of `c` on the simulator, recording it under `out_dir` as
+/// `cfg.record` says.
 pub fn policy_trial(
     method: &str,
     runtime: PolicyRuntime,
     c: Condition,
     cfg: &EvalConfig,
 ) -> Result<(TrialRow, PolicyRuntime), EvalError> {
-    let t = Instant::now();
     let mut robot = SimRobot::new(c.task, c.seed, cfg.env);
-    let loop_config = LoopConfig { seed: c.seed, ..cfg.loop_config.clone() };
-    let rel = record_rel(method, c.task, c.trial);
+    let meta = sim::demos::episode_meta(c.task, c.seed);
+    robot_trial(method, runtime, &mut robot, meta, c.trial, cfg)
+}
+
+/// Runs one trial of `runtime` on any robot (the simulator, the Piper): the loop with its
+/// safety layer, the MCAP record, the row. `meta` names the task, prompt and seed.
+pub fn robot_trial(
+    method: &str,
+    runtime: PolicyRuntime,
+    robot: &mut dyn tactile_io::robot::Robot,
+    meta: tactile_io::payload::EpisodeMeta,
+    trial: u32,
+    cfg: &EvalConfig,
+) -> Result<(TrialRow, PolicyRuntime), EvalError> {
+    let t = Instant::now();
+    let loop_config = LoopConfig { seed: meta.seed, ..cfg.loop_config.clone() };
+    let rel = record_rel(method, &meta.task, trial);
     let path = cfg.out_dir.join(&rel);
     let mut recorder = match cfg.record {
         RecordMode::None => None,
-        _ => Some(TrialRecorder::create(&path, sim::demos::episode_meta(c.task, c.seed))?),
+        _ => Some(TrialRecorder::create(&path, meta.clone())?),
     };
     let sink: &mut dyn TickSink = match recorder.as_mut() {
         Some(r) => r,
         None => &mut NoSink,
     };
-    let (report, runtime) = run_loop(&mut robot, runtime, c.task.prompt(), &loop_config, sink)?;
+    let (report, runtime) = run_loop(robot, runtime, &meta.prompt, &loop_config, sink)?;
     let outcome = report.outcome.clone();
     let (success, failure_reason) = outcome_fields(outcome.clone());
     let mut record = None;
@@ -196,9 +211,9 @@ pub fn policy_trial(
     let latencies: Vec<f64> = report.chunks.iter().map(|c| c.latency_s).collect();
     let row = TrialRow {
         method: method.into(),
-        task: c.task.name().into(),
-        trial: c.trial,
-        seed: c.seed,
+        task: meta.task.clone(),
+        trial,
+        seed: meta.seed,
         success,
         failure_reason,
         ticks: report.ticks,
@@ -281,6 +296,6 @@ pub fn run_trials(
 }
 
 /// Where a method's trial record goes, relative to the run folder.
-pub fn record_rel(method: &str, task: TaskKind, trial: u32) -> String {
-    format!("trials/{method}/{}_{trial:03}.mcap", task.name())
+pub fn record_rel(method: &str, task: &str, trial: u32) -> String {
+    format!("trials/{method}/{task}_{trial:03}.mcap")
 }

@@ -27,4 +27,5 @@ pub mod rig;
 pub mod robot;
 pub mod snapshot;
 pub mod tasks;
+pub mod teleop;
 pub mod trial;

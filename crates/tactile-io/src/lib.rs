@@ -34,11 +34,14 @@
 //! # Ok(()) }
 //! ```
 
+pub mod camera;
 pub mod corpus;
 pub mod demo;
 pub mod episode;
 pub mod payload;
 pub mod piper;
+#[cfg(unix)]
+pub mod recorder;
 pub mod robot;
 pub mod schema;
 pub mod source;

@@ -99,7 +99,12 @@ impl FrameHeader {
             return Err(FrameError::Layout(format!("frame {}: image {h} x {w}, expected {image_hw:?}", self.seq)));
         }
         if payload.len() != self.payload_len {
-            return Err(FrameError::Layout(format!("frame {}: {} payload bytes, header says {}", self.seq, payload.len(), self.payload_len)));
+            return Err(FrameError::Layout(format!(
+                "frame {}: {} payload bytes, header says {}",
+                self.seq,
+                payload.len(),
+                self.payload_len
+            )));
         }
         let n_img = (h as usize) * (w as usize) * 3;
         let floats: Vec<f32> =
@@ -197,7 +202,10 @@ impl XenseBridge {
         let Some(reader) = self.reader.as_mut() else { return Err(self.err("not connected")) };
         let io = |what: &str, e: std::io::Error| {
             if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) {
-                TactileSourceError::Stalled { sensor: name.clone(), detail: format!("no {what} within the read timeout") }
+                TactileSourceError::Stalled {
+                    sensor: name.clone(),
+                    detail: format!("no {what} within the read timeout"),
+                }
             } else {
                 TactileSourceError::Protocol { sensor: name.clone(), detail: format!("reading the {what}: {e}") }
             }

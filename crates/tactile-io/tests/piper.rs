@@ -7,7 +7,9 @@ use proptest::prelude::*;
 use tactile_io::piper::protocol::{
     Angle, ArmStatus, Current, EStop, Effort, EffortCommand, GripperCode, JointSpeed, ProtocolError, Stroke,
 };
-use tactile_io::piper::{ArmConfig, ArmError, CanBus, CanFrame, Command, Faults, Feedback, MemoryBus, PiperArm, SimulatedPiper};
+use tactile_io::piper::{
+    ArmConfig, ArmError, CanBus, CanFrame, Command, Faults, Feedback, MemoryBus, PiperArm, SimulatedPiper,
+};
 
 fn hex(f: &CanFrame) -> String {
     format!("{f:?}")
@@ -65,7 +67,14 @@ fn feedback_decodes_from_the_documented_bytes() {
         other => panic!("{other:?}"),
     }
     match f(0x264, [0x00, 0xF0, 0x00, 0x2A, 0xE2, 0x40, 0x01, 0x2C]) {
-        Feedback::LowSpeed { joint: 4, voltage_dv: 240, driver_temp_c: 42, motor_temp_c: -30, status: 0x40, bus_current_ma: 300 } => {}
+        Feedback::LowSpeed {
+            joint: 4,
+            voltage_dv: 240,
+            driver_temp_c: 42,
+            motor_temp_c: -30,
+            status: 0x40,
+            bus_current_ma: 300,
+        } => {}
         other => panic!("{other:?}"),
     }
     match f(0x2A8, [0x00, 0x00, 0x4E, 0x20, 0xFF, 0x38, 0x40, 0]) {
@@ -90,7 +99,8 @@ fn malformed_frames_are_errors_that_name_the_frame() {
     assert!(Angle::from_si(f64::NAN).is_err());
     assert!(Angle::from_si(1e9).is_err());
     assert!(EffortCommand::from_si(-1.0).is_err());
-    let big = Command::Gripper { stroke: Stroke(0), effort: EffortCommand(6000), code: GripperCode::Keep, set_zero: false };
+    let big =
+        Command::Gripper { stroke: Stroke(0), effort: EffortCommand(6000), code: GripperCode::Keep, set_zero: false };
     assert!(big.encode().is_err());
     assert!(Command::JointTargets { first: 2, angles: [Angle(0); 2] }.encode().is_err());
 }
@@ -215,7 +225,9 @@ fn the_driver_enables_follows_targets_and_disables_on_drop() {
     let st = arm.state();
     assert!(st.enabled.iter().all(|e| *e) && st.status == Some(ArmStatus::Normal));
     assert!((st.q[1] - 1.0).abs() < 1e-4, "feedback cached: {:?}", st.q);
-    wait_for("the gripper enable and the first control cycle", || peer.state().gripper_enabled && peer.state().can_mode);
+    wait_for("the gripper enable and the first control cycle", || {
+        peer.state().gripper_enabled && peer.state().can_mode
+    });
     let target = [0.2, 1.1, -0.9, 0.1, 0.4, -0.1, 0.05];
     arm.set_target(target).unwrap();
     wait_for("the arm to reach the target", || arm.state().q.iter().zip(&target).all(|(a, b)| (a - b).abs() < 2e-3));
@@ -259,7 +271,9 @@ fn enable_times_out_with_the_reason() {
     assert!(e.contains("J1") && e.contains("J6"), "{e}");
     // No arm at all.
     let (host, _device) = MemoryBus::pair();
-    let lonely = PiperArm::connect(host, ArmConfig { enable_timeout: Duration::from_millis(200), ..ArmConfig::default() }).unwrap();
+    let lonely =
+        PiperArm::connect(host, ArmConfig { enable_timeout: Duration::from_millis(200), ..ArmConfig::default() })
+            .unwrap();
     let e = lonely.enable().unwrap_err().to_string();
     assert!(e.contains("no feedback"), "{e}");
 }

@@ -28,7 +28,14 @@ fn sidecar(mode: &str, frames: u32, once: bool) -> Sidecar {
     let socket = dir.path().join("x.sock");
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tools/xense_bridge.py");
     let mut cmd = Command::new("python3");
-    cmd.arg(&script).arg("--socket").arg(&socket).args(["--fake", mode, "--frames", &frames.to_string(), "--fps", "200"]);
+    cmd.arg(&script).arg("--socket").arg(&socket).args([
+        "--fake",
+        mode,
+        "--frames",
+        &frames.to_string(),
+        "--fps",
+        "200",
+    ]);
     if once {
         cmd.arg("--once");
     }

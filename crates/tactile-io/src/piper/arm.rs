@@ -191,8 +191,7 @@ impl PiperArm {
                 break;
             }
             if started.elapsed() >= self.config.enable_timeout {
-                let missing: Vec<String> =
-                    (0..6).filter(|&i| !st.enabled[i]).map(|i| format!("J{}", i + 1)).collect();
+                let missing: Vec<String> = (0..6).filter(|&i| !st.enabled[i]).map(|i| format!("J{}", i + 1)).collect();
                 let detail = if st.frames[0] == 0 {
                     "no feedback at all: is the arm powered and the CAN bus up at 1 Mbit/s?".to_string()
                 } else {
@@ -306,7 +305,8 @@ fn absorb(st: &mut ArmState, fb: Feedback, seen: &mut [bool; 3]) {
 }
 
 fn cycle(q: &[f64; 7], config: &ArmConfig) -> Result<Vec<Command>, ProtocolError> {
-    let mut out = vec![Command::MotionControl { control_mode: 1, move_mode: 1, speed_percent: config.speed_percent, mit: false }];
+    let mut out =
+        vec![Command::MotionControl { control_mode: 1, move_mode: 1, speed_percent: config.speed_percent, mit: false }];
     for first in [1u8, 3, 5] {
         let i = usize::from(first) - 1;
         out.push(Command::JointTargets { first, angles: [Angle::from_si(q[i])?, Angle::from_si(q[i + 1])?] });

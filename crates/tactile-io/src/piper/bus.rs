@@ -10,7 +10,9 @@ use super::protocol::CanFrame;
 #[derive(Debug, thiserror::Error)]
 pub enum BusError {
     /// The interface could not be opened.
-    #[error("CAN interface {interface}: {detail} (is it up? `ip link set {interface} type can bitrate 1000000 && ip link set {interface} up`)")]
+    #[error(
+        "CAN interface {interface}: {detail} (is it up? `ip link set {interface} type can bitrate 1000000 && ip link set {interface} up`)"
+    )]
     Open {
         /// The interface.
         interface: String,

@@ -13,10 +13,14 @@
 
 pub mod arm;
 pub mod bus;
+pub mod listen;
 pub mod peer;
 pub mod protocol;
+#[cfg(unix)]
+pub mod robot;
 
 pub use arm::{ArmConfig, ArmError, ArmState, PiperArm};
 pub use bus::{BusError, CanBus, MemoryBus};
+pub use listen::{BusListener, Teleop};
 pub use peer::{Faults, SimulatedPiper};
 pub use protocol::{CanFrame, Command, Feedback, ProtocolError};

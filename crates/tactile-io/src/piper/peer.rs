@@ -197,12 +197,12 @@ fn step(st: &mut PeerState, dt: f64) {
         return;
     }
     let scale = f64::from(st.speed_percent.max(1)) / 100.0;
-    for i in 0..7 {
+    for (i, max_speed) in PIPER_MAX_SPEED.iter().enumerate() {
         let moving = if i < 6 { st.enabled[i] } else { st.gripper_enabled };
         if !moving {
             continue;
         }
-        let cap = PIPER_MAX_SPEED[i] * scale * dt;
+        let cap = max_speed * scale * dt;
         st.q[i] += (st.target[i] - st.q[i]).clamp(-cap, cap);
     }
 }

@@ -346,7 +346,11 @@ fn pair_index(first: u8) -> Result<usize, ProtocolError> {
         1 => Ok(0),
         3 => Ok(1),
         5 => Ok(2),
-        _ => Err(ProtocolError::Range { what: "first joint of a pair", value: f64::from(first), detail: "must be 1, 3 or 5" }),
+        _ => Err(ProtocolError::Range {
+            what: "first joint of a pair",
+            value: f64::from(first),
+            detail: "must be 1, 3 or 5",
+        }),
     }
 }
 

@@ -1,0 +1,384 @@
+//! Recording demonstrations: a [`RecordingRig`] delivers one synchronized sample of every
+//! stream per 30 Hz tick (the simulator with its expert as the operator, or the hardware rig:
+//! two V4L2 cameras, two Xense sensors, and a Piper in leader/follower teleoperation whose
+//! leader joints become the recorded actions), and a [`Session`] writes episodes to MCAP with
+//! start / stop / discard / success marking, per-stream rates and dropped-sample counters.
+//!
+//! Synchronization on hardware: every source runs on its own thread and keeps its latest
+//! sample ([`Latest`]); at each tick the rig takes the newest of each, stamped with the host
+//! time it arrived. A stream with nothing new since the previous tick counts as a dropped
+//! sample (its previous sample is repeated, as the 30 Hz grid requires).
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use crate::camera::CameraSource;
+use crate::episode::{EpisodeError, EpisodeWriter, WriterConfig};
+use crate::payload::{Action, CameraFrame, EpisodeMeta, EpisodeOutcome, Frame, JointState, TactileFrame, Timestamp};
+use crate::piper::BusListener;
+use crate::robot::StreamStamps;
+use crate::source::TactileSource;
+
+/// Why recording stopped.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    /// A device failed.
+    #[error("{stream}: {detail}")]
+    Device {
+        /// The stream.
+        stream: String,
+        /// What happened.
+        detail: String,
+    },
+    /// Writing failed.
+    #[error(transparent)]
+    Episode(#[from] Box<EpisodeError>),
+    /// A file operation failed.
+    #[error("{path}: {detail}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        detail: String,
+    },
+}
+
+/// One tick of every stream.
+#[derive(Clone, Debug)]
+pub struct RigSample {
+    /// The tick's time on the rig's clock.
+    pub time: Timestamp,
+    /// Cameras.
+    pub cameras: CameraFrame,
+    /// Tactile sensors.
+    pub tactile: TactileFrame,
+    /// Measured joints (the follower's).
+    pub joints: JointState,
+    /// The action: the operator's target (leader joints; the simulator's expert).
+    pub action: Action,
+    /// When each stream's sample arrived (rig clock).
+    pub stamps: StreamStamps,
+}
+
+/// What the recorder records from.
+pub trait RecordingRig {
+    /// A name for the status line.
+    fn name(&self) -> &str;
+    /// Prepares episode `index` and returns its metadata.
+    fn begin(&mut self, index: u32) -> Result<EpisodeMeta, RecordError>;
+    /// The next tick (hardware: waits for it).
+    fn next(&mut self) -> Result<RigSample, RecordError>;
+    /// Set when the episode ended by itself (the simulator's success check).
+    fn finished(&self) -> Option<EpisodeOutcome> {
+        None
+    }
+}
+
+/// Counters of one stream.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct StreamCounter {
+    /// Samples that were new at their tick.
+    pub fresh: u64,
+    /// Ticks that had to repeat the previous sample.
+    pub dropped: u64,
+    last: Option<Timestamp>,
+}
+
+/// A recording session: episodes into one folder.
+pub struct Session {
+    dir: PathBuf,
+    writer: Option<(EpisodeWriter<std::io::BufWriter<std::fs::File>>, PathBuf)>,
+    start: Option<Timestamp>,
+    frames: u32,
+    counters: [StreamCounter; 4],
+    /// Episodes saved.
+    pub saved: Vec<PathBuf>,
+    /// Episodes discarded.
+    pub discarded: u32,
+}
+
+impl Session {
+    /// A session writing into `dir`.
+    pub fn new(dir: impl Into<PathBuf>) -> Self {
+        Self {
+            dir: dir.into(),
+            writer: None,
+            start: None,
+            frames: 0,
+            counters: Default::default(),
+            saved: Vec::new(),
+            discarded: 0,
+        }
+    }
+
+    /// Whether an episode is being recorded.
+    pub fn recording(&self) -> bool {
+        self.writer.is_some()
+    }
+
+    /// Frames of the current episode.
+    pub fn frames(&self) -> u32 {
+        self.frames
+    }
+
+    /// Per-stream counters of the current episode (cameras, tactile left, tactile right, joints).
+    pub fn counters(&self) -> &[StreamCounter; 4] {
+        &self.counters
+    }
+
+    /// The first free `<task>_<NNNNN>.mcap` in the folder.
+    pub fn next_path(&self, task: &str) -> PathBuf {
+        (0..)
+            .map(|i| self.dir.join(format!("{task}_{i:05}.mcap")))
+            .find(|p| !p.exists())
+            .unwrap_or_else(|| self.dir.join(format!("{task}.mcap")))
+    }
+
+    /// Starts an episode.
+    pub fn start(&mut self, meta: EpisodeMeta) -> Result<PathBuf, RecordError> {
+        if self.writer.is_some() {
+            self.discard()?;
+        }
+        let path = self.next_path(&meta.task);
+        let w = EpisodeWriter::create(&path, meta, &WriterConfig::default()).map_err(Box::new)?;
+        self.writer = Some((w, path.clone()));
+        self.start = None;
+        self.frames = 0;
+        self.counters = Default::default();
+        Ok(path)
+    }
+
+    /// Writes one tick (ignored when not recording).
+    pub fn push(&mut self, s: &RigSample) -> Result<(), RecordError> {
+        let Some((w, _)) = self.writer.as_mut() else { return Ok(()) };
+        let start = *self.start.get_or_insert(s.time);
+        for (c, (_, t)) in self.counters.iter_mut().zip(s.stamps.named()) {
+            if c.last.is_some_and(|l| t <= l) {
+                c.dropped += 1;
+            } else {
+                c.fresh += 1;
+            }
+            c.last = Some(t);
+        }
+        let frame = Frame {
+            index: self.frames,
+            time: Timestamp(s.time.0.saturating_sub(start.0)),
+            cameras: s.cameras.clone(),
+            tactile: s.tactile.clone(),
+            joints: s.joints,
+            action: s.action,
+        };
+        w.write_frame(&frame).map_err(Box::new)?;
+        self.frames += 1;
+        Ok(())
+    }
+
+    /// Ends the episode with `outcome` and keeps it.
+    pub fn stop(&mut self, outcome: &EpisodeOutcome) -> Result<Option<PathBuf>, RecordError> {
+        let Some((w, path)) = self.writer.take() else { return Ok(None) };
+        w.finish(outcome).map_err(Box::new)?;
+        self.saved.push(path.clone());
+        Ok(Some(path))
+    }
+
+    /// Drops the current episode (its partial file is removed).
+    pub fn discard(&mut self) -> Result<(), RecordError> {
+        if let Some((w, path)) = self.writer.take() {
+            drop(w);
+            let mut partial = path.into_os_string();
+            partial.push(".partial");
+            let partial = PathBuf::from(partial);
+            if partial.exists() {
+                std::fs::remove_file(&partial).map_err(|e| RecordError::Io { path: partial, detail: e.to_string() })?;
+            }
+            self.discarded += 1;
+        }
+        Ok(())
+    }
+
+    /// One line for a terminal: frames, seconds, per-stream fresh rate and drops.
+    pub fn status_line(&self, fps: f64) -> String {
+        let names = ["cam", "tac L", "tac R", "joints"];
+        let secs = f64::from(self.frames) / fps;
+        let streams: Vec<String> = self
+            .counters
+            .iter()
+            .zip(names)
+            .map(|(c, n)| {
+                let total = (c.fresh + c.dropped).max(1) as f64;
+                format!("{n} {:.1} Hz ({} dropped)", fps * c.fresh as f64 / total, c.dropped)
+            })
+            .collect();
+        format!("{} frames {:.1} s | {}", self.frames, secs, streams.join(" | "))
+    }
+}
+
+/// The newest sample with its arrival time, and the source's error once it failed.
+type Slot<T> = Arc<Mutex<(Option<(Instant, T)>, Option<String>)>>;
+
+/// The newest sample of a source running on its own thread, with the host time it arrived.
+pub struct Latest<T> {
+    slot: Slot<T>,
+    _thread: JoinHandle<()>,
+}
+
+impl<T: Clone + Send + 'static> Latest<T> {
+    /// Runs `read` in a loop on a thread (until it errors; the error is kept).
+    pub fn spawn(mut read: impl FnMut() -> Result<T, String> + Send + 'static) -> Self {
+        let slot: Slot<T> = Arc::new(Mutex::new((None, None)));
+        let s = slot.clone();
+        let thread = std::thread::spawn(move || {
+            loop {
+                match read() {
+                    Ok(v) => s.lock().unwrap_or_else(|p| p.into_inner()).0 = Some((Instant::now(), v)),
+                    Err(e) => {
+                        s.lock().unwrap_or_else(|p| p.into_inner()).1 = Some(e);
+                        return;
+                    }
+                }
+            }
+        });
+        Self { slot, _thread: thread }
+    }
+
+    /// The newest sample and when it arrived, or the source's error.
+    pub fn get(&self) -> Result<Option<(Instant, T)>, String> {
+        let g = self.slot.lock().unwrap_or_else(|p| p.into_inner());
+        match (&g.0, &g.1) {
+            (_, Some(e)) => Err(e.clone()),
+            (v, None) => Ok(v.clone()),
+        }
+    }
+}
+
+/// The camera and tactile streams of the rig, each on its own thread, sampled at ticks.
+pub struct SensorHub {
+    cameras: [Latest<crate::payload::RgbImage>; 2],
+    tactile: [Latest<crate::payload::SensorReading>; 2],
+    epoch: Instant,
+}
+
+/// One tick's camera and tactile samples with their arrival stamps (tactile left, right).
+pub type SensorSample = (CameraFrame, TactileFrame, Timestamp, [Timestamp; 2]);
+
+impl SensorHub {
+    /// Starts every source.
+    pub fn new(cameras: [Box<dyn CameraSource>; 2], tactile: [Box<dyn TactileSource + Send>; 2]) -> Self {
+        let cameras =
+            cameras.map(|mut c| Latest::spawn(move || c.next_image().map(|(_, img)| img).map_err(|e| e.to_string())));
+        let tactile = tactile.map(|mut t| {
+            Latest::spawn(move || t.next_reading(Timestamp(0)).map(|(_, r)| r).map_err(|e| e.to_string()))
+        });
+        Self { cameras, tactile, epoch: Instant::now() }
+    }
+
+    /// `t` on the hub's clock (ns since it started).
+    pub fn stamp(&self, t: Instant) -> Timestamp {
+        Timestamp(t.saturating_duration_since(self.epoch).as_nanos() as u64)
+    }
+
+    /// The newest camera pair and tactile pair, with the camera stamp (the older view's) and
+    /// the two tactile stamps.
+    pub fn sample(&self) -> Result<SensorSample, RecordError> {
+        let (tc0, overhead) = need("camera overhead", self.cameras[0].get())?;
+        let (tc1, wrist) = need("camera wrist", self.cameras[1].get())?;
+        let (tl, left) = need("tactile left", self.tactile[0].get())?;
+        let (tr, right) = need("tactile right", self.tactile[1].get())?;
+        let tactile = TactileFrame::new(left, right)
+            .map_err(|e| RecordError::Device { stream: "tactile".into(), detail: e.to_string() })?;
+        Ok((CameraFrame { overhead, wrist }, tactile, self.stamp(tc0.min(tc1)), [self.stamp(tl), self.stamp(tr)]))
+    }
+}
+
+/// The hardware rig: two cameras, two tactile sensors, a Piper pair in leader/follower mode.
+pub struct HardwareRig {
+    hub: SensorHub,
+    teleop: BusListener,
+    meta: EpisodeMeta,
+    next_tick: Instant,
+    period: Duration,
+}
+
+impl HardwareRig {
+    /// Starts every source; `meta` is the template of each episode's metadata.
+    pub fn new(
+        cameras: [Box<dyn CameraSource>; 2],
+        tactile: [Box<dyn TactileSource + Send>; 2],
+        teleop: BusListener,
+        meta: EpisodeMeta,
+    ) -> Self {
+        Self::with_hub(SensorHub::new(cameras, tactile), teleop, meta)
+    }
+
+    /// A rig on already started sensors.
+    pub fn with_hub(hub: SensorHub, teleop: BusListener, meta: EpisodeMeta) -> Self {
+        let period = Duration::from_secs_f64(1.0 / meta.fps);
+        Self { hub, teleop, meta, next_tick: Instant::now(), period }
+    }
+}
+
+fn need<T>(stream: &str, v: Result<Option<(Instant, T)>, String>) -> Result<(Instant, T), RecordError> {
+    match v {
+        Ok(Some(x)) => Ok(x),
+        Ok(None) => Err(RecordError::Device { stream: stream.into(), detail: "no sample yet".into() }),
+        Err(detail) => Err(RecordError::Device { stream: stream.into(), detail }),
+    }
+}
+
+impl RecordingRig for HardwareRig {
+    fn name(&self) -> &str {
+        &self.meta.robot
+    }
+
+    fn begin(&mut self, _index: u32) -> Result<EpisodeMeta, RecordError> {
+        Ok(self.meta.clone())
+    }
+
+    fn next(&mut self) -> Result<RigSample, RecordError> {
+        self.next_tick += self.period;
+        if let Some(wait) = self.next_tick.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        let device = |stream: &str, detail: String| RecordError::Device { stream: stream.into(), detail };
+        let (cameras, tactile, tc, tt) = self.hub.sample()?;
+        let t = self.teleop.teleop();
+        let (Some(fa), Some(_)) = (t.follower_at, t.leader_at) else {
+            return Err(device("piper", "no leader/follower joint frames on the bus yet".into()));
+        };
+        let f32s = |q: [f64; 7]| q.map(|v| v as f32);
+        let joints = JointState::new(&f32s(t.follower)).map_err(|e| device("joints", e.to_string()))?;
+        let action = Action::new(&f32s(t.leader)).map_err(|e| device("leader joints", e.to_string()))?;
+        Ok(RigSample {
+            time: self.hub.stamp(Instant::now()),
+            cameras,
+            tactile,
+            joints,
+            action,
+            stamps: StreamStamps { cameras: tc, tactile: tt, joints: self.hub.stamp(fa) },
+        })
+    }
+}
+
+/// Records until `keep_going` says stop: `control(session)` runs each tick before the sample is
+/// written (the terminal UI's keys), episodes that end by themselves are stopped with the rig's
+/// outcome.
+pub fn record_ticks(
+    rig: &mut dyn RecordingRig,
+    session: &mut Session,
+    mut control: impl FnMut(&mut Session, &mut dyn RecordingRig) -> Result<bool, RecordError>,
+) -> Result<(), RecordError> {
+    loop {
+        if !control(session, rig)? {
+            return Ok(());
+        }
+        let sample = rig.next()?;
+        session.push(&sample)?;
+        if let Some(outcome) = rig.finished()
+            && session.recording()
+        {
+            session.stop(&outcome)?;
+        }
+    }
+}

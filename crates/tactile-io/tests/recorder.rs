@@ -1,0 +1,192 @@
+//! The hardware recording rig with stand-in devices: synthetic pads, a camera that can stall,
+//! and a Piper leader/follower pair on an in-memory bus (the simulated firmware as follower, a
+//! scripted leader sending joint commands).
+#![cfg(unix)]
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use tactile_io::camera::{CameraError, CameraSource};
+use tactile_io::payload::{EpisodeMeta, EpisodeOutcome, RgbImage, Side, Timestamp};
+use tactile_io::piper::protocol::Angle;
+use tactile_io::piper::{BusListener, CanBus, Command, MemoryBus, SimulatedPiper};
+use tactile_io::recorder::{HardwareRig, RecordingRig, Session};
+use tactile_io::synthetic::{OpticsParams, PadParams, SyntheticSensor};
+
+struct FakeCamera {
+    name: String,
+    stalled: Arc<AtomicBool>,
+}
+
+impl CameraSource for FakeCamera {
+    fn name(&self) -> &str {
+        &self.name
+    }
+
+    fn next_image(&mut self) -> Result<(Timestamp, RgbImage), CameraError> {
+        std::thread::sleep(Duration::from_millis(33));
+        while self.stalled.load(Ordering::SeqCst) {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Ok((Timestamp(0), RgbImage::filled(64, 64, [10, 20, 30]).unwrap()))
+    }
+}
+
+/// Paces a synthetic pad at 30 Hz, as a sensor would.
+struct Paced(SyntheticSensor);
+
+impl tactile_io::source::TactileSource for Paced {
+    fn side(&self) -> Side {
+        self.0.side()
+    }
+    fn name(&self) -> &str {
+        self.0.name()
+    }
+    fn next_reading(
+        &mut self,
+        now: Timestamp,
+    ) -> Result<(Timestamp, tactile_io::payload::SensorReading), tactile_io::source::TactileSourceError> {
+        std::thread::sleep(Duration::from_millis(33));
+        self.0.next_reading(now)
+    }
+}
+
+#[test]
+fn the_hardware_rig_records_synchronized_frames_and_counts_drops() {
+    // Follower: the simulated firmware. Leader: commands sent on the same bus by a thread.
+    let (host, device) = MemoryBus::pair();
+    // The follower's feedback and the leader's commands both reach the listener: route the
+    // leader through a second pair whose frames the listener also sees.
+    let (mut leader_tx, leader_rx) = MemoryBus::pair();
+    let follower = SimulatedPiper::spawn(device, [0.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.03]);
+    struct Merge(MemoryBus, MemoryBus);
+    impl CanBus for Merge {
+        fn name(&self) -> &str {
+            "merged"
+        }
+        fn send(&mut self, f: &tactile_io::piper::CanFrame) -> Result<(), tactile_io::piper::BusError> {
+            self.0.send(f)
+        }
+        fn recv(&mut self, t: Duration) -> Result<Option<tactile_io::piper::CanFrame>, tactile_io::piper::BusError> {
+            if let Some(f) = self.1.recv(Duration::ZERO)? {
+                return Ok(Some(f));
+            }
+            self.0.recv(t)
+        }
+    }
+    let listener = BusListener::spawn(Merge(host, leader_rx));
+    let stop = Arc::new(AtomicBool::new(false));
+    let s2 = stop.clone();
+    let leader = std::thread::spawn(move || {
+        let mut k = 0u32;
+        while !s2.load(Ordering::SeqCst) {
+            let a = Angle::from_si(0.001 * f64::from(k)).unwrap();
+            for first in [1u8, 3, 5] {
+                leader_tx.send(&Command::JointTargets { first, angles: [a, a] }.encode().unwrap()).unwrap();
+            }
+            k += 1;
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    });
+    let stalled = Arc::new(AtomicBool::new(false));
+    let cam = |n: &str| -> Box<dyn CameraSource> { Box::new(FakeCamera { name: n.into(), stalled: stalled.clone() }) };
+    let pad = |side| -> Box<dyn tactile_io::source::TactileSource + Send> {
+        Box::new(Paced(SyntheticSensor::new(side, PadParams::default(), OpticsParams::default(), (64, 112), 1)))
+    };
+    let meta = EpisodeMeta {
+        task: "chip".into(),
+        prompt: "pick up the chip".into(),
+        seed: 0,
+        robot: "agilex-piper".into(),
+        sensors: ["left".into(), "right".into()],
+        fps: 30.0,
+    };
+    let mut rig =
+        HardwareRig::new([cam("overhead"), cam("wrist")], [pad(Side::Left), pad(Side::Right)], listener, meta);
+    // Wait until every stream has delivered.
+    let mut first = None;
+    for _ in 0..100 {
+        if let Ok(s) = rig.next() {
+            first = Some(s);
+            break;
+        }
+    }
+    assert!(first.is_some(), "the rig never produced a sample");
+    let dir = tempfile::tempdir().unwrap();
+    let mut session = Session::new(dir.path());
+    let meta = rig.begin(0).unwrap();
+    session.start(meta).unwrap();
+    let t0 = std::time::Instant::now();
+    for k in 0..45 {
+        if k == 15 {
+            stalled.store(true, Ordering::SeqCst);
+        }
+        if k == 30 {
+            stalled.store(false, Ordering::SeqCst);
+        }
+        let s = rig.next().unwrap();
+        assert!(s.action.target()[0] > 0.0, "actions are the leader's joints");
+        session.push(&s).unwrap();
+    }
+    let wall = t0.elapsed().as_secs_f64();
+    assert!((1.3..2.2).contains(&wall), "45 ticks at 30 Hz took {wall} s");
+    let cams = &session.counters()[0];
+    assert!(cams.dropped >= 10, "a 15-tick camera stall shows as dropped samples: {cams:?}");
+    assert!(session.counters()[3].dropped <= 3, "{:?}", session.counters()[3]);
+    let path = session.stop(&EpisodeOutcome { success: Some(true), failure_reason: None }).unwrap().unwrap();
+    let frames = tactile_io::episode::EpisodeReader::open(&path)
+        .unwrap()
+        .frames(tactile_io::episode::SyncConfig::default())
+        .unwrap()
+        .count();
+    assert_eq!(frames, 45);
+    stop.store(true, Ordering::SeqCst);
+    leader.join().unwrap();
+    drop(follower);
+}
+
+#[test]
+fn the_piper_robot_observes_commands_and_takes_the_operators_verdict() {
+    use tactile_io::piper::robot::PiperRobot;
+    use tactile_io::piper::{ArmConfig, PiperArm};
+    use tactile_io::recorder::SensorHub;
+    use tactile_io::robot::Robot;
+
+    let (host, device) = MemoryBus::pair();
+    let follower = SimulatedPiper::spawn(device, [0.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.03]);
+    let arm = PiperArm::connect(host, ArmConfig::default()).unwrap();
+    arm.enable().unwrap();
+    let stalled = Arc::new(AtomicBool::new(false));
+    let cam = |n: &str| -> Box<dyn CameraSource> { Box::new(FakeCamera { name: n.into(), stalled: stalled.clone() }) };
+    let pad = |side| -> Box<dyn tactile_io::source::TactileSource + Send> {
+        Box::new(Paced(SyntheticSensor::new(side, PadParams::default(), OpticsParams::default(), (64, 112), 1)))
+    };
+    let hub = SensorHub::new([cam("overhead"), cam("wrist")], [pad(Side::Left), pad(Side::Right)]);
+    let mut robot = PiperRobot::new("piper@memory", arm, hub);
+    let mut obs = None;
+    for _ in 0..100 {
+        if let Ok(o) = robot.observe() {
+            obs = Some(o);
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let o = obs.expect("observations once every stream delivered");
+    assert!((o.obs.joints.position()[1] - 1.0).abs() < 1e-3);
+    let target = tactile_io::payload::Action::new(&[0.1, 1.0, -1.0, 0.0, 0.5, 0.0, 0.03]).unwrap();
+    for _ in 0..40 {
+        robot.command(&target).unwrap();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    assert!((follower.state().q[0] - 0.1).abs() < 1e-3, "{:?}", follower.state().q);
+    assert!(robot.outcome().is_none());
+    *robot.outcome_handle().lock().unwrap() = Some(EpisodeOutcome { success: Some(true), failure_reason: None });
+    assert_eq!(robot.outcome().unwrap().success, Some(true));
+    robot.reset_outcome();
+    assert!(robot.outcome().is_none());
+    // A fault on the arm is fatal for the robot.
+    follower.inject(tactile_io::piper::Faults { drop_feedback: true, ..Default::default() });
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(matches!(robot.observe(), Err(tactile_io::robot::RobotError::Fatal { .. })));
+}

@@ -1,0 +1,199 @@
+//! `cargo xtask record`: record demonstrations to MCAP, from the real rig (two V4L2 cameras, two
+//! Xense sensors through their sidecars, a Piper leader/follower pair on SocketCAN) or from the
+//! simulator with its expert as the operator (`--sim`). A terminal UI shows the live stream
+//! rates and dropped samples; keys start, stop, mark and discard episodes. The logic lives in
+//! `tactile_io::recorder` (and `sim::teleop`).
+
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use crossterm::event::{self, Event, KeyCode, KeyEvent, KeyModifiers};
+use sim::tasks::TaskKind;
+use tactile_io::payload::{EpisodeMeta, EpisodeOutcome};
+use tactile_io::recorder::{RecordingRig, Session};
+
+#[derive(clap::Args)]
+pub(crate) struct Args {
+    /// Task name (chip, cherry, wiping, twirling; any name on hardware).
+    #[arg(long)]
+    task: String,
+    /// Episodes to keep.
+    #[arg(long, default_value_t = 10)]
+    episodes: u32,
+    /// Output folder.
+    #[arg(long, default_value = "runs/recorded")]
+    out: PathBuf,
+    /// Record from the simulator (the expert operates).
+    #[arg(long)]
+    sim: bool,
+    /// No terminal UI: start each episode at once and keep it when it ends (simulator only).
+    #[arg(long)]
+    auto: bool,
+    /// First simulator seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Prompt stored with the episodes (default: the task's).
+    #[arg(long)]
+    prompt: Option<String>,
+    /// The real rig's devices.
+    #[command(flatten)]
+    hardware: crate::hardware::HardwareArgs,
+}
+
+fn hardware_rig(args: &Args) -> anyhow::Result<Box<dyn RecordingRig>> {
+    let hw = &args.hardware;
+    let hub = hw.sensor_hub()?;
+    let listener = tactile_io::piper::BusListener::spawn(hw.bus()?);
+    let meta = EpisodeMeta {
+        task: args.task.clone(),
+        prompt: args.prompt.clone().unwrap_or_else(|| {
+            args.task.parse::<TaskKind>().map_or_else(|_| args.task.clone(), |t| t.prompt().to_string())
+        }),
+        seed: 0,
+        robot: "agilex-piper".into(),
+        sensors: [hw.xense[0].display().to_string(), hw.xense[1].display().to_string()],
+        fps: 30.0,
+    };
+    Ok(Box::new(tactile_io::recorder::HardwareRig::with_hub(hub, listener, meta)))
+}
+
+enum Key {
+    Toggle,
+    Success,
+    Failure,
+    Discard,
+    Quit,
+}
+
+fn key() -> anyhow::Result<Option<Key>> {
+    while event::poll(Duration::ZERO)? {
+        if let Event::Key(KeyEvent { code, modifiers, .. }) = event::read()? {
+            return Ok(match code {
+                KeyCode::Char(' ') => Some(Key::Toggle),
+                KeyCode::Char('s') => Some(Key::Success),
+                KeyCode::Char('f') => Some(Key::Failure),
+                KeyCode::Char('d') => Some(Key::Discard),
+                KeyCode::Char('q') | KeyCode::Esc => Some(Key::Quit),
+                KeyCode::Char('c') if modifiers.contains(KeyModifiers::CONTROL) => Some(Key::Quit),
+                _ => None,
+            });
+        }
+    }
+    Ok(None)
+}
+
+struct RawMode;
+
+impl RawMode {
+    fn on() -> anyhow::Result<Self> {
+        crossterm::terminal::enable_raw_mode()?;
+        Ok(Self)
+    }
+}
+
+impl Drop for RawMode {
+    fn drop(&mut self) {
+        let _ = crossterm::terminal::disable_raw_mode();
+    }
+}
+
+pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let mut rig: Box<dyn RecordingRig> = if args.sim {
+        let task: TaskKind = args.task.parse().map_err(|e| anyhow::anyhow!("--task: {e}"))?;
+        Box::new(sim::teleop::ExpertRig::new(task, args.seed, sim::env::EnvConfig::tiny()))
+    } else {
+        anyhow::ensure!(!args.auto, "--auto needs --sim: on hardware the operator starts and judges each episode");
+        hardware_rig(args)?
+    };
+    let mut session = Session::new(&args.out);
+    let mut index = 0u32;
+    let started = Instant::now();
+    if args.auto {
+        tactile_io::recorder::record_ticks(rig.as_mut(), &mut session, |s, rig| {
+            if !s.recording() {
+                if let Some(p) = s.saved.last() {
+                    println!("saved {} ({} kept)", p.display(), s.saved.len());
+                }
+                if s.saved.len() as u32 >= args.episodes {
+                    return Ok(false);
+                }
+                let meta = rig.begin(index)?;
+                index += 1;
+                s.start(meta)?;
+            }
+            Ok(true)
+        })?;
+        println!(
+            "{} episodes in {:.1} s into {}",
+            session.saved.len(),
+            started.elapsed().as_secs_f64(),
+            args.out.display()
+        );
+        return Ok(());
+    }
+    println!("recording {} from {} into {}", args.task, rig.name(), args.out.display());
+    println!("keys: space start / stop (unjudged), s stop as success, f stop as failure, d discard, q quit\r");
+    let _raw = RawMode::on()?;
+    let period = Duration::from_secs_f64(1.0 / 30.0);
+    let mut next = Instant::now();
+    let mut out = std::io::stdout();
+    loop {
+        let stop = |s: &mut Session, success: Option<bool>| -> anyhow::Result<()> {
+            let outcome = EpisodeOutcome { success, failure_reason: None };
+            if let Some(p) = s.stop(&outcome)? {
+                write!(out.lock(), "\r\x1b[2Ksaved {}\r\n", p.display())?;
+            }
+            Ok(())
+        };
+        match key()? {
+            Some(Key::Toggle) if !session.recording() => {
+                let meta = rig.begin(index)?;
+                index += 1;
+                session.start(meta)?;
+            }
+            Some(Key::Toggle) => stop(&mut session, None)?,
+            Some(Key::Success) => stop(&mut session, Some(true))?,
+            Some(Key::Failure) => stop(&mut session, Some(false))?,
+            Some(Key::Discard) => session.discard()?,
+            Some(Key::Quit) => {
+                session.discard()?;
+                break;
+            }
+            None => {}
+        }
+        let sample = rig.next()?;
+        session.push(&sample)?;
+        if let Some(outcome) = rig.finished()
+            && session.recording()
+        {
+            let kept = session.stop(&outcome)?;
+            if let Some(p) = kept {
+                write!(out, "\r\x1b[2Ksaved {} (success: {:?})\r\n", p.display(), outcome.success)?;
+            }
+        }
+        if session.saved.len() as u32 >= args.episodes {
+            break;
+        }
+        let state = if session.recording() { "REC " } else { "idle" };
+        write!(
+            out,
+            "\r\x1b[2K[{state}] episode {}/{} | kept {} discarded {} | {}",
+            index,
+            args.episodes,
+            session.saved.len(),
+            session.discarded,
+            session.status_line(30.0)
+        )?;
+        out.flush()?;
+        next += period;
+        if let Some(w) = next.checked_duration_since(Instant::now()) {
+            std::thread::sleep(w);
+        }
+    }
+    drop(_raw);
+    println!("\n{} episodes kept, {} discarded, in {}", session.saved.len(), session.discarded, args.out.display());
+    Ok(())
+}
