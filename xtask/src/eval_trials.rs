@@ -109,6 +109,15 @@ fn run_piper(
     let arm = PiperArm::connect(args.hardware.bus()?, ArmConfig::default())?;
     arm.enable()?;
     let mut robot = PiperRobot::new(format!("piper@{}", args.hardware.can), arm, args.hardware.sensor_hub()?);
+    // Ctrl-C outside a trial (raw mode catches it inside one): disable the arm, then exit.
+    let stopper = robot.stopper();
+    ctrlc::set_handler(move || {
+        stopper.disable();
+        std::thread::sleep(Duration::from_millis(50));
+        eprintln!("\ninterrupted: arm disabled");
+        std::process::exit(130);
+    })?;
+    let abort = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
     let verdict = robot.outcome_handle();
     let mut rows = Vec::new();
     let stdin = std::io::stdin();
@@ -125,7 +134,7 @@ fn run_piper(
                 }
                 robot.reset_outcome();
                 println!("running: press s (success) or f (failure) to end the trial");
-                let v = verdict.clone();
+                let (v, ab) = (verdict.clone(), abort.clone());
                 let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
                 let d = done.clone();
                 let keys = std::thread::spawn(move || -> anyhow::Result<()> {
@@ -135,9 +144,15 @@ fn run_piper(
                         if event::poll(Duration::from_millis(50))?
                             && let Event::Key(k) = event::read()?
                         {
+                            let ctrl_c = k.code == KeyCode::Char('c')
+                                && k.modifiers.contains(crossterm::event::KeyModifiers::CONTROL);
+                            if ctrl_c {
+                                ab.store(true, std::sync::atomic::Ordering::SeqCst);
+                            }
                             let success = match k.code {
                                 KeyCode::Char('s') => Some(true),
                                 KeyCode::Char('f') => Some(false),
+                                _ if ctrl_c => Some(false),
                                 _ => None,
                             };
                             if let Some(success) = success {
@@ -178,6 +193,10 @@ fn run_piper(
                     row.failure_reason.clone().unwrap_or_default()
                 );
                 rows.push(row);
+                if abort.load(std::sync::atomic::Ordering::SeqCst) {
+                    println!("aborted by the operator; the arm is disabled");
+                    return Ok(rows);
+                }
             }
         }
     }

@@ -164,8 +164,11 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             }
             None => {}
         }
-        let sample = rig.next()?;
-        session.push(&sample)?;
+        // Hardware streams run while idle (live rates); the simulated world waits for a start.
+        if session.recording() || !args.sim {
+            let sample = rig.next()?;
+            session.push(&sample)?;
+        }
         if let Some(outcome) = rig.finished()
             && session.recording()
         {

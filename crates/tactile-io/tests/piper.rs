@@ -240,6 +240,11 @@ fn the_driver_enables_follows_targets_and_disables_on_drop() {
     std::thread::sleep(Duration::from_millis(500));
     let rate = (peer.state().commands - before) as f64 / 0.5 / 5.0;
     assert!((120.0..=230.0).contains(&rate), "{rate} cycles/s");
+    // A stopper (what a Ctrl-C handler holds) disables from another thread.
+    let stopper = arm.stopper();
+    std::thread::spawn(move || stopper.disable()).join().unwrap();
+    wait_for("the stopper's disable", || peer.state().enabled.iter().all(|e| !e));
+    arm.enable().unwrap();
     drop(arm);
     assert!(peer.state().enabled.iter().all(|e| !e), "dropping the driver disables the arm");
 }

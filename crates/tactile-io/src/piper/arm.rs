@@ -126,6 +126,21 @@ struct Shared {
     fault: Mutex<Option<String>>,
 }
 
+/// Disables the arm from another thread (a Ctrl-C handler) while the driver is in use.
+#[derive(Clone)]
+pub struct ArmStopper {
+    shared: Arc<Shared>,
+    tx: mpsc::Sender<Command>,
+}
+
+impl ArmStopper {
+    /// Stops commanding and sends the disable frame.
+    pub fn disable(&self) {
+        self.shared.commanding.store(false, Ordering::SeqCst);
+        let _ = self.tx.send(Command::Enable { motor: 7, enable: false });
+    }
+}
+
 /// A connected Piper.
 pub struct PiperArm {
     shared: Arc<Shared>,
@@ -243,6 +258,11 @@ impl PiperArm {
         self.shared.commanding.store(false, Ordering::SeqCst);
         latch(&self.shared, "emergency stop requested by the host");
         self.send(Command::EmergencyStop(EStop::Stop))
+    }
+
+    /// A handle that disables the arm from another thread.
+    pub fn stopper(&self) -> ArmStopper {
+        ArmStopper { shared: self.shared.clone(), tx: self.tx.clone() }
     }
 
     /// Stops commanding and disables every driver.

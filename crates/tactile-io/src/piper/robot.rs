@@ -31,6 +31,11 @@ impl PiperRobot {
         self.outcome.clone()
     }
 
+    /// A handle that disables the arm from another thread (a Ctrl-C handler).
+    pub fn stopper(&self) -> super::arm::ArmStopper {
+        self.arm.stopper()
+    }
+
     /// Clears the verdict for the next trial.
     pub fn reset_outcome(&self) {
         *self.outcome.lock().unwrap_or_else(|p| p.into_inner()) = None;
