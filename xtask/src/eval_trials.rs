@@ -270,15 +270,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         args.out.display()
     );
     let total = (methods.len() * tasks.len()) as u64 * u64::from(args.trials);
-    let bar = indicatif::ProgressBar::new(total);
-    bar.set_style(
-        indicatif::ProgressStyle::with_template(
-            "{prefix:>12} [{bar:30}] {pos}/{len} {elapsed_precise} (eta {eta}) {msg}",
-        )
-        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
-        .progress_chars("=> "),
-    );
-    bar.set_prefix("trials");
+    let bar = trainer::run::progress_bar(true, total, "trials");
     if args.robot == "piper" {
         bar.finish_and_clear();
         let rows = run_piper(args, &methods, &tasks, &cfg, &device)?;

@@ -134,17 +134,7 @@ fn feedback() -> impl Strategy<Value = Feedback> {
         (any::<u8>(), any::<u8>(), any::<u8>(), any::<u8>(), any::<u8>()).prop_map(|(c, s, m, a, e)| {
             Feedback::Status {
                 control_mode: c,
-                arm_status: match s {
-                    0 => ArmStatus::Normal,
-                    1 => ArmStatus::EmergencyStop,
-                    2 => ArmStatus::NoSolution,
-                    3 => ArmStatus::Singularity,
-                    4 => ArmStatus::TargetBeyondLimit,
-                    5 => ArmStatus::JointCommError,
-                    6 => ArmStatus::BrakeNotReleased,
-                    7 => ArmStatus::Collision,
-                    c => ArmStatus::Other(c),
-                },
+                arm_status: ArmStatus::from_code(s),
                 motion_status: m,
                 angle_limit: a,
                 comm_error: e,

@@ -43,8 +43,8 @@ pub(crate) fn rayon_pool(threads: usize) -> Result<rayon::ThreadPool, TrainError
         .map_err(|e| TrainError::Data { what: "train.threads".into(), detail: e.to_string() })
 }
 
-/// A progress bar on stderr (hidden when `show` is false).
-pub(crate) fn progress_bar(show: bool, len: u64, what: &'static str) -> ProgressBar {
+/// A progress bar on stderr (hidden when `show` is false), the style of every long job.
+pub fn progress_bar(show: bool, len: u64, what: &'static str) -> ProgressBar {
     if !show {
         return ProgressBar::hidden();
     }

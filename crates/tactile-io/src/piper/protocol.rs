@@ -198,7 +198,8 @@ pub enum ArmStatus {
 }
 
 impl ArmStatus {
-    fn code(self) -> u8 {
+    /// The wire code (0x2A1 B1).
+    pub fn code(self) -> u8 {
         match self {
             ArmStatus::Normal => 0,
             ArmStatus::EmergencyStop => 1,
@@ -212,7 +213,8 @@ impl ArmStatus {
         }
     }
 
-    fn from_code(c: u8) -> Self {
+    /// The status of wire code `c`.
+    pub fn from_code(c: u8) -> Self {
         match c {
             0 => ArmStatus::Normal,
             1 => ArmStatus::EmergencyStop,
