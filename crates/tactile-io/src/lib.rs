@@ -51,3 +51,9 @@ pub mod stats;
 pub mod synthetic;
 #[cfg(unix)]
 pub mod xense;
+
+/// Locks `m`, taking the data even if a thread panicked while holding it: the driver and
+/// recorder threads share plain state caches that stay valid whatever a writer was doing.
+pub(crate) fn lock<T>(m: &std::sync::Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}

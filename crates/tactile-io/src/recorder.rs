@@ -232,9 +232,9 @@ impl<T: Clone + Send + 'static> Latest<T> {
         let thread = std::thread::spawn(move || {
             loop {
                 match read() {
-                    Ok(v) => s.lock().unwrap_or_else(|p| p.into_inner()).0 = Some((Instant::now(), v)),
+                    Ok(v) => crate::lock(&s).0 = Some((Instant::now(), v)),
                     Err(e) => {
-                        s.lock().unwrap_or_else(|p| p.into_inner()).1 = Some(e);
+                        crate::lock(&s).1 = Some(e);
                         return;
                     }
                 }
@@ -245,7 +245,7 @@ impl<T: Clone + Send + 'static> Latest<T> {
 
     /// The newest sample and when it arrived, or the source's error.
     pub fn get(&self) -> Result<Option<(Instant, T)>, String> {
-        let g = self.slot.lock().unwrap_or_else(|p| p.into_inner());
+        let g = crate::lock(&self.slot);
         match (&g.0, &g.1) {
             (_, Some(e)) => Err(e.clone()),
             (v, None) => Ok(v.clone()),

@@ -9,6 +9,8 @@ use std::sync::{Arc, Mutex, mpsc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use crate::lock;
+
 use super::bus::{BusError, CanBus};
 use super::protocol::{
     Angle, ArmStatus, Command, ENABLED_BIT, EStop, EffortCommand, Feedback, GripperCode, ProtocolError, Stroke,
@@ -148,10 +150,6 @@ pub struct PiperArm {
     thread: Option<JoinHandle<()>>,
     config: ArmConfig,
     limits: JointLimits,
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 impl PiperArm {

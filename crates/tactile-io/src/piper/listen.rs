@@ -47,7 +47,7 @@ impl BusListener {
                     Ok(None) => continue,
                     Err(_) => return,
                 };
-                let mut t = s.lock().unwrap_or_else(|p| p.into_inner());
+                let mut t = crate::lock(&s);
                 let now = Instant::now();
                 match (Command::decode(&frame), Feedback::decode(&frame)) {
                     (Ok(Command::JointTargets { first, angles }), _) => {
@@ -90,7 +90,7 @@ impl BusListener {
 
     /// A snapshot.
     pub fn teleop(&self) -> Teleop {
-        self.state.lock().unwrap_or_else(|p| p.into_inner()).clone()
+        crate::lock(&self.state).clone()
     }
 }
 

@@ -10,6 +10,8 @@ use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use crate::lock;
+
 use super::bus::CanBus;
 use super::protocol::{
     Angle, ArmStatus, Command, Current, ENABLED_BIT, EStop, Effort, Feedback, GripperCode, JointSpeed, Stroke,
@@ -144,10 +146,6 @@ impl Drop for SimulatedPiper {
             let _ = t.join();
         }
     }
-}
-
-fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|p| p.into_inner())
 }
 
 fn apply(st: &mut PeerState, c: Command, enable_asked: &mut Option<Instant>) {

@@ -38,7 +38,7 @@ impl PiperRobot {
 
     /// Clears the verdict for the next trial.
     pub fn reset_outcome(&self) {
-        *self.outcome.lock().unwrap_or_else(|p| p.into_inner()) = None;
+        *crate::lock(&self.outcome) = None;
     }
 }
 
@@ -80,7 +80,7 @@ impl Robot for PiperRobot {
     }
 
     fn outcome(&self) -> Option<EpisodeOutcome> {
-        self.outcome.lock().unwrap_or_else(|p| p.into_inner()).clone()
+        crate::lock(&self.outcome).clone()
     }
 
     fn emergency_stop(&mut self) -> Result<(), RobotError> {
