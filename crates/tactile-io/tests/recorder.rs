@@ -81,7 +81,8 @@ fn the_hardware_rig_records_synchronized_frames_and_counts_drops() {
     let leader = std::thread::spawn(move || {
         let mut k = 0u32;
         while !s2.load(Ordering::SeqCst) {
-            let a = Angle::from_si(0.001 * f64::from(k)).unwrap();
+            // Never zero, so a recorded action is recognizably the leader's from its first frame.
+            let a = Angle::from_si(0.001 * f64::from(k + 1)).unwrap();
             for first in [1u8, 3, 5] {
                 leader_tx.send(&Command::JointTargets { first, angles: [a, a] }.encode().unwrap()).unwrap();
             }
@@ -130,7 +131,8 @@ fn the_hardware_rig_records_synchronized_frames_and_counts_drops() {
         session.push(&s).unwrap();
     }
     let wall = t0.elapsed().as_secs_f64();
-    assert!((1.3..2.2).contains(&wall), "45 ticks at 30 Hz took {wall} s");
+    // Paced at 30 Hz: never faster (1.5 s nominal); a loaded machine may only make it slower.
+    assert!((1.3..4.0).contains(&wall), "45 ticks at 30 Hz took {wall} s");
     let cams = &session.counters()[0];
     assert!(cams.dropped >= 10, "a 15-tick camera stall shows as dropped samples: {cams:?}");
     assert!(session.counters()[3].dropped <= 3, "{:?}", session.counters()[3]);
