@@ -9,6 +9,7 @@
 use std::hint::black_box;
 
 use agt_mask::Variant;
+use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use criterion::{Criterion, criterion_group, criterion_main};
 use losses::flow::{FlowMatching, add_noise, velocity_target};
@@ -29,6 +30,21 @@ fn input(cfg: &MotConfig, b: usize, device: &Device) -> JointInput {
         context: n([b, 16, cfg.text_dim]),
         proprio: Tensor::random([b, 7], Distribution::Normal(0.0, 1.0), device),
         history: cfg.tactile.map(|_| Tensor::random([b, 256], Distribution::Normal(0.0, 1.0), device)),
+    }
+}
+
+fn shard(x: &JointInput, r: std::ops::Range<usize>) -> JointInput {
+    let n = r.len();
+    JointInput {
+        video: x.video.clone().narrow(0, r.start, n),
+        video_t: x.video_t[r.clone()].to_vec(),
+        tactile: x.tactile.clone().map(|t| t.narrow(0, r.start, n)),
+        tactile_t: x.tactile_t[r.clone()].to_vec(),
+        action: x.action.clone().narrow(0, r.start, n),
+        action_t: x.action_t[r.clone()].to_vec(),
+        context: x.context.clone().narrow(0, r.start, n),
+        proprio: x.proprio.clone().narrow(0, r.start, n),
+        history: x.history.clone().map(|h| h.narrow(0, r.start, n)),
     }
 }
 
@@ -96,26 +112,48 @@ fn bench(c: &mut Criterion) {
         let fm = FlowMatching::default();
         let w = Tensor::<1>::from_floats(fm.weights(&[500.0; 8]).as_slice(), &ad);
         let sigma = Tensor::<1>::from_floats([0.5f32; 8], &ad);
+        let step = |model: &MotModel, y: JointInput, w: Tensor<1>, sigma: Tensor<1>| {
+            let mut y = y;
+            let eps_a = Tensor::<3>::random(y.action.dims(), Distribution::Normal(0.0, 1.0), &ad);
+            let target_a = velocity_target(y.action.clone(), eps_a.clone());
+            y.action = add_noise(y.action.clone(), eps_a, sigma);
+            let target_v = velocity_target(y.video.clone(), Tensor::zeros(y.video.dims(), &ad));
+            let out = model.forward(y.clone(), mixing).expect("forward");
+            let mut loss = video_flow_loss(out.video, target_v, w.clone())
+                + action_flow_loss(out.action, target_a, w.clone(), None);
+            if let (Some(p), Some(t)) = (out.tactile, y.tactile) {
+                loss = loss + tactile_flow_loss(p, t, w);
+            }
+            loss.backward()
+        };
         for (threads, pool) in [(1, &one), (2, &two)] {
             g.bench_function(format!("train_fwd_bwd_b8_threads{threads}"), |b| {
-                b.iter(|| {
-                    pool.install(|| {
-                        let mut y = xb.clone();
-                        let eps_a = Tensor::<3>::random(y.action.dims(), Distribution::Normal(0.0, 1.0), &ad);
-                        let target_a = velocity_target(y.action.clone(), eps_a.clone());
-                        y.action = add_noise(y.action.clone(), eps_a, sigma.clone());
-                        let target_v = velocity_target(y.video.clone(), Tensor::zeros(y.video.dims(), &ad));
-                        let out = train_model.forward(y.clone(), mixing).expect("forward");
-                        let mut loss = video_flow_loss(out.video, target_v, w.clone())
-                            + action_flow_loss(out.action, target_a, w.clone(), None);
-                        if let (Some(p), Some(t)) = (out.tactile, y.tactile) {
-                            loss = loss + tactile_flow_loss(p, t, w.clone());
-                        }
-                        black_box(loss.backward())
-                    })
-                })
+                b.iter(|| pool.install(|| black_box(step(&train_model, xb.clone(), w.clone(), sigma.clone()))))
             });
         }
+        // Two data-parallel workers, each on its own replica and one-thread pool, 4 samples each.
+        let pools: Vec<_> =
+            (0..2).map(|_| rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool")).collect();
+        let halves: Vec<JointInput> = (0..2).map(|i| shard(&xb, i * 4..i * 4 + 4)).collect();
+        g.bench_function("train_fwd_bwd_b8_dp2", |b| {
+            b.iter(|| {
+                std::thread::scope(|scope| {
+                    let hs: Vec<_> = (0..2)
+                        .map(|i| {
+                            let (pool, half, w, sigma) = (&pools[i], halves[i].clone(), w.clone(), sigma.clone());
+                            let replica = train_model.clone().fork(&ad);
+                            let step = &step;
+                            scope.spawn(move || {
+                                pool.install(|| step(&replica, half, w.narrow(0, 0, 4), sigma.narrow(0, 0, 4)))
+                            })
+                        })
+                        .collect();
+                    for h in hs {
+                        black_box(h.join().expect("worker"));
+                    }
+                })
+            })
+        });
         g.finish();
     }
 }

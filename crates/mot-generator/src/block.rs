@@ -8,7 +8,7 @@ use burn::tensor::module::attention;
 use burn::tensor::ops::AttentionModuleOptions;
 use burn::tensor::{Device, Tensor};
 
-use crate::nn::{Mlp2, RmsNorm, RopeTables, layer_norm, modulate, normal_param};
+use crate::nn::{Mlp2, RmsNorm, RopeTables, dense, layer_norm, modulate, normal_param};
 
 /// LayerNorm with affine gain and bias (`norm3`; keys `weight`, `bias`).
 #[derive(Module, Debug)]
@@ -151,17 +151,17 @@ impl Block {
     pub fn qkv(&self, x: Tensor<3>, mods: &Mods, rope: &RopeTables, heads: usize, eps: f64) -> Qkv {
         let h = modulate(layer_norm(x, eps), mods.msa[0].clone(), mods.msa[1].clone());
         let a = &self.self_attn;
-        let q = a.norm_q.forward(a.q.forward(h.clone()), eps);
-        let k = a.norm_k.forward(a.k.forward(h.clone()), eps);
-        let v = a.v.forward(h);
+        let q = a.norm_q.forward(dense(&a.q, h.clone()), eps);
+        let k = a.norm_k.forward(dense(&a.k, h.clone()), eps);
+        let v = dense(&a.v, h);
         Qkv { q: rope.apply(split_heads(q, heads)), k: rope.apply(split_heads(k, heads)), v: split_heads(v, heads) }
     }
 
     /// Cross-attention keys and values of an embedded context `[B, L, D]`.
     pub fn cross_kv(&self, ctx: Tensor<3>, heads: usize, eps: f64) -> CrossKv {
         let a = &self.cross_attn;
-        let k = a.norm_k.forward(a.k.forward(ctx.clone()), eps);
-        CrossKv { k: split_heads(k, heads), v: split_heads(a.v.forward(ctx), heads) }
+        let k = a.norm_k.forward(dense(&a.k, ctx.clone()), eps);
+        CrossKv { k: split_heads(k, heads), v: split_heads(dense(&a.v, ctx), heads) }
     }
 
     /// The rest of the block after the mixed attention produced `attn` `[B, S, A]`.
@@ -174,11 +174,11 @@ impl Block {
         heads: usize,
         eps: f64,
     ) -> Tensor<3> {
-        let x = x + mods.msa[2].clone() * self.self_attn.o.forward(attn);
+        let x = x + mods.msa[2].clone() * dense(&self.self_attn.o, attn);
         let c = &self.cross_attn;
-        let q = split_heads(c.norm_q.forward(c.q.forward(self.norm3.forward(x.clone(), eps)), eps), heads);
+        let q = split_heads(c.norm_q.forward(dense(&c.q, self.norm3.forward(x.clone(), eps)), eps), heads);
         let cross = attention(q, ctx.k.clone(), ctx.v.clone(), None, None, AttentionModuleOptions::default());
-        let x = x + c.o.forward(merge_heads(cross));
+        let x = x + dense(&c.o, merge_heads(cross));
         let h = modulate(layer_norm(x.clone(), eps), mods.mlp[0].clone(), mods.mlp[1].clone());
         x + mods.mlp[2].clone() * self.ffn.forward_gelu(h)
     }

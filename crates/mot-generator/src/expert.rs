@@ -9,7 +9,7 @@ use burn::tensor::{Device, Tensor};
 
 use crate::block::Block;
 use crate::config::{ExpertConfig, MotConfig};
-use crate::nn::{Mlp2, layer_norm, modulate, normal_param};
+use crate::nn::{Mlp2, dense, layer_norm, modulate, normal_param};
 
 /// Conv3d with kernel = stride = patch, as a matmul over flattened patches (weight
 /// `[D, C, pt, ph, pw]`, the PyTorch layout).
@@ -61,7 +61,7 @@ pub trait Expert {
     fn time(&self, sinusoids: Tensor<3>) -> (Tensor<3>, Tensor<4>) {
         let t_emb = self.time_embedding().forward_silu(sinusoids);
         let [b, s, d] = t_emb.dims();
-        let t_mod = self.time_projection().forward(silu(t_emb.clone())).reshape([b, s, 6, d]);
+        let t_mod = dense(self.time_projection(), silu(t_emb.clone())).reshape([b, s, 6, d]);
         (t_emb, t_mod)
     }
 }
@@ -161,7 +161,7 @@ impl VideoExpert {
         let m = self.head.modulation.val().unsqueeze::<4>() + t_emb.unsqueeze_dim::<4>(2); // [B, S, 2, D]
         let shift = m.clone().narrow(2, 0, 1).squeeze_dim::<3>(2);
         let scale = m.narrow(2, 1, 1).squeeze_dim::<3>(2);
-        let y = self.head.head.forward(modulate(layer_norm(x, eps), shift, scale)); // [B, S, ph*pw*C]
+        let y = dense(&self.head.head, modulate(layer_norm(x, eps), shift, scale)); // [B, S, ph*pw*C]
         let [b, _, _] = y.dims();
         let [_, c, _, ph, pw] = self.patch_embedding.weight.dims();
         let [f, gh, gw] = grid;

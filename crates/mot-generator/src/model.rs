@@ -18,7 +18,7 @@ use burn::tensor::{Bool, Device, Tensor};
 use crate::block::{CrossKv, Mods, Qkv, merge_heads};
 use crate::config::MotConfig;
 use crate::expert::{Expert, SeqExpert, VideoExpert};
-use crate::nn::{Mlp2, RopeTables, sinusoid};
+use crate::nn::{Mlp2, RopeTables, dense, sinusoid};
 
 /// Why a forward pass cannot run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -201,7 +201,7 @@ impl MotModel {
 
     /// Text context plus the proprio token, `[B, L + 1, text_dim]`.
     pub fn context_with_proprio(&self, context: Tensor<3>, proprio: Tensor<2>) -> Tensor<3> {
-        Tensor::cat(vec![context, self.proprio_encoder.forward(proprio).unsqueeze_dim::<3>(1)], 1)
+        Tensor::cat(vec![context, dense(&self.proprio_encoder, proprio).unsqueeze_dim::<3>(1)], 1)
     }
 
     fn cross_kvs<E: Expert>(&self, e: &E, ctx: Tensor<3>) -> Vec<CrossKv> {
@@ -260,7 +260,7 @@ impl MotModel {
         };
         Some(Slot {
             stream: Stream::Tactile,
-            x: e.encoder.forward(tactile),
+            x: dense(&e.encoder, tactile),
             t_mod,
             spread: Some((1, n)),
             t_emb: None,
@@ -279,7 +279,7 @@ impl MotModel {
         let n = action.dims()[1];
         Slot {
             stream: Stream::Action,
-            x: self.action.encoder.forward(action),
+            x: dense(&self.action.encoder, action),
             t_mod,
             spread: None,
             t_emb: None,
@@ -435,8 +435,8 @@ impl MotModel {
                         .t_emb
                         .map(|t_emb| self.video.unpatchify_head(s.x, t_emb, [f, h / ph, w / pw], self.config.eps));
                 }
-                Stream::Tactile => out_tactile = self.tactile.as_ref().map(|e| e.head.forward(s.x)),
-                Stream::Action => out_action = Some(self.action.head.forward(s.x)),
+                Stream::Tactile => out_tactile = self.tactile.as_ref().map(|e| dense(&e.head, s.x)),
+                Stream::Action => out_action = Some(dense(&self.action.head, s.x)),
             }
         }
         match (out_video, out_action) {
@@ -516,7 +516,7 @@ impl MotModel {
     /// under a precomputed action modulation `t_mod` (see [`MotModel::action_t_mod`]).
     pub fn action_step(&self, cache: &AnchorCache, x: Tensor<3>, t_mod: Tensor<4>, rope: &RopeTables) -> Tensor<3> {
         let (heads, eps) = (self.config.heads, self.config.eps);
-        let mut h = self.action.encoder.forward(x);
+        let mut h = dense(&self.action.encoder, x);
         for (l, block) in self.action.blocks.iter().enumerate() {
             let m = block.mods(t_mod.clone());
             let qkv = block.qkv(h.clone(), &m, rope, heads, eps);
@@ -525,7 +525,7 @@ impl MotModel {
             let out = attention(qkv.q, k, v, None, None, AttentionModuleOptions::default());
             h = block.finish(h, merge_heads(out), &m, &cache.action_cross[l], heads, eps);
         }
-        self.action.head.forward(h)
+        dense(&self.action.head, h)
     }
 
     /// RoPE tables of an action chunk of `len` steps.

@@ -11,8 +11,26 @@ use burn::tensor::{Device, Distribution, Tensor, TensorData};
 /// scalar `powf`/`tanh` chain).
 pub fn gelu_tanh<const D: usize>(x: Tensor<D>) -> Tensor<D> {
     const K: f64 = 1.595_769_121_605_730_7; // 2 * sqrt(2 / pi)
-    let inner = x.clone() + x.clone().powi_scalar(3).mul_scalar(0.044715);
-    x * sigmoid(inner.mul_scalar(K))
+    // K (x + 0.044715 x^3) = x (K + 0.044715 K x^2): a square instead of `powi`, whose flex
+    // kernel is a scalar `powf` per element.
+    let inner = x.clone() * x.clone().square().mul_scalar(0.044715 * K).add_scalar(K);
+    x * sigmoid(inner)
+}
+
+/// `layer(x)` with every leading dim folded into the rows: one `[rows, in] @ [in, out]` matmul,
+/// whose backward is two plain matmuls. burn's `Linear::forward` broadcasts the weight over the
+/// batch instead, so its weight gradient is a batched matmul plus a sum over the batch.
+pub fn dense<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
+    let mut dims = x.dims();
+    let d_in = dims[D - 1];
+    let rows = dims[..D - 1].iter().product();
+    let w = layer.weight.val();
+    dims[D - 1] = w.dims()[1];
+    let mut y = x.reshape([rows, d_in]).matmul(w);
+    if let Some(b) = &layer.bias {
+        y = y + b.val().unsqueeze::<2>();
+    }
+    y.reshape(dims)
 }
 
 /// LayerNorm without affine parameters over the last dim.
@@ -81,12 +99,12 @@ impl Mlp2 {
 
     /// With tanh-GELU in between (text embedding, FFN).
     pub fn forward_gelu<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        self.fc2.forward(gelu_tanh(self.fc0.forward(x)))
+        dense(&self.fc2, gelu_tanh(dense(&self.fc0, x)))
     }
 
     /// With SiLU in between (timestep embedding, history modulation).
     pub fn forward_silu<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        self.fc2.forward(silu(self.fc0.forward(x)))
+        dense(&self.fc2, silu(dense(&self.fc0, x)))
     }
 }
 
