@@ -1,4 +1,5 @@
-//! Stage 2 training throughput at the `tiny` preset on CPU (batch 8, one thread): one optimizer
+//! Stage 2 training throughput at the `tiny` preset on CPU (batch 8; one worker, and two
+//! data-parallel workers of one thread each, as the `cpu` preset trains): one optimizer
 //! step (noise, forward, objective, backward, global clip, AdamW) from a warm latent cache, and
 //! the same step when the batch's frames must first go through the frozen encoders (what a run
 //! without the cache pays per sample), for `tacwam` and `fast_wam`.
@@ -15,10 +16,12 @@ use tactile_io::demo::DemoConfig;
 use tactile_io::episode::{EpisodeWriter, SyncConfig, WriterConfig};
 use tactile_io::payload::{ContactThreshold, EpisodeOutcome};
 use tactile_io::stats::DatasetStats;
+use trainer::parallel::Workers;
+use trainer::stage2::batch_gradients;
 use trainer::stage2::chunk::ChunkGeometry;
 use trainer::stage2::data::{EpisodeLatents, Stage2Dataset};
 use trainer::stage2::encode::encode_episode;
-use trainer::stage2::objective::{Stage2Model, draw_noise, stage2_loss};
+use trainer::stage2::objective::{Stage2Model, draw_noise};
 use trainer::stage2::{Stage2Config, Stage2Variant};
 
 fn bench(c: &mut Criterion) {
@@ -44,33 +47,38 @@ fn bench(c: &mut Criterion) {
         Stage2Dataset::new(vec![EpisodeLatents::from_shard(&shard, "demo").expect("shard")], ChunkGeometry::paper(), 4)
             .with_decoded(cfg.loss.decoded_steps);
     let idx: Vec<usize> = (0..8).collect();
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
     let mut g = c.benchmark_group("stage2_step_tiny_b8");
     g.sample_size(10);
     g.throughput(Throughput::Elements(8));
     for variant in [Stage2Variant::Tacwam, Stage2Variant::FastWam] {
-        let mut model = Some(trainer::init::seeded(Stage2Model::new(MotConfig::tiny(), variant, 16, &ad), 42));
-        let mut optim = cfg.optim.adamw();
-        let mut step = 0u64;
-        let mut run = |cold: bool| {
-            pool.install(|| {
-                if cold {
-                    // Without the cache every sample's frames go through the frozen encoders; an
-                    // 80-frame episode covers the 8 chunks of the batch (starts 0..28 at stride 4).
-                    black_box(encode().expect("encode"));
-                }
-                let batch = ds.batch(&idx, &ad);
-                let noise = draw_noise(&batch, 42, step, &ad);
-                step += 1;
-                let m = model.take().expect("model");
-                let t = stage2_loss(&m, &decoder, batch, noise, variant, Stage2Weights::paper()).expect("loss");
-                let mut grads = burn::optim::GradientsParams::from_grads(t.total.backward(), &m);
-                trainer::optim::clip_global_norm(&m, &mut grads, 1.0);
-                model = Some(optim.step(1e-4, m, grads));
-            })
-        };
-        g.bench_function(format!("{variant}_warm_cache"), |b| b.iter(|| run(false)));
-        g.bench_function(format!("{variant}_no_cache"), |b| b.iter(|| run(true)));
+        for n_workers in [1, 2] {
+            let workers = Workers::new(n_workers, 1).expect("workers");
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+            let mut model = Some(trainer::init::seeded(Stage2Model::new(MotConfig::tiny(), variant, 16, &ad), 42));
+            let mut optim = cfg.optim.adamw();
+            let mut step = 0u64;
+            let mut run = |cold: bool| {
+                pool.install(|| {
+                    if cold {
+                        // Without the cache every sample's frames go through the frozen encoders;
+                        // an 80-frame episode covers the 8 chunks of the batch (starts 0..28 at
+                        // stride 4).
+                        black_box(encode().expect("encode"));
+                    }
+                    let batch = ds.batch(&idx, &ad);
+                    let noise = draw_noise(&batch, 42, step, &ad);
+                    step += 1;
+                    let m = model.take().expect("model");
+                    let (mut grads, _) =
+                        batch_gradients(&workers, &m, &decoder, &batch, &noise, variant, Stage2Weights::paper(), 1.0)
+                            .expect("gradients");
+                    trainer::optim::clip_global_norm(&m, &mut grads, 1.0);
+                    model = Some(optim.step(1e-4, m, grads));
+                })
+            };
+            g.bench_function(format!("{variant}_warm_cache_workers{n_workers}"), |b| b.iter(|| run(false)));
+            g.bench_function(format!("{variant}_no_cache_workers{n_workers}"), |b| b.iter(|| run(true)));
+        }
     }
     g.finish();
 }

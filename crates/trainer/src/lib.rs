@@ -30,6 +30,7 @@ pub mod config;
 pub mod init;
 pub mod metrics;
 pub mod optim;
+pub mod parallel;
 pub mod run;
 pub mod stage1;
 pub mod stage2;

@@ -88,6 +88,20 @@ fn stage2_is_deterministic_resumable_and_cached() {
     assert_eq!(rc.last, ra.last);
     assert!(rc.run_dir.join("loss_terms.png").is_file());
 
+    // The smoke preset trains on two data-parallel workers; one worker computes the same
+    // objective unsplit, so the curves agree to float rounding (and the split is not a no-op).
+    assert_eq!(config(&data, &s1, &a_root, "tacwam").train.workers, 2);
+    let mut d = config(&data, &s1, &a_root, "tacwam");
+    d.train.workers = 1;
+    d.output_dir = tmp.path().join("d/{variant}").display().to_string();
+    let rd = train(&d, &RunOptions::quiet_cpu()).unwrap();
+    let (one, two) = (totals(&rd.run_dir), totals(&ra.run_dir));
+    assert_eq!(one.len(), two.len());
+    for (step, (x, y)) in one.iter().zip(&two).enumerate() {
+        let tol = if step == 0 { 1e-5 } else { 1e-3 };
+        assert!((x - y).abs() <= tol * x.abs(), "step {}: 1 worker {x}, 2 workers {y}", step + 1);
+    }
+
     // fast_wam has no tactile terms.
     let rf = train(&config(&data, &s1, &a_root, "fast_wam"), &RunOptions::quiet_cpu()).unwrap();
     assert!(!rf.last.contains_key("tac_latent") && !rf.last.contains_key("contact"));

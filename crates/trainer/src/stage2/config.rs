@@ -74,8 +74,18 @@ pub struct Stage2Loop {
     pub checkpoint_every: u64,
     /// Numbered checkpoints kept.
     pub keep_checkpoints: usize,
-    /// CPU threads (0 = all cores).
+    /// CPU threads of each worker (0 = all cores, shared out among the workers).
     pub threads: usize,
+    /// Data-parallel workers: each micro-batch is split into this many shards, run forward and
+    /// backward at once on their own threads and model replicas, and their gradients summed in
+    /// shard order (see `trainer::parallel`). Part of the run's definition: the same value gives
+    /// the same losses; 1 runs the batch whole.
+    #[serde(default = "one")]
+    pub workers: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// A whole Stage 2 run.
@@ -139,6 +149,7 @@ impl Stage2Config {
                 checkpoint_every: 500,
                 keep_checkpoints: 3,
                 threads: 0,
+                workers: 1,
             },
             output_dir: "runs/stage2/{variant}".into(),
         }
@@ -158,6 +169,7 @@ impl Stage2Config {
         c.train.eval_every = 50;
         c.train.checkpoint_every = 200;
         c.train.threads = 1;
+        c.train.workers = 2;
         c.optim.lr = 1e-3;
         c.optim.warmup_steps = 30;
         c

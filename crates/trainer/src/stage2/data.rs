@@ -96,6 +96,38 @@ pub struct Stage2Batch {
     pub prompts: Vec<String>,
 }
 
+impl Stage2Batch {
+    /// Samples `rows` of the batch (a data-parallel shard).
+    pub fn rows(&self, rows: std::ops::Range<usize>) -> Self {
+        let (start, n) = (rows.start, rows.len());
+        let k = self.decoded.len();
+        Self {
+            video: self.video.clone().narrow(0, start, n),
+            tactile: self.tactile.clone().narrow(0, start, n),
+            history: self.history.clone().narrow(0, start, n),
+            contact: self.contact.clone().narrow(0, start, n),
+            action: self.action.clone().narrow(0, start, n),
+            action_is_pad: self.action_is_pad.clone().narrow(0, start, n),
+            proprio: self.proprio.clone().narrow(0, start, n),
+            decoded: self.decoded.clone(),
+            target_force: self.target_force.clone().narrow(0, start * k, n * k),
+            target_flow: self.target_flow.clone().narrow(0, start * k, n * k),
+            target_wrench: self.target_wrench.clone().narrow(0, start * k, n * k),
+            prompts: self.prompts[rows].to_vec(),
+        }
+    }
+
+    /// Samples in the batch.
+    pub fn len(&self) -> usize {
+        self.prompts.len()
+    }
+
+    /// True when the batch holds no sample.
+    pub fn is_empty(&self) -> bool {
+        self.prompts.is_empty()
+    }
+}
+
 /// Chunks over cached episodes.
 #[derive(Clone, Debug)]
 pub struct Stage2Dataset {

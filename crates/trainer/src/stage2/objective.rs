@@ -36,6 +36,26 @@ pub struct Noise {
     pub t_action: TimestepDraw,
 }
 
+impl Noise {
+    /// Samples `rows` of the draw (a data-parallel shard of the batch it was drawn for).
+    pub fn rows(&self, rows: std::ops::Range<usize>) -> Self {
+        let (start, n) = (rows.start, rows.len());
+        let t = |d: &TimestepDraw| TimestepDraw {
+            u: d.u[rows.clone()].to_vec(),
+            sigma: d.sigma[rows.clone()].to_vec(),
+            t: d.t[rows.clone()].to_vec(),
+        };
+        Self {
+            video: self.video.clone().narrow(0, start, n),
+            tactile: self.tactile.clone().narrow(0, start, n),
+            action: self.action.clone().narrow(0, start, n),
+            t_video: t(&self.t_video),
+            t_tactile: t(&self.t_tactile),
+            t_action: t(&self.t_action),
+        }
+    }
+}
+
 fn normals(rng: &mut ChaCha8Rng, n: usize) -> Vec<f32> {
     losses::flow::standard_normals(rng, n)
 }

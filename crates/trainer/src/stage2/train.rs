@@ -11,6 +11,7 @@ use burn::module::Module;
 use burn::optim::{GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
+use losses::objective::Stage2Weights;
 use mot_generator::config::MotConfig;
 use saf::appearance::PixelUnshuffleEncoder;
 use saf::network::SafDecoder;
@@ -20,11 +21,12 @@ use tactile_io::payload::ContactThreshold;
 use super::cache::{CacheStatus, LatentCache};
 use super::chunk::ChunkGeometry;
 use super::config::Stage2Config;
-use super::data::{EpisodeLatents, Stage2Dataset};
+use super::data::{EpisodeLatents, Stage2Batch, Stage2Dataset};
 use super::encode::encode_episode;
-use super::objective::{Stage2Model, draw_noise, stage2_loss};
+use super::objective::{Noise, Stage2Model, draw_noise, stage2_loss};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
+use crate::parallel::Workers;
 use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps};
 use crate::stage1::data::{episode_files, epoch_order, split_by_task};
 use crate::stage1::{RunOptions, Stage1Config, stage1_checkpoint};
@@ -101,6 +103,39 @@ pub fn held_out_terms(
     }
     let n = samples.len().max(1) as f64;
     Ok(sum.into_iter().map(|(k, v)| (k, v / n)).collect())
+}
+
+/// The gradients of `scale` times the Stage 2 objective of `batch` (drawn `noise`), over the
+/// data-parallel shards of `workers`, and the batch's loss terms (sample-weighted over the
+/// shards). Every term is a batch mean, so shard `s` of `n_s` samples weighs `n_s / n`.
+#[allow(clippy::too_many_arguments)]
+pub fn batch_gradients(
+    workers: &Workers,
+    model: &Stage2Model,
+    decoder: &SafDecoder,
+    batch: &Stage2Batch,
+    noise: &Noise,
+    variant: Stage2Variant,
+    weights: Stage2Weights,
+    scale: f64,
+) -> Result<(GradientsParams, Terms), TrainError> {
+    let n = batch.len();
+    let device = batch.action.device();
+    let (grads, shards) = workers.gradients(model, &device, n, |replica, rows| {
+        let share = rows.len() as f64 / n as f64;
+        let t = stage2_loss(replica, decoder, batch.rows(rows.clone()), noise.rows(rows), variant, weights)
+            .map_err(|e| TrainError::Data { what: "stage 2 step".into(), detail: e.to_string() })?;
+        let named = terms_of(&t);
+        if !named["total"].is_finite() {
+            return Err(TrainError::Diverged { step: 0, loss: named["total"] as f32 });
+        }
+        Ok((t.total.mul_scalar(share * scale), (named, share)))
+    })?;
+    let mut sum = Terms::new();
+    for (named, share) in shards {
+        add_terms(&mut sum, &named, share);
+    }
+    Ok((grads, sum))
 }
 
 /// Trains Stage 2 as `cfg` says.
@@ -224,6 +259,8 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         Ok::<_, TrainError>(ckpts.save(&info, model, &config_toml, &stats, Some(&bytes), cfg.train.keep_checkpoints)?)
     };
 
+    let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
+    let w = cfg.weights();
     let stop = opts.stop_after.map_or(total, |s| s.min(total));
     let bar = progress_bar(opts.progress, total, variant.name());
     bar.set_position(step);
@@ -249,15 +286,15 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             let idx: Vec<usize> = order[lo..(lo + bs).min(order.len())].iter().map(|&i| train_samples[i]).collect();
             let batch = data.batch(&idx, &ad);
             let noise = draw_noise(&batch, cfg.train.seed, step * accum as u64 + micro as u64, &ad);
-            let t = stage2_loss(&model, &decoder_train, batch, noise, variant, cfg.weights())
-                .map_err(|e| TrainError::Data { what: "stage 2 step".into(), detail: e.to_string() })?;
-            let named = terms_of(&t);
-            if !named["total"].is_finite() {
-                return Err(TrainError::Diverged { step, loss: named["total"] as f32 });
-            }
-            add_terms(&mut sum, &named, idx.len() as f64);
-            n_step += idx.len();
-            let grads = GradientsParams::from_grads(t.total.div_scalar(accum as f64).backward(), &model);
+            let n = batch.len();
+            let (grads, named) =
+                batch_gradients(&workers, &model, &decoder_train, &batch, &noise, variant, w, 1.0 / accum as f64)
+                    .map_err(|e| match e {
+                        TrainError::Diverged { loss, .. } => TrainError::Diverged { step, loss },
+                        e => e,
+                    })?;
+            add_terms(&mut sum, &named, n as f64);
+            n_step += n;
             acc.accumulate(&model, grads);
         }
         let mut grads = acc.grads();
