@@ -1,6 +1,7 @@
 //! Stage 1 training throughput on CPU at the `tiny` preset's tactile size (112 x 64 images,
 //! 35 x 20 fields): one optimizer step (forward, SmoothL1, backward, global-norm clip, AdamW)
-//! on a batch of 32 frames, reported as frames per second.
+//! on a batch of 32 frames, reported as frames per second: one worker with a one- and a two-thread
+//! pool, and two data-parallel workers of one thread each (the `cpu` preset).
 //!
 //! `cargo bench -p trainer --bench stage1_step`
 
@@ -12,6 +13,7 @@ use tactile_io::demo::DemoConfig;
 use tactile_io::episode::{EpisodeWriter, SyncConfig, WriterConfig};
 use tactile_io::payload::{ContactThreshold, EpisodeOutcome};
 use tactile_io::stats::DatasetStats;
+use trainer::parallel::Workers;
 use trainer::stage1::data::{LoadOptions, TactileDataset};
 use trainer::stage1::{Stage1Config, train_step};
 
@@ -36,16 +38,17 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("stage1_step_tiny");
     group.sample_size(10);
     group.throughput(Throughput::Elements(batch_size as u64));
-    for threads in [1usize, 2] {
+    for (workers, threads) in [(1usize, 1usize), (1, 2), (2, 1)] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+        let workers_ = Workers::new(workers, threads).expect("workers");
         let mut model = Some(trainer::init::seeded(cfg.saf().init_autoencoder(&device), 42));
         let mut optim = cfg.optim.adamw();
-        group.bench_function(format!("batch{batch_size}_threads{threads}"), |b| {
+        group.bench_function(format!("batch{batch_size}_workers{workers}_threads{threads}"), |b| {
             b.iter(|| {
                 pool.install(|| {
                     let batch = data.batch(&idx, &device);
                     let m = model.take().expect("model");
-                    let (m, out) = train_step(m, &mut optim, batch, cfg.weights(), 1.0, 1e-4);
+                    let (m, out) = train_step(&workers_, m, &mut optim, batch, cfg.weights(), 1.0, 1e-4);
                     model = Some(m);
                     black_box(out.terms[0])
                 })

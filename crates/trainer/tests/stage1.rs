@@ -67,6 +67,17 @@ fn same_seed_same_losses_and_resume_is_exact() {
     assert_eq!(losses(&c), losses(&a), "resume reproduces the uninterrupted losses exactly");
     assert_eq!(resumed.last, ra.last, "and the same final held-out loss");
 
+    // The smoke preset splits each batch over two data-parallel workers; one worker computes the
+    // same objective unsplit, so the curves agree to float rounding.
+    assert_eq!(config(&data, &a).train.workers, 2);
+    let mut whole = config(&data, &tmp.path().join("e"));
+    whole.train.workers = 1;
+    train(&whole, &RunOptions::quiet_cpu()).unwrap();
+    for (step, (x, y)) in losses(&tmp.path().join("e")).iter().zip(losses(&a)).enumerate() {
+        let tol = if step == 0 { 1e-5 } else { 1e-3 };
+        assert!((x - y).abs() <= tol * x.abs(), "step {}: 1 worker {x}, 2 workers {y}", step + 1);
+    }
+
     // A different seed gives a different curve (the determinism check can fail).
     let mut other = config(&data, &tmp.path().join("d"));
     other.train.seed = 7;

@@ -73,8 +73,19 @@ pub struct LoopConfig {
     pub checkpoint_every: u64,
     /// Numbered checkpoints kept (0 = all).
     pub keep_checkpoints: usize,
-    /// CPU threads for the tensor kernels (0 = all cores).
+    /// CPU threads of each worker for the tensor kernels (0 = all cores, shared out among the
+    /// workers).
     pub threads: usize,
+    /// Data-parallel workers: each batch is split into this many shards, run forward and
+    /// backward at once on their own threads and model replicas, and their gradients summed in
+    /// shard order (see `trainer::parallel`). Part of the run's definition: the same value gives
+    /// the same losses; 1 runs the batch whole.
+    #[serde(default = "one")]
+    pub workers: usize,
+}
+
+fn one() -> usize {
+    1
 }
 
 /// Where results go.
@@ -140,14 +151,16 @@ impl Stage1Config {
                 checkpoint_every: 500,
                 keep_checkpoints: 3,
                 threads: 0,
+                workers: 1,
             },
             output: OutputConfig { dir: "runs/stage1".into() },
         }
     }
 
     /// A CPU-sized run on the default demos (a few minutes on 2 cores): every third frame,
-    /// 4 epochs, and a 1e-3 peak learning rate with a short warmup so the short schedule
-    /// converges. Everything else is the paper's.
+    /// 4 epochs, a 1e-3 peak learning rate with a short warmup so the short schedule
+    /// converges, and two data-parallel workers of one thread each (faster on 2 cores than one
+    /// two-thread pool). Everything else is the paper's.
     pub fn cpu() -> Self {
         let mut c = Self::paper();
         c.preset = "cpu".into();
@@ -157,6 +170,8 @@ impl Stage1Config {
         c.train.checkpoint_every = 100;
         c.optim.lr = 1e-3;
         c.optim.warmup_steps = 20;
+        c.train.workers = 2;
+        c.train.threads = 1;
         c
     }
 

@@ -57,6 +57,36 @@ pub struct Stage1Batch {
     pub target: TactileRecon,
 }
 
+impl Stage1Batch {
+    /// Frames `rows` of the batch (a data-parallel shard).
+    pub fn rows(&self, rows: std::ops::Range<usize>) -> Self {
+        let (start, n) = (rows.start, rows.len());
+        let cut5 = |t: &Tensor<5>| t.clone().narrow(0, start, n);
+        Self {
+            input: SafInput {
+                image: cut5(&self.input.image),
+                force: cut5(&self.input.force),
+                flow: cut5(&self.input.flow),
+            },
+            target: TactileRecon {
+                force: cut5(&self.target.force),
+                flow: cut5(&self.target.flow),
+                wrench: self.target.wrench.clone().narrow(0, start, n),
+            },
+        }
+    }
+
+    /// Frames in the batch.
+    pub fn len(&self) -> usize {
+        self.target.wrench.dims()[0]
+    }
+
+    /// True when the batch holds no frame.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+}
+
 /// `35 x 20 x 3` (channels innermost) -> `3 x 35 x 20` appended to `out`.
 /// Every `*.mcap` file in `dir`, sorted by name; or `dir` itself when it is one episode file.
 pub fn episode_files(dir: &Path) -> Result<Vec<PathBuf>, TrainError> {

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
 use checkpoint::{CheckpointInfo, CheckpointSet};
 use losses::objective::{Stage1Weights, stage1_loss};
@@ -20,6 +20,7 @@ use super::config::Stage1Config;
 use super::data::{LoadOptions, Stage1Batch, TactileDataset, episode_files, epoch_order, split_by_task};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
+use crate::parallel::Workers;
 pub use crate::run::RunOptions;
 use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps};
 use crate::{TrainError, config, init};
@@ -132,8 +133,11 @@ pub struct StepOutput {
 }
 
 /// One Stage 1 optimizer step on `batch` (on an autodiff device): forward, SmoothL1 objective,
-/// backward, global-norm clipping to `max_grad_norm`, AdamW update with `lr`.
+/// backward (over the data-parallel shards of `workers`; every term is a mean over the batch's
+/// frames, so shard `s` of `n_s` frames weighs `n_s / n`), global-norm clipping to
+/// `max_grad_norm`, AdamW update with `lr`.
 pub fn train_step(
+    workers: &Workers,
     model: SafAutoencoder,
     optim: &mut ModuleOptimizer,
     batch: Stage1Batch,
@@ -141,16 +145,30 @@ pub fn train_step(
     max_grad_norm: f32,
     lr: f64,
 ) -> (SafAutoencoder, StepOutput) {
-    let (_, recon) = model.forward(&PixelUnshuffleEncoder, batch.input);
-    let pred = losses::objective::TactileRecon { force: recon.force, flow: recon.flow, wrench: recon.wrench };
-    let t = stage1_loss(pred, batch.target, weights);
-    let terms = [
-        t.total.clone().into_scalar::<f32>(),
-        t.force.into_scalar::<f32>(),
-        t.wrench.into_scalar::<f32>(),
-        t.flow.into_scalar::<f32>(),
-    ];
-    let mut grads = GradientsParams::from_grads(t.total.backward(), &model);
+    let n = batch.len();
+    let device = batch.target.wrench.device();
+    let (mut grads, shards) = workers
+        .gradients(&model, &device, n, |replica, rows| {
+            let share = rows.len() as f64 / n as f64;
+            let shard = batch.rows(rows);
+            let (_, recon) = replica.forward(&PixelUnshuffleEncoder, shard.input);
+            let pred = losses::objective::TactileRecon { force: recon.force, flow: recon.flow, wrench: recon.wrench };
+            let t = stage1_loss(pred, shard.target, weights);
+            let terms = [
+                t.total.clone().into_scalar::<f32>(),
+                t.force.into_scalar::<f32>(),
+                t.wrench.into_scalar::<f32>(),
+                t.flow.into_scalar::<f32>(),
+            ];
+            Ok::<_, std::convert::Infallible>((t.total.mul_scalar(share), (terms, share)))
+        })
+        .unwrap_or_else(|never| match never {});
+    let mut terms = [0f32; 4];
+    for (t, share) in shards {
+        for (acc, v) in terms.iter_mut().zip(t) {
+            *acc += share as f32 * v;
+        }
+    }
     let grad_norm = clip_global_norm(&model, &mut grads, max_grad_norm);
     let model = optim.step(lr, model, grads);
     (model, StepOutput { terms, grad_norm, lr })
@@ -176,7 +194,8 @@ fn run_stats(cfg: &Stage1Config, train_eps: &[PathBuf], run_dir: &Path) -> Resul
 /// Trains Stage 1 as `cfg` says and returns the report (also written to `report.json`).
 pub fn train(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, TrainError> {
     cfg.validate().map_err(config::ConfigError::Invalid)?;
-    let pool = rayon_pool(cfg.train.threads)?;
+    // Evaluation and encoding run here, on as many threads as the workers use together.
+    let pool = rayon_pool(cfg.train.threads * cfg.train.workers.max(1))?;
     pool.install(|| train_inner(cfg, opts))
 }
 
@@ -258,6 +277,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     let mut last_eval = None;
     let mut last_ckpt = resume_from.clone();
     let stop = opts.stop_after.map_or(total, |s| s.min(total));
+    let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
     while step < stop {
         let epoch = step / steps_per_epoch;
         if epoch != order_epoch {
@@ -269,8 +289,15 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
             order[pos * bs..((pos + 1) * bs).min(order.len())].iter().map(|&i| train_frames[i]).collect();
         let t0 = Instant::now();
         let batch = data.batch(&idx, &ad);
-        let (next, out) =
-            train_step(model, &mut optim, batch, weights, cfg.optim.max_grad_norm, cfg.optim.lr_at(step, total));
+        let (next, out) = train_step(
+            &workers,
+            model,
+            &mut optim,
+            batch,
+            weights,
+            cfg.optim.max_grad_norm,
+            cfg.optim.lr_at(step, total),
+        );
         model = next;
         let (values, grad_norm, lr) = (out.terms, out.grad_norm, out.lr);
         if !values[0].is_finite() {

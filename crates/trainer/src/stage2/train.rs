@@ -140,7 +140,8 @@ pub fn batch_gradients(
 
 /// Trains Stage 2 as `cfg` says.
 pub fn train(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
-    let pool = rayon_pool(cfg.train.threads)?;
+    // Evaluation and encoding run here, on as many threads as the workers use together.
+    let pool = rayon_pool(cfg.train.threads * cfg.train.workers.max(1))?;
     pool.install(|| train_inner(cfg, opts))
 }
 
