@@ -39,6 +39,13 @@ pub(crate) struct Args {
     /// Compute device: cpu, wgpu (`--features gpu`), cuda (`--features cuda`).
     #[arg(long, default_value = "cpu")]
     device: DeviceChoice,
+    /// Compute precision of both stages: f32, or bf16 (bf16 forward and backward, f32 master
+    /// weights and checkpoints; sets `train.precision`).
+    #[arg(long)]
+    precision: Option<String>,
+    /// Data-parallel workers of both stages (sets `train.workers`; the cpu preset uses 2).
+    #[arg(long)]
+    workers: Option<usize>,
     /// Print the resolved config(s) and exit.
     #[arg(long)]
     print_config: bool,
@@ -74,6 +81,12 @@ fn stage1_config(args: &Args, overrides: &[String]) -> anyhow::Result<Stage1Conf
     if let Some(d) = &args.data {
         cfg.data.dir = d.clone();
     }
+    if let Some(p) = &args.precision {
+        cfg.train.precision = p.clone();
+    }
+    if let Some(w) = args.workers {
+        cfg.train.workers = w;
+    }
     Ok(cfg)
 }
 
@@ -94,6 +107,12 @@ fn stage2_config(args: &Args, variant: Stage2Variant, overrides: &[String]) -> a
     }
     if let Some(e) = args.epochs {
         cfg.train.epochs = e;
+    }
+    if let Some(p) = &args.precision {
+        cfg.train.precision = p.clone();
+    }
+    if let Some(w) = args.workers {
+        cfg.train.workers = w;
     }
     Ok(cfg)
 }
@@ -137,7 +156,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     if run2 {
         for cfg in &s2 {
             println!(
-                "stage 2 ({}): preset {}, generator {}, batch {} x {}, epochs {}, lr {:e}, device {}",
+                "stage 2 ({}): preset {}, generator {}, batch {} x {}, epochs {}, lr {:e}, device {}, {} x {} workers",
                 cfg.variant,
                 cfg.preset,
                 cfg.model.preset,
@@ -145,7 +164,9 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
                 cfg.train.grad_accumulation,
                 cfg.train.epochs,
                 cfg.optim.lr,
-                args.device
+                args.device,
+                cfg.train.precision,
+                cfg.train.workers
             );
             let r = trainer::stage2::train(cfg, &opts)?;
             let get = |t: &trainer::stage2::Terms, k: &str| t.get(k).copied().unwrap_or(f64::NAN);
@@ -171,8 +192,14 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
 
 fn run_stage1(cfg: &Stage1Config, opts: &RunOptions) -> anyhow::Result<()> {
     println!(
-        "stage 1: preset {}, data {}, batch {}, epochs {}, lr {:e}",
-        cfg.preset, cfg.data.dir, cfg.train.batch_size, cfg.train.epochs, cfg.optim.lr
+        "stage 1: preset {}, data {}, batch {}, epochs {}, lr {:e}, {} x {} workers",
+        cfg.preset,
+        cfg.data.dir,
+        cfg.train.batch_size,
+        cfg.train.epochs,
+        cfg.optim.lr,
+        cfg.train.precision,
+        cfg.train.workers
     );
     let r = trainer::stage1::train(cfg, opts)?;
     println!(

@@ -13,12 +13,12 @@ use burn::module::Module;
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::module::attention;
 use burn::tensor::ops::AttentionModuleOptions;
-use burn::tensor::{Bool, Device, Tensor};
+use burn::tensor::{Bool, DType, Device, Tensor};
 
 use crate::block::{CrossKv, Mods, Qkv, merge_heads};
 use crate::config::MotConfig;
 use crate::expert::{Expert, SeqExpert, VideoExpert};
-use crate::nn::{Mlp2, RopeTables, dense, sinusoid};
+use crate::nn::{Mlp2, RopeTables, cast_to, dense, sinusoid};
 
 /// Why a forward pass cannot run.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -199,9 +199,19 @@ impl MotModel {
         self.proprio_encoder.weight.val().device()
     }
 
+    /// The compute precision: the parameters' float dtype (f32, or bf16 for a cast replica).
+    /// Inputs are cast to it and tables built in it, so outputs come back in it.
+    pub fn dtype(&self) -> DType {
+        self.proprio_encoder.weight.val().dtype()
+    }
+
+    fn own<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        cast_to(x, self.dtype())
+    }
+
     /// Text context plus the proprio token, `[B, L + 1, text_dim]`.
     pub fn context_with_proprio(&self, context: Tensor<3>, proprio: Tensor<2>) -> Tensor<3> {
-        Tensor::cat(vec![context, dense(&self.proprio_encoder, proprio).unsqueeze_dim::<3>(1)], 1)
+        Tensor::cat(vec![self.own(context), dense(&self.proprio_encoder, self.own(proprio)).unsqueeze_dim::<3>(1)], 1)
     }
 
     fn cross_kvs<E: Expert>(&self, e: &E, ctx: Tensor<3>) -> Vec<CrossKv> {
@@ -211,7 +221,7 @@ impl MotModel {
     }
 
     fn time_features(&self, ts: &[f64], b: usize, s: usize) -> Tensor<3> {
-        sinusoid(ts, self.config.freq_dim, &self.device()).reshape([b, s, self.config.freq_dim])
+        self.own(sinusoid(ts, self.config.freq_dim, &self.device()).reshape([b, s, self.config.freq_dim]))
     }
 
     fn video_slot(&self, video: Tensor<5>, video_t: &[f32], ctx: Tensor<3>) -> Slot {
@@ -228,11 +238,11 @@ impl MotModel {
         let t_mod = m2;
         Slot {
             stream: Stream::Video,
-            x: self.video.patch_embedding.forward(video),
+            x: self.video.patch_embedding.forward(self.own(video)),
             t_mod,
             spread: Some((tpf, s)),
             t_emb: Some(t_emb),
-            rope: RopeTables::video_3d([f, gh, gw], self.config.video_rope_split(), &self.device()),
+            rope: RopeTables::video_3d([f, gh, gw], self.config.video_rope_split(), &self.device()).cast(self.dtype()),
             cross: self.cross_kvs(&self.video, ctx),
         }
     }
@@ -252,7 +262,7 @@ impl MotModel {
         // History modulation on the future tactile tokens only, never T0 (SPEC 4.2 decision):
         // added to the second of the two per-sample values.
         let t_mod = if n > 1 {
-            let c = history.unwrap_or_else(|| Tensor::zeros([b, self.config.history_dim], &self.device()));
+            let c = self.own(history.unwrap_or_else(|| Tensor::zeros([b, self.config.history_dim], &self.device())));
             let h = hm.forward_silu(c).reshape([b, 1, 6, d]);
             Tensor::cat(vec![m2.clone().narrow(1, 0, 1), m2.narrow(1, 1, 1) + h], 1)
         } else {
@@ -260,11 +270,11 @@ impl MotModel {
         };
         Some(Slot {
             stream: Stream::Tactile,
-            x: dense(&e.encoder, tactile),
+            x: dense(&e.encoder, self.own(tactile)),
             t_mod,
             spread: Some((1, n)),
             t_emb: None,
-            rope: RopeTables::positions_1d(n, self.config.head_dim, &self.device()),
+            rope: RopeTables::positions_1d(n, self.config.head_dim, &self.device()).cast(self.dtype()),
             cross: self.cross_kvs(e, ctx),
         })
     }
@@ -279,11 +289,11 @@ impl MotModel {
         let n = action.dims()[1];
         Slot {
             stream: Stream::Action,
-            x: dense(&self.action.encoder, action),
+            x: dense(&self.action.encoder, self.own(action)),
             t_mod,
             spread: None,
             t_emb: None,
-            rope: RopeTables::positions_1d(n, self.config.head_dim, &self.device()),
+            rope: RopeTables::positions_1d(n, self.config.head_dim, &self.device()).cast(self.dtype()),
             cross,
         }
     }
@@ -516,7 +526,7 @@ impl MotModel {
     /// under a precomputed action modulation `t_mod` (see [`MotModel::action_t_mod`]).
     pub fn action_step(&self, cache: &AnchorCache, x: Tensor<3>, t_mod: Tensor<4>, rope: &RopeTables) -> Tensor<3> {
         let (heads, eps) = (self.config.heads, self.config.eps);
-        let mut h = dense(&self.action.encoder, x);
+        let mut h = dense(&self.action.encoder, self.own(x));
         for (l, block) in self.action.blocks.iter().enumerate() {
             let m = block.mods(t_mod.clone());
             let qkv = block.qkv(h.clone(), &m, rope, heads, eps);
@@ -530,6 +540,6 @@ impl MotModel {
 
     /// RoPE tables of an action chunk of `len` steps.
     pub fn action_rope(&self, len: usize) -> RopeTables {
-        RopeTables::positions_1d(len, self.config.head_dim, &self.device())
+        RopeTables::positions_1d(len, self.config.head_dim, &self.device()).cast(self.dtype())
     }
 }

@@ -4,7 +4,7 @@
 use burn::module::{Module, Param};
 use burn::nn::{Linear, LinearConfig};
 use burn::tensor::activation::{sigmoid, silu};
-use burn::tensor::{Device, Distribution, Tensor, TensorData};
+use burn::tensor::{DType, Device, Distribution, FloatDType, Tensor, TensorData};
 
 /// `tanh`-approximated GELU, `0.5 x (1 + tanh(sqrt(2/pi) (x + 0.044715 x^3)))`, written as the
 /// identical `x * sigmoid(2 sqrt(2/pi) (x + 0.044715 x^3))` (a few fused ops instead of burn's
@@ -31,6 +31,11 @@ pub fn dense<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
         y = y + b.val().unsqueeze::<2>();
     }
     y.reshape(dims)
+}
+
+/// `x` in `dtype`, unchanged (no op recorded) when it already is.
+pub fn cast_to<const D: usize>(x: Tensor<D>, dtype: DType) -> Tensor<D> {
+    if x.dtype() == dtype { x } else { x.cast(FloatDType::from(dtype)) }
 }
 
 /// LayerNorm without affine parameters over the last dim.
@@ -163,6 +168,11 @@ impl RopeTables {
             }
         }
         Self::from_angles(&angles, split.iter().sum(), device)
+    }
+
+    /// The tables in `dtype` (the model's compute precision).
+    pub fn cast(self, dtype: DType) -> Self {
+        Self { cos: cast_to(self.cos, dtype), sin: cast_to(self.sin, dtype) }
     }
 
     /// Rows `range` of the tables.

@@ -44,9 +44,13 @@ impl BilinearResize {
     pub fn forward(&self, x: Tensor<4>) -> Tensor<4> {
         let [b, c, h, w] = x.dims();
         let device = x.device();
-        let rows = self.rows.clone().to_device(&device).reshape([1, 1, self.out[0], h]).expand([b, c, self.out[0], h]);
-        let cols =
-            self.cols_t.clone().to_device(&device).reshape([1, 1, w, self.out[1]]).expand([b, c, w, self.out[1]]);
+        // The tables follow the input's precision (a bf16 replica computes in bf16).
+        let like = |t: &Tensor<2>| {
+            let t = t.clone().to_device(&device);
+            if t.dtype() == x.dtype() { t } else { t.cast(burn::tensor::FloatDType::from(x.dtype())) }
+        };
+        let rows = like(&self.rows).reshape([1, 1, self.out[0], h]).expand([b, c, self.out[0], h]);
+        let cols = like(&self.cols_t).reshape([1, 1, w, self.out[1]]).expand([b, c, w, self.out[1]]);
         rows.matmul(x).matmul(cols) // [B, C, H', W]  then  [B, C, H', W']
     }
 }

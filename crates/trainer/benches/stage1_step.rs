@@ -14,6 +14,7 @@ use tactile_io::episode::{EpisodeWriter, SyncConfig, WriterConfig};
 use tactile_io::payload::{ContactThreshold, EpisodeOutcome};
 use tactile_io::stats::DatasetStats;
 use trainer::parallel::Workers;
+use trainer::precision::Precision;
 use trainer::stage1::data::{LoadOptions, TactileDataset};
 use trainer::stage1::{Stage1Config, train_step};
 
@@ -48,7 +49,8 @@ fn bench(c: &mut Criterion) {
                 pool.install(|| {
                     let batch = data.batch(&idx, &device);
                     let m = model.take().expect("model");
-                    let (m, out) = train_step(&workers_, m, &mut optim, batch, cfg.weights(), 1.0, 1e-4);
+                    let (m, out) =
+                        train_step(&workers_, Precision::F32, m, &mut optim, batch, cfg.weights(), 1.0, 1e-4);
                     model = Some(m);
                     black_box(out.terms[0])
                 })

@@ -1,5 +1,6 @@
 //! Stage 2 training throughput at the `tiny` preset on CPU (batch 8; one worker, and two
-//! data-parallel workers of one thread each, as the `cpu` preset trains): one optimizer
+//! data-parallel workers of one thread each, as the `cpu` preset trains; f32, and bf16 compute
+//! with f32 master weights): one optimizer
 //! step (noise, forward, objective, backward, global clip, AdamW) from a warm latent cache, and
 //! the same step when the batch's frames must first go through the frozen encoders (what a run
 //! without the cache pays per sample), for `tacwam` and `fast_wam`.
@@ -17,6 +18,7 @@ use tactile_io::episode::{EpisodeWriter, SyncConfig, WriterConfig};
 use tactile_io::payload::{ContactThreshold, EpisodeOutcome};
 use tactile_io::stats::DatasetStats;
 use trainer::parallel::Workers;
+use trainer::precision::Precision;
 use trainer::stage2::batch_gradients;
 use trainer::stage2::chunk::ChunkGeometry;
 use trainer::stage2::data::{EpisodeLatents, Stage2Dataset};
@@ -51,7 +53,7 @@ fn bench(c: &mut Criterion) {
     g.sample_size(10);
     g.throughput(Throughput::Elements(8));
     for variant in [Stage2Variant::Tacwam, Stage2Variant::FastWam] {
-        for n_workers in [1, 2] {
+        for (n_workers, precision) in [(1, Precision::F32), (2, Precision::F32), (2, Precision::Bf16)] {
             let workers = Workers::new(n_workers, 1).expect("workers");
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
             let mut model = Some(trainer::init::seeded(Stage2Model::new(MotConfig::tiny(), variant, 16, &ad), 42));
@@ -69,15 +71,26 @@ fn bench(c: &mut Criterion) {
                     let noise = draw_noise(&batch, 42, step, &ad);
                     step += 1;
                     let m = model.take().expect("model");
-                    let (mut grads, _) =
-                        batch_gradients(&workers, &m, &decoder, &batch, &noise, variant, Stage2Weights::paper(), 1.0)
-                            .expect("gradients");
+                    let (mut grads, _) = batch_gradients(
+                        &workers,
+                        &m,
+                        &decoder,
+                        &batch,
+                        &noise,
+                        variant,
+                        Stage2Weights::paper(),
+                        precision,
+                        1.0,
+                    )
+                    .expect("gradients");
                     trainer::optim::clip_global_norm(&m, &mut grads, 1.0);
                     model = Some(optim.step(1e-4, m, grads));
                 })
             };
-            g.bench_function(format!("{variant}_warm_cache_workers{n_workers}"), |b| b.iter(|| run(false)));
-            g.bench_function(format!("{variant}_no_cache_workers{n_workers}"), |b| b.iter(|| run(true)));
+            g.bench_function(format!("{variant}_warm_cache_workers{n_workers}_{precision}"), |b| b.iter(|| run(false)));
+            if precision == Precision::F32 {
+                g.bench_function(format!("{variant}_no_cache_workers{n_workers}"), |b| b.iter(|| run(true)));
+            }
         }
     }
     g.finish();

@@ -31,6 +31,7 @@ pub mod init;
 pub mod metrics;
 pub mod optim;
 pub mod parallel;
+pub mod precision;
 pub mod run;
 pub mod stage1;
 pub mod stage2;

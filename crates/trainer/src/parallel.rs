@@ -6,8 +6,9 @@
 //! about 192^3 multiply-adds, and every elementwise op handed to a second thread waits for it), so
 //! a two-thread pool trains no faster than one. Two independent shards use both cores fully.
 //!
-//! A replica is `model.clone().fork(device)`: the same weights and parameter ids, new autodiff
-//! leaves, so each shard records its own graph and the gradients map back onto the model by id.
+//! A replica is [`crate::precision::replica`]: the same weights (cast to the run's precision) and
+//! parameter ids as new autodiff leaves, so each shard records its own graph and the gradients
+//! map back onto the model by id (cast back to f32 under bf16).
 //! The split depends only on the batch size and the number of workers, and the sum runs in shard
 //! order, so a run stays a pure function of its config (the worker count is part of it).
 //!
@@ -19,13 +20,14 @@
 //! use burn::nn::LinearConfig;
 //! use burn::tensor::{Device, Tensor};
 //! use trainer::parallel::Workers;
+//! use trainer::precision::Precision;
 //!
 //! let device = Device::flex().autodiff();
 //! let model = LinearConfig::new(3, 1).init(&device);
 //! let x = Tensor::<2>::ones([8, 3], &device);
 //! let workers = Workers::new(2, 1).unwrap();
 //! let (grads, sizes) = workers
-//!     .gradients(&model, &device, 8, |replica, rows| {
+//!     .gradients(&model, 8, Precision::F32, |replica, rows| {
 //!         let n = rows.len();
 //!         let loss = replica.forward(x.clone().narrow(0, rows.start, n)).square().mean();
 //!         Ok::<_, String>((loss.mul_scalar(n as f64 / 8.0), n))
@@ -39,9 +41,10 @@ use std::ops::Range;
 
 use burn::module::Module;
 use burn::optim::{GradientsAccumulator, GradientsParams};
-use burn::tensor::{Device, Tensor};
+use burn::tensor::Tensor;
 
 use crate::TrainError;
+use crate::precision::{Precision, grads_to_f32, replica};
 
 /// The data-parallel workers of a run: one single- or multi-thread rayon pool each.
 pub struct Workers {
@@ -94,12 +97,12 @@ impl Workers {
 
     /// Sums the gradients of `loss(replica, rows)` over the shards of `n` samples. The closure
     /// returns the shard's (already scaled) loss and a value handed back per shard, in shard
-    /// order. One shard runs on the calling thread on `model` itself.
+    /// order. One f32 shard runs on the calling thread on `model` itself.
     pub fn gradients<M, T, E, F>(
         &self,
         model: &M,
-        device: &Device,
         n: usize,
+        precision: Precision,
         loss: F,
     ) -> Result<(GradientsParams, Vec<T>), E>
     where
@@ -111,17 +114,23 @@ impl Workers {
         let shards = self.shards(n);
         let run = |replica: &M, rows: Range<usize>| -> Result<(GradientsParams, T), E> {
             let (l, out) = loss(replica, rows)?;
-            Ok((GradientsParams::from_grads(l.backward(), replica), out))
+            let mut grads = GradientsParams::from_grads(l.backward(), replica);
+            if precision.is_mixed() {
+                grads_to_f32(replica, &mut grads);
+            }
+            Ok((grads, out))
         };
-        let results: Vec<Result<(GradientsParams, T), E>> = if shards.len() <= 1 {
+        let results: Vec<Result<(GradientsParams, T), E>> = if shards.len() <= 1 && !precision.is_mixed() {
             shards.into_iter().map(|rows| run(model, rows)).collect()
+        } else if shards.len() <= 1 {
+            shards.into_iter().map(|rows| run(&replica(model, precision), rows)).collect()
         } else {
             std::thread::scope(|scope| {
                 let handles: Vec<_> = shards
                     .into_iter()
                     .zip(&self.pools)
                     .map(|(rows, pool)| {
-                        let replica = model.clone().fork(device);
+                        let replica = replica(model, precision);
                         let run = &run;
                         scope.spawn(move || pool.install(|| run(&replica, rows)))
                     })
@@ -159,7 +168,7 @@ fn shard_ranges(n: usize, workers: usize) -> Vec<Range<usize>> {
 mod tests {
     use burn::module::Module;
     use burn::nn::{Linear, LinearConfig};
-    use burn::tensor::{Distribution, Tensor};
+    use burn::tensor::{Device, Distribution, Tensor};
 
     use super::*;
 
@@ -172,11 +181,11 @@ mod tests {
         assert!(shard_ranges(0, 2).is_empty());
     }
 
-    fn grads_of(workers: usize, model: &Linear, x: &Tensor<2>, y: &Tensor<2>, device: &Device) -> Vec<f32> {
+    fn grads_of(workers: usize, model: &Linear, x: &Tensor<2>, y: &Tensor<2>) -> Vec<f32> {
         let w = Workers::new(workers, 1).unwrap();
         let n = x.dims()[0];
         let (grads, _) = w
-            .gradients(model, device, n, |m, rows| {
+            .gradients(model, n, Precision::F32, |m, rows| {
                 let k = rows.len();
                 let (xs, ys) = (x.clone().narrow(0, rows.start, k), y.clone().narrow(0, rows.start, k));
                 let loss = (m.forward(xs) - ys).square().mean().mul_scalar(k as f64 / n as f64);
@@ -193,16 +202,16 @@ mod tests {
         let model = LinearConfig::new(5, 3).init(&device);
         let x = Tensor::<2>::random([7, 5], Distribution::Normal(0.0, 1.0), &device);
         let y = Tensor::<2>::random([7, 3], Distribution::Normal(0.0, 1.0), &device);
-        let one = grads_of(1, &model, &x, &y, &device);
+        let one = grads_of(1, &model, &x, &y);
         for workers in [2, 3] {
-            let many = grads_of(workers, &model, &x, &y, &device);
+            let many = grads_of(workers, &model, &x, &y);
             for (a, b) in one.iter().zip(&many) {
                 assert!((a - b).abs() < 1e-6, "{workers} workers: {a} vs {b}");
             }
-            assert_eq!(many, grads_of(workers, &model, &x, &y, &device), "same split, same sum");
+            assert_eq!(many, grads_of(workers, &model, &x, &y), "same split, same sum");
         }
         // The replicas leave the model's own parameters untouched and ungraphed.
-        let again = grads_of(1, &model.clone().fork(&device), &x, &y, &device);
+        let again = grads_of(1, &model.clone().fork(&device), &x, &y);
         assert_eq!(one, again);
     }
 
@@ -211,7 +220,7 @@ mod tests {
         let device = Device::flex().autodiff();
         let model = LinearConfig::new(2, 1).init(&device);
         let w = Workers::new(2, 1).unwrap();
-        let r = w.gradients(&model, &device, 4, |m, rows| {
+        let r = w.gradients(&model, 4, Precision::F32, |m, rows| {
             if rows.start > 0 {
                 return Err(format!("bad shard {rows:?}"));
             }

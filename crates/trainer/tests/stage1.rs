@@ -78,6 +78,15 @@ fn same_seed_same_losses_and_resume_is_exact() {
         assert!((x - y).abs() <= tol * x.abs(), "step {}: 1 worker {x}, 2 workers {y}", step + 1);
     }
 
+    // bf16 compute with f32 master weights: the same objective to bf16's precision.
+    let mut half = config(&data, &tmp.path().join("f"));
+    half.train.precision = "bf16".into();
+    train(&half, &RunOptions::quiet_cpu()).unwrap();
+    let (h, f) = (losses(&tmp.path().join("f")), losses(&a));
+    assert!(h.iter().all(|x| x.is_finite()));
+    assert!((h[0] - f[0]).abs() <= 0.03 * f[0], "step 1: bf16 {} vs f32 {}", h[0], f[0]);
+    assert_ne!(h, f);
+
     // A different seed gives a different curve (the determinism check can fail).
     let mut other = config(&data, &tmp.path().join("d"));
     other.train.seed = 7;

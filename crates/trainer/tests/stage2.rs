@@ -102,6 +102,23 @@ fn stage2_is_deterministic_resumable_and_cached() {
         assert!((x - y).abs() <= tol * x.abs(), "step {}: 1 worker {x}, 2 workers {y}", step + 1);
     }
 
+    // bf16 compute with f32 master weights: the same objective to bf16's precision, and the
+    // checkpoint holds f32 weights.
+    let mut h = config(&data, &s1, &a_root, "tacwam");
+    h.train.precision = "bf16".into();
+    h.output_dir = tmp.path().join("h/{variant}").display().to_string();
+    let rh = train(&h, &RunOptions::quiet_cpu()).unwrap();
+    let half = totals(&rh.run_dir);
+    assert!(half.iter().all(|x| x.is_finite()));
+    assert!((half[0] - two[0]).abs() <= 0.03 * two[0], "step 1: bf16 {} vs f32 {}", half[0], two[0]);
+    assert_ne!(half, two, "bf16 really computes in bf16");
+    let bytes = std::fs::read(rh.checkpoint.join("model.safetensors")).unwrap();
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    assert!(st.tensors().iter().all(|(_, t)| t.dtype() == safetensors::Dtype::F32), "f32 master weights");
+    h.train.precision = "fp8".into();
+    let e = train(&h, &RunOptions { fresh: true, ..RunOptions::quiet_cpu() }).unwrap_err().to_string();
+    assert!(e.contains("train.precision") && e.contains("fp8"), "{e}");
+
     // fast_wam has no tactile terms.
     let rf = train(&config(&data, &s1, &a_root, "fast_wam"), &RunOptions::quiet_cpu()).unwrap();
     assert!(!rf.last.contains_key("tac_latent") && !rf.last.contains_key("contact"));

@@ -11,7 +11,7 @@ use burn::tensor::Device;
 use checkpoint::{CheckpointInfo, CheckpointSet};
 use losses::objective::{Stage1Weights, stage1_loss};
 use saf::appearance::PixelUnshuffleEncoder;
-use saf::network::SafAutoencoder;
+use saf::network::{SafAutoencoder, SafInput};
 use serde::{Deserialize, Serialize};
 use tactile_io::payload::ContactThreshold;
 use tactile_io::stats::DatasetStats;
@@ -21,6 +21,7 @@ use super::data::{LoadOptions, Stage1Batch, TactileDataset, episode_files, epoch
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
+use crate::precision::{Precision, to_compute, to_f32};
 pub use crate::run::RunOptions;
 use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps};
 use crate::{TrainError, config, init};
@@ -132,12 +133,14 @@ pub struct StepOutput {
     pub lr: f64,
 }
 
-/// One Stage 1 optimizer step on `batch` (on an autodiff device): forward, SmoothL1 objective,
-/// backward (over the data-parallel shards of `workers`; every term is a mean over the batch's
-/// frames, so shard `s` of `n_s` frames weighs `n_s / n`), global-norm clipping to
-/// `max_grad_norm`, AdamW update with `lr`.
+/// One Stage 1 optimizer step on `batch` (on an autodiff device): forward in `precision`,
+/// SmoothL1 objective in f32, backward (over the data-parallel shards of `workers`; every term is
+/// a mean over the batch's frames, so shard `s` of `n_s` frames weighs `n_s / n`), global-norm
+/// clipping to `max_grad_norm`, AdamW update with `lr` on the f32 weights.
+#[allow(clippy::too_many_arguments)]
 pub fn train_step(
     workers: &Workers,
+    precision: Precision,
     model: SafAutoencoder,
     optim: &mut ModuleOptimizer,
     batch: Stage1Batch,
@@ -146,13 +149,19 @@ pub fn train_step(
     lr: f64,
 ) -> (SafAutoencoder, StepOutput) {
     let n = batch.len();
-    let device = batch.target.wrench.device();
     let (mut grads, shards) = workers
-        .gradients(&model, &device, n, |replica, rows| {
+        .gradients(&model, n, precision, |replica, rows| {
             let share = rows.len() as f64 / n as f64;
             let shard = batch.rows(rows);
-            let (_, recon) = replica.forward(&PixelUnshuffleEncoder, shard.input);
-            let pred = losses::objective::TactileRecon { force: recon.force, flow: recon.flow, wrench: recon.wrench };
+            let c = |x| to_compute(x, precision);
+            let input =
+                SafInput { image: c(shard.input.image), force: c(shard.input.force), flow: c(shard.input.flow) };
+            let (_, recon) = replica.forward(&PixelUnshuffleEncoder, input);
+            let pred = losses::objective::TactileRecon {
+                force: to_f32(recon.force),
+                flow: to_f32(recon.flow),
+                wrench: to_f32(recon.wrench),
+            };
             let t = stage1_loss(pred, shard.target, weights);
             let terms = [
                 t.total.clone().into_scalar::<f32>(),
@@ -278,6 +287,8 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     let mut last_ckpt = resume_from.clone();
     let stop = opts.stop_after.map_or(total, |s| s.min(total));
     let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
+    let precision: Precision = cfg.train.precision.parse()?;
+    precision.check(&ad)?;
     while step < stop {
         let epoch = step / steps_per_epoch;
         if epoch != order_epoch {
@@ -291,6 +302,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         let batch = data.batch(&idx, &ad);
         let (next, out) = train_step(
             &workers,
+            precision,
             model,
             &mut optim,
             batch,

@@ -82,10 +82,19 @@ pub struct Stage2Loop {
     /// the same losses; 1 runs the batch whole.
     #[serde(default = "one")]
     pub workers: usize,
+    /// Compute precision, `f32` or `bf16` (bf16 forward and backward on a cast replica, with f32
+    /// master weights, optimizer state, held-out evaluation and checkpoints; see
+    /// `trainer::precision`). Refused where the device has no bf16 arithmetic.
+    #[serde(default = "f32_name")]
+    pub precision: String,
 }
 
 fn one() -> usize {
     1
+}
+
+fn f32_name() -> String {
+    "f32".into()
 }
 
 /// A whole Stage 2 run.
@@ -150,6 +159,7 @@ impl Stage2Config {
                 keep_checkpoints: 3,
                 threads: 0,
                 workers: 1,
+                precision: f32_name(),
             },
             output_dir: "runs/stage2/{variant}".into(),
         }

@@ -8,7 +8,10 @@ use losses::flow::{FlowMatching, TimestepDraw, add_noise, predicted_x0, velocity
 use losses::objective::{
     Stage2Terms, Stage2Weights, action_flow_loss, bce_with_logits, mse, tactile_flow_loss, video_flow_loss,
 };
-use mot_generator::model::{JointInput, Mixing, MotError};
+use mot_generator::model::{JointInput, JointOutput, Mixing, MotError};
+use mot_generator::nn::cast_to;
+
+use crate::precision::to_f32;
 use mot_generator::text::TextEncoder;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -136,8 +139,10 @@ pub fn stage2_loss(
 
     let (c_tac, contact) = match &model.history {
         Some(h) => {
-            let out = h.forward(batch.history.clone());
-            let bce = set.contact.then(|| bce_with_logits(out.contact_logits, batch.contact.clone()));
+            // The history encoder computes in the generator's precision (a bf16 replica's), the
+            // loss in f32.
+            let out = h.forward(cast_to(batch.history.clone(), model.mot.dtype()));
+            let bce = set.contact.then(|| bce_with_logits(to_f32(out.contact_logits), batch.contact.clone()));
             (Some(out.c_tac), bce)
         }
         None => (None, None),
@@ -156,6 +161,8 @@ pub fn stage2_loss(
         history: c_tac,
     };
     let out = model.mot.forward(input, Mixing::new(variant.mask()))?;
+    // Losses in f32 whatever the compute precision (a no-op in f32).
+    let out = JointOutput { video: to_f32(out.video), tactile: out.tactile.map(to_f32), action: to_f32(out.action) };
 
     let video = set.video.then(|| {
         video_flow_loss(out.video.clone(), velocity_target(video0.clone(), noise.video.clone()), weight(&noise.t_video))

@@ -27,6 +27,7 @@ use super::objective::{Noise, Stage2Model, draw_noise, stage2_loss};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
+use crate::precision::Precision;
 use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps};
 use crate::stage1::data::{episode_files, epoch_order, split_by_task};
 use crate::stage1::{RunOptions, Stage1Config, stage1_checkpoint};
@@ -106,8 +107,9 @@ pub fn held_out_terms(
 }
 
 /// The gradients of `scale` times the Stage 2 objective of `batch` (drawn `noise`), over the
-/// data-parallel shards of `workers`, and the batch's loss terms (sample-weighted over the
-/// shards). Every term is a batch mean, so shard `s` of `n_s` samples weighs `n_s / n`.
+/// data-parallel shards of `workers` in `precision` (f32 gradients either way), and the batch's
+/// loss terms (sample-weighted over the shards). Every term is a batch mean, so shard `s` of `n_s`
+/// samples weighs `n_s / n`.
 #[allow(clippy::too_many_arguments)]
 pub fn batch_gradients(
     workers: &Workers,
@@ -117,11 +119,11 @@ pub fn batch_gradients(
     noise: &Noise,
     variant: Stage2Variant,
     weights: Stage2Weights,
+    precision: Precision,
     scale: f64,
 ) -> Result<(GradientsParams, Terms), TrainError> {
     let n = batch.len();
-    let device = batch.action.device();
-    let (grads, shards) = workers.gradients(model, &device, n, |replica, rows| {
+    let (grads, shards) = workers.gradients(model, n, precision, |replica, rows| {
         let share = rows.len() as f64 / n as f64;
         let t = stage2_loss(replica, decoder, batch.rows(rows.clone()), noise.rows(rows), variant, weights)
             .map_err(|e| TrainError::Data { what: "stage 2 step".into(), detail: e.to_string() })?;
@@ -261,6 +263,8 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     };
 
     let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
+    let precision: Precision = cfg.train.precision.parse()?;
+    precision.check(&ad)?;
     let w = cfg.weights();
     let stop = opts.stop_after.map_or(total, |s| s.min(total));
     let bar = progress_bar(opts.progress, total, variant.name());
@@ -288,12 +292,21 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             let batch = data.batch(&idx, &ad);
             let noise = draw_noise(&batch, cfg.train.seed, step * accum as u64 + micro as u64, &ad);
             let n = batch.len();
-            let (grads, named) =
-                batch_gradients(&workers, &model, &decoder_train, &batch, &noise, variant, w, 1.0 / accum as f64)
-                    .map_err(|e| match e {
-                        TrainError::Diverged { loss, .. } => TrainError::Diverged { step, loss },
-                        e => e,
-                    })?;
+            let (grads, named) = batch_gradients(
+                &workers,
+                &model,
+                &decoder_train,
+                &batch,
+                &noise,
+                variant,
+                w,
+                precision,
+                1.0 / accum as f64,
+            )
+            .map_err(|e| match e {
+                TrainError::Diverged { loss, .. } => TrainError::Diverged { step, loss },
+                e => e,
+            })?;
             add_terms(&mut sum, &named, n as f64);
             n_step += n;
             acc.accumulate(&model, grads);
