@@ -54,6 +54,19 @@ impl Precision {
         })
     }
 
+    /// The precision a run's `train.precision` names on `device`: `f32`, `bf16` (refused where
+    /// the device has no bf16 arithmetic), or `auto` (SPEC: bf16 where the backend supports it,
+    /// f32 on the CPU).
+    pub fn resolve(name: &str, device: &Device) -> Result<Self, TrainError> {
+        if name == "auto" {
+            let cpu = device.clone().without_autodiff() == Device::flex();
+            return Ok(if !cpu && device.supports_dtype(DType::BF16) { Precision::Bf16 } else { Precision::F32 });
+        }
+        let p: Precision = name.parse()?;
+        p.check(device)?;
+        Ok(p)
+    }
+
     /// Whether steps need a cast replica (anything but f32).
     pub fn is_mixed(self) -> bool {
         self != Precision::F32
@@ -78,7 +91,7 @@ impl FromStr for Precision {
             "bf16" => Ok(Precision::Bf16),
             other => Err(TrainError::Data {
                 what: "train.precision".into(),
-                detail: format!("`{other}`: expected one of {}", Precision::NAMES.join(", ")),
+                detail: format!("`{other}`: expected one of {}, or auto", Precision::NAMES.join(", ")),
             }),
         }
     }
@@ -183,6 +196,10 @@ mod tests {
         let e = "fp16".parse::<Precision>().unwrap_err().to_string();
         assert!(e.contains("fp16") && e.contains("bf16"), "{e}");
         assert!(Precision::Bf16.check(&Device::flex()).is_ok(), "flex computes bf16");
+        let cpu = Device::flex().autodiff();
+        assert_eq!(Precision::resolve("auto", &cpu).unwrap(), Precision::F32, "f32 on the CPU");
+        assert_eq!(Precision::resolve("bf16", &cpu).unwrap(), Precision::Bf16, "unless asked");
+        assert!(Precision::resolve("f16", &cpu).is_err());
     }
 
     #[test]

@@ -82,9 +82,10 @@ pub struct LoopConfig {
     /// the same losses; 1 runs the batch whole.
     #[serde(default = "one")]
     pub workers: usize,
-    /// Compute precision, `f32` or `bf16` (bf16 forward and backward on a cast replica, with f32
-    /// master weights, optimizer state, held-out evaluation and checkpoints; see
-    /// `trainer::precision`). Refused where the device has no bf16 arithmetic.
+    /// Compute precision: `f32`, `bf16` (bf16 forward and backward on a cast replica, with f32
+    /// master weights, optimizer state, held-out evaluation and checkpoints; refused where the
+    /// device has no bf16 arithmetic), or `auto` (bf16 where the backend supports it, f32 on the
+    /// CPU; the paper preset). See `trainer::precision`.
     #[serde(default = "f32_name")]
     pub precision: String,
 }
@@ -161,7 +162,7 @@ impl Stage1Config {
                 keep_checkpoints: 3,
                 threads: 0,
                 workers: 1,
-                precision: f32_name(),
+                precision: "auto".into(),
             },
             output: OutputConfig { dir: "runs/stage1".into() },
         }
@@ -182,6 +183,7 @@ impl Stage1Config {
         c.optim.warmup_steps = 20;
         c.train.workers = 2;
         c.train.threads = 1;
+        c.train.precision = "f32".into();
         c
     }
 

@@ -287,8 +287,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     let mut last_ckpt = resume_from.clone();
     let stop = opts.stop_after.map_or(total, |s| s.min(total));
     let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
-    let precision: Precision = cfg.train.precision.parse()?;
-    precision.check(&ad)?;
+    let precision = Precision::resolve(&cfg.train.precision, &ad)?;
     while step < stop {
         let epoch = step / steps_per_epoch;
         if epoch != order_epoch {

@@ -82,9 +82,10 @@ pub struct Stage2Loop {
     /// the same losses; 1 runs the batch whole.
     #[serde(default = "one")]
     pub workers: usize,
-    /// Compute precision, `f32` or `bf16` (bf16 forward and backward on a cast replica, with f32
-    /// master weights, optimizer state, held-out evaluation and checkpoints; see
-    /// `trainer::precision`). Refused where the device has no bf16 arithmetic.
+    /// Compute precision: `f32`, `bf16` (bf16 forward and backward on a cast replica, with f32
+    /// master weights, optimizer state, held-out evaluation and checkpoints; refused where the
+    /// device has no bf16 arithmetic), or `auto` (bf16 where the backend supports it, f32 on the
+    /// CPU; the paper preset). See `trainer::precision`.
     #[serde(default = "f32_name")]
     pub precision: String,
 }
@@ -159,7 +160,7 @@ impl Stage2Config {
                 keep_checkpoints: 3,
                 threads: 0,
                 workers: 1,
-                precision: f32_name(),
+                precision: "auto".into(),
             },
             output_dir: "runs/stage2/{variant}".into(),
         }
@@ -180,6 +181,7 @@ impl Stage2Config {
         c.train.checkpoint_every = 200;
         c.train.threads = 1;
         c.train.workers = 2;
+        c.train.precision = "f32".into();
         c.optim.lr = 1e-3;
         c.optim.warmup_steps = 30;
         c

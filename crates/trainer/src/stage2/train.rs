@@ -263,8 +263,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     };
 
     let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
-    let precision: Precision = cfg.train.precision.parse()?;
-    precision.check(&ad)?;
+    let precision = Precision::resolve(&cfg.train.precision, &ad)?;
     let w = cfg.weights();
     let stop = opts.stop_after.map_or(total, |s| s.min(total));
     let bar = progress_bar(opts.progress, total, variant.name());
