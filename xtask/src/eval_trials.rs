@@ -27,6 +27,11 @@ pub(crate) struct Args {
     /// Seed of the condition sequence (identical for every method).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Which conditions: `fresh` (seeds no demonstration used: the test) or `demos` (the
+    /// demonstrations' own seeds `seed + trial`, as `gen-demos --seed` recorded them: a
+    /// memorization check).
+    #[arg(long, default_value = "fresh")]
+    conditions: eval::conditions::ConditionSet,
     /// Scripted reference controllers run on the same conditions (expert, open-loop; `none`).
     #[arg(long, default_value = "expert,open-loop")]
     references: String,
@@ -249,6 +254,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         tasks: tasks.clone(),
         trials: args.trials,
         seed: args.seed,
+        conditions: args.conditions,
         out_dir: args.out.clone(),
         record,
         threads: args.threads,
@@ -303,7 +309,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             .collect();
         let mut summary = Vec::new();
         for task in [TaskKind::Wiping, TaskKind::Twirling].into_iter().filter(|t| tasks.contains(t)) {
-            let seed = eval::conditions::trial_seed(args.seed, task, 0);
+            let seed = eval::conditions::condition_set(args.conditions, &[task], 1, args.seed)[0].seed;
             let r = eval::rollout::force_rollout(task, seed, cfg.env, &learned, args.n_action_steps, &device)?;
             r.save_figure(&args.out)?;
             for c in &r.curves {
@@ -316,9 +322,14 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     let wall = started.elapsed().as_secs_f64();
     let header = format!(
-        "Simulator, {} trials per task and method, condition seed {}, `n_action_steps` {}, virtual pacing{}. Wall time {:.0} s ({:.0} s of trials) on this machine.{}",
+        "Simulator, {} trials per task and method, condition seed {}{}, `n_action_steps` {}, virtual pacing{}. Wall time {:.0} s ({:.0} s of trials) on this machine.{}",
         args.trials,
         args.seed,
+        match args.conditions {
+            eval::conditions::ConditionSet::Fresh => "",
+            eval::conditions::ConditionSet::Demonstrations =>
+                " (**the demonstrations' own seeds**: a memorization check, not a test)",
+        },
         args.n_action_steps,
         args.deadline_ms.map(|d| format!(" with a {d} ms deadline")).unwrap_or_default(),
         wall,

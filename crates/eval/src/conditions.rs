@@ -35,9 +35,53 @@ pub fn conditions(tasks: &[TaskKind], trials: u32, base: u64) -> Vec<Condition> 
         .collect()
 }
 
+/// Which seeds an evaluation's conditions use.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ConditionSet {
+    /// Seeds no demonstration uses ([`trial_seed`]): the real test (the default).
+    #[default]
+    Fresh,
+    /// The demonstrations' own seeds, `base + trial` (what `cargo xtask gen-demos --seed base`
+    /// recorded): a memorization check. A policy that fails here does not fit its data.
+    Demonstrations,
+}
+
+impl std::str::FromStr for ConditionSet {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "fresh" => Ok(Self::Fresh),
+            "demos" | "demonstrations" => Ok(Self::Demonstrations),
+            other => Err(format!("conditions `{other}`: expected fresh or demos")),
+        }
+    }
+}
+
+/// `trials` conditions per task from `set`, tasks in the given order.
+pub fn condition_set(set: ConditionSet, tasks: &[TaskKind], trials: u32, base: u64) -> Vec<Condition> {
+    match set {
+        ConditionSet::Fresh => conditions(tasks, trials, base),
+        ConditionSet::Demonstrations => tasks
+            .iter()
+            .flat_map(|&task| (0..trials).map(move |trial| Condition { task, trial, seed: base + u64::from(trial) }))
+            .collect(),
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn demonstration_conditions_are_the_demo_seeds() {
+        let d = condition_set(ConditionSet::Demonstrations, &[TaskKind::Chip, TaskKind::Cherry], 4, 10);
+        assert_eq!(d.iter().map(|c| c.seed).collect::<Vec<_>>(), vec![10, 11, 12, 13, 10, 11, 12, 13]);
+        assert_eq!(condition_set(ConditionSet::Fresh, &TaskKind::ALL, 3, 1), conditions(&TaskKind::ALL, 3, 1));
+        assert_eq!("demos".parse::<ConditionSet>(), Ok(ConditionSet::Demonstrations));
+        assert!("train".parse::<ConditionSet>().unwrap_err().contains("fresh or demos"));
+    }
 
     #[test]
     fn conditions_are_a_pure_function_of_the_base_seed() {

@@ -21,7 +21,7 @@ use sim::tasks::TaskKind;
 use tactile_io::payload::EpisodeOutcome;
 
 use crate::EvalError;
-use crate::conditions::{Condition, conditions};
+use crate::conditions::{Condition, ConditionSet, condition_set};
 
 /// What is evaluated.
 #[derive(Clone, Debug, PartialEq)]
@@ -63,6 +63,8 @@ pub struct EvalConfig {
     pub trials: u32,
     /// Seed of the condition sequence.
     pub seed: u64,
+    /// Fresh seeds (the test) or the demonstrations' own (a memorization check).
+    pub conditions: ConditionSet,
     /// Output folder.
     pub out_dir: PathBuf,
     /// Records.
@@ -232,7 +234,7 @@ pub fn run_trials(
     device: &Device,
     progress: &(dyn Fn(usize, usize, &TrialRow) + Sync),
 ) -> Result<Vec<TrialRow>, EvalError> {
-    let conds = conditions(&cfg.tasks, cfg.trials, cfg.seed);
+    let conds = condition_set(cfg.conditions, &cfg.tasks, cfg.trials, cfg.seed);
     let jobs: Vec<(usize, Condition)> =
         (0..cfg.methods.len()).flat_map(|m| conds.iter().map(move |c| (m, *c))).collect();
     let threads =

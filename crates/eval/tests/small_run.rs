@@ -35,6 +35,7 @@ fn results_tables_records_and_rollouts_of_a_small_run() {
         tasks: tasks.clone(),
         trials: 2,
         seed: 5,
+        conditions: Default::default(),
         out_dir: out.clone(),
         record: RecordMode::All,
         threads: 2,
