@@ -32,6 +32,10 @@ pub(crate) struct Args {
     /// memorization check).
     #[arg(long, default_value = "fresh")]
     conditions: eval::conditions::ConditionSet,
+    /// The simulator's sensor preset: tiny (64 px cameras) or paper (224 px), as the policy's
+    /// demonstrations were recorded (`gen-demos --preset`); a policy refuses other camera sizes.
+    #[arg(long, default_value = "tiny")]
+    sensors: String,
     /// Scripted reference controllers run on the same conditions (expert, open-loop; `none`).
     #[arg(long, default_value = "expert,open-loop")]
     references: String,
@@ -264,7 +268,9 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             deadline_s: args.deadline_ms.map(|ms| ms / 1e3),
             ..LoopConfig::default()
         },
-        env: EnvConfig::tiny(),
+        env: EnvConfig::preset(&args.sensors).with_context(|| {
+            format!("--sensors `{}`: expected one of {}", args.sensors, EnvConfig::PRESETS.join(", "))
+        })?,
     };
     let names: Vec<&str> = methods.iter().map(|m| m.name.as_str()).collect();
     println!(

@@ -32,11 +32,8 @@ pub(crate) struct Args {
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
-    let config = match args.preset.as_str() {
-        "tiny" => EnvConfig::tiny(),
-        "paper" => EnvConfig::paper(),
-        other => anyhow::bail!("--preset `{other}`: expected tiny or paper"),
-    };
+    let config = EnvConfig::preset(&args.preset)
+        .with_context(|| format!("--preset `{}`: expected one of {}", args.preset, EnvConfig::PRESETS.join(", ")))?;
     let tasks = crate::sim_check::tasks(&args.task)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let total = tasks.len() as u64 * u64::from(args.episodes);

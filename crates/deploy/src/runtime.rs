@@ -246,6 +246,17 @@ impl PolicyRuntime {
         let [h, w] = camera_pair(&obs.cameras.overhead, &obs.cameras.wrist, &mut pixels).map_err(input("cameras"))?;
         let v0 = self.appearance.encode(Tensor::<4>::from_data(TensorData::new(pixels, [1, 3, h, w]), d));
         let [_, c, lh, lw] = v0.dims();
+        if let Some(want) = self.spec.video_latent
+            && want != [c, lh, lw]
+        {
+            return Err(DeployError::Input {
+                what: "cameras".into(),
+                detail: format!(
+                    "the {h} x {w} px camera pair gives a {c} x {lh} x {lw} video latent, but the policy was trained on {} x {} x {}: run the cameras (or the simulator's sensor preset) at the training size",
+                    want[0], want[1], want[2]
+                ),
+            });
+        }
         let video0: Tensor<5> = v0.reshape([1, c, 1, lh, lw]);
         let sampler = self.sampler();
         let needs_history = sampler == Sampler::Joint && self.variant.uses_history();

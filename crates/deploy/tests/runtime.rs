@@ -121,4 +121,13 @@ fn unusable_checkpoints_and_inputs_are_named() {
     rt.observe(&obs[1]).unwrap();
     let e = rt.observe(&obs[0]).unwrap_err().to_string();
     assert!(e.contains("not later"), "{e}");
+
+    // Cameras of another size than the training data's are refused, naming both sizes.
+    let mut robot = SimRobot::new(TaskKind::Chip, 5, EnvConfig { camera_px: 128, ..EnvConfig::tiny() });
+    let big = robot.observe().unwrap().obs;
+    let mut rt = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
+    rt.reset("x").unwrap();
+    rt.observe(&big).unwrap();
+    let e = rt.infer(&big, 0).unwrap_err().to_string();
+    assert!(e.contains("128 x 256 px") && e.contains("48 x 4 x 8") && e.contains("48 x 8 x 16"), "{e}");
 }

@@ -68,6 +68,11 @@ pub struct PolicySpec {
     pub stage1_checkpoint: String,
     /// FNV-1a 64 (hex) of that checkpoint's weights: a policy refuses any other encoder.
     pub stage1_weights_fnv64: String,
+    /// The camera pair's video latent `[channels, rows, cols]` in the training data: a policy
+    /// refuses cameras of another size (the token grid would differ). `None` in checkpoints
+    /// written before it was recorded (not checked).
+    #[serde(default)]
+    pub video_latent: Option<[usize; 3]>,
 }
 
 impl PolicySpec {
@@ -103,9 +108,15 @@ mod tests {
             saf: SafWidths::of(&saf::network::SafConfig::paper()),
             stage1_checkpoint: "runs/stage1/checkpoints/000136".into(),
             stage1_weights_fnv64: "00ff".into(),
+            video_latent: Some([48, 4, 8]),
         };
         let extra = serde_json::json!({ "variant": "tacwam", EXTRA_KEY: spec });
         assert_eq!(PolicySpec::from_extra(&extra).unwrap(), spec);
+        // Checkpoints written before the latent size was recorded still load (unchecked).
+        let mut old = serde_json::to_value(&spec).unwrap();
+        old.as_object_mut().unwrap().remove("video_latent");
+        let old = PolicySpec::from_extra(&serde_json::json!({ EXTRA_KEY: old })).unwrap();
+        assert_eq!(old.video_latent, None);
         assert_eq!(spec.saf.config().latent_dim, 128);
         assert!(PolicySpec::from_extra(&serde_json::json!({})).unwrap_err().contains("extra.policy"));
         let bad = serde_json::json!({ EXTRA_KEY: { "variant": "tacwam" } });

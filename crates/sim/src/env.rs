@@ -39,6 +39,18 @@ impl EnvConfig {
     pub fn paper() -> Self {
         Self { camera_px: 224, tactile_wh: (128, 224), ..Self::tiny() }
     }
+
+    /// The sensor presets by name.
+    pub const PRESETS: [&'static str; 2] = ["tiny", "paper"];
+
+    /// A sensor preset by name (`tiny`, `paper`).
+    pub fn preset(name: &str) -> Option<Self> {
+        match name {
+            "tiny" => Some(Self::tiny()),
+            "paper" => Some(Self::paper()),
+            _ => None,
+        }
+    }
 }
 
 /// Why a step could not run.

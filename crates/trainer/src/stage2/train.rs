@@ -246,6 +246,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         saf: SafWidths::of(&s1_cfg.saf()),
         stage1_checkpoint: s1_dir.display().to_string(),
         stage1_weights_fnv64: s1.info.weights_fnv64.clone(),
+        video_latent: data.episodes.first().map(|e| e.video_dims),
     };
     let save = |model: &Stage2Model, optim: &ModuleOptimizer, step: u64| {
         let mut info = CheckpointInfo::new("stage2", step, step / steps_per_epoch);
