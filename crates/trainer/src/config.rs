@@ -158,6 +158,16 @@ pub fn to_toml<T: Serialize>(config: &T) -> Result<String, ConfigError> {
     toml::to_string_pretty(config).map_err(|e| ConfigError::Invalid(e.to_string()))
 }
 
+/// Serde default of `train.workers` in configs written before it existed: one worker.
+pub(crate) fn one_worker() -> usize {
+    1
+}
+
+/// Serde default of `train.precision` in configs written before it existed: f32.
+pub(crate) fn f32_precision() -> String {
+    "f32".into()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

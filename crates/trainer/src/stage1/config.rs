@@ -80,22 +80,14 @@ pub struct LoopConfig {
     /// backward at once on their own threads and model replicas, and their gradients summed in
     /// shard order (see `trainer::parallel`). Part of the run's definition: the same value gives
     /// the same losses; 1 runs the batch whole.
-    #[serde(default = "one")]
+    #[serde(default = "crate::config::one_worker")]
     pub workers: usize,
     /// Compute precision: `f32`, `bf16` (bf16 forward and backward on a cast replica, with f32
     /// master weights, optimizer state, held-out evaluation and checkpoints; refused where the
     /// device has no bf16 arithmetic), or `auto` (bf16 where the backend supports it, f32 on the
     /// CPU; the paper preset). See `trainer::precision`.
-    #[serde(default = "f32_name")]
+    #[serde(default = "crate::config::f32_precision")]
     pub precision: String,
-}
-
-fn one() -> usize {
-    1
-}
-
-fn f32_name() -> String {
-    "f32".into()
 }
 
 /// Where results go.
