@@ -10,7 +10,6 @@ use anyhow::Context;
 use backend::DeviceChoice;
 use deploy::{LoopConfig, Pacing};
 use eval::run::{EvalConfig, Method, MethodSource, RecordMode};
-use sim::env::EnvConfig;
 use sim::tasks::TaskKind;
 
 #[derive(clap::Args)]
@@ -36,6 +35,9 @@ pub(crate) struct Args {
     /// demonstrations were recorded (`gen-demos --preset`); a policy refuses other camera sizes.
     #[arg(long, default_value = "tiny")]
     sensors: String,
+    /// Camera size in pixels, overriding the sensor preset's (as `gen-demos --camera-px`).
+    #[arg(long)]
+    camera_px: Option<u32>,
     /// Scripted reference controllers run on the same conditions (expert, open-loop; `none`).
     #[arg(long, default_value = "expert,open-loop")]
     references: String,
@@ -268,9 +270,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             deadline_s: args.deadline_ms.map(|ms| ms / 1e3),
             ..LoopConfig::default()
         },
-        env: EnvConfig::preset(&args.sensors).with_context(|| {
-            format!("--sensors `{}`: expected one of {}", args.sensors, EnvConfig::PRESETS.join(", "))
-        })?,
+        env: crate::sim_check::env_config("--sensors", &args.sensors, args.camera_px)?,
     };
     let names: Vec<&str> = methods.iter().map(|m| m.name.as_str()).collect();
     println!(

@@ -6,7 +6,6 @@ use std::path::PathBuf;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use sim::demos::record_demo;
-use sim::env::EnvConfig;
 use sim::expert::Policy;
 use sim::trial::Tally;
 use tactile_io::episode::SyncConfig;
@@ -29,11 +28,14 @@ pub(crate) struct Args {
     /// Sensor geometry: tiny (64 px cameras, 112 x 64 tactile) or paper (224 px, 224 x 128).
     #[arg(long, default_value = "tiny")]
     pub(crate) preset: String,
+    /// Camera size in pixels, overriding the preset's (a multiple of 16, the appearance
+    /// encoder's factor).
+    #[arg(long)]
+    pub(crate) camera_px: Option<u32>,
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
-    let config = EnvConfig::preset(&args.preset)
-        .with_context(|| format!("--preset `{}`: expected one of {}", args.preset, EnvConfig::PRESETS.join(", ")))?;
+    let config = crate::sim_check::env_config("--preset", &args.preset, args.camera_px)?;
     let tasks = crate::sim_check::tasks(&args.task)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let total = tasks.len() as u64 * u64::from(args.episodes);

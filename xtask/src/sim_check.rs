@@ -1,6 +1,7 @@
 //! `cargo xtask sim-check`: runs a scripted controller on seeded trials and prints one JSON line
 //! per task (`task`, `trials`, `successes`, `success_rate`, `failures`).
 
+use anyhow::Context;
 use sim::env::EnvConfig;
 use sim::expert::Policy;
 use sim::tasks::TaskKind;
@@ -20,6 +21,18 @@ pub(crate) struct Args {
     /// Seed of the first trial (trial i uses seed + i).
     #[arg(long, default_value_t = 0)]
     seed: u64,
+}
+
+/// The simulator's sensors: the preset `name` (given as `flag`), with the camera size
+/// overridden by `camera_px` (a positive multiple of 16, the appearance encoder's factor).
+pub(crate) fn env_config(flag: &str, name: &str, camera_px: Option<u32>) -> anyhow::Result<EnvConfig> {
+    let mut c = EnvConfig::preset(name)
+        .with_context(|| format!("{flag} `{name}`: expected one of {}", EnvConfig::PRESETS.join(", ")))?;
+    if let Some(px) = camera_px {
+        anyhow::ensure!(px > 0 && px % 16 == 0, "--camera-px {px}: expected a positive multiple of 16");
+        c.camera_px = px;
+    }
+    Ok(c)
 }
 
 /// Parses `all` or one task name.

@@ -246,5 +246,6 @@ fn ensure_demos(dir: &Path) -> anyhow::Result<()> {
         out: dir.to_path_buf(),
         seed: 0,
         preset: "tiny".into(),
+        camera_px: None,
     })
 }
