@@ -35,9 +35,6 @@ pub(crate) struct Args {
     /// demonstrations were recorded (`gen-demos --preset`); a policy refuses other camera sizes.
     #[arg(long, default_value = "tiny")]
     sensors: String,
-    /// Camera size in pixels, overriding the sensor preset's (as `gen-demos --camera-px`).
-    #[arg(long)]
-    camera_px: Option<u32>,
     /// Scripted reference controllers run on the same conditions (expert, open-loop; `none`).
     #[arg(long, default_value = "expert,open-loop")]
     references: String,
@@ -270,7 +267,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             deadline_s: args.deadline_ms.map(|ms| ms / 1e3),
             ..LoopConfig::default()
         },
-        env: crate::sim_check::env_config("--sensors", &args.sensors, args.camera_px)?,
+        env: crate::sim_check::env_config("--sensors", &args.sensors, args.hardware.camera_px)?,
     };
     let names: Vec<&str> = methods.iter().map(|m| m.name.as_str()).collect();
     println!(

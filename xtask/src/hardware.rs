@@ -20,9 +20,10 @@ pub(crate) struct HardwareArgs {
     /// Left and right Xense sidecar sockets (tools/xense_bridge.py).
     #[arg(long, value_delimiter = ',', default_values = ["/tmp/xense-left.sock", "/tmp/xense-right.sock"])]
     pub(crate) xense: Vec<PathBuf>,
-    /// Camera images per view, pixels (square; 64 for the tiny preset).
-    #[arg(long, default_value_t = 64)]
-    pub(crate) camera_px: u32,
+    /// Camera images per view, pixels (square): the size the policy's demonstrations had
+    /// (default: the sensor preset's, 64 for tiny, 224 for paper; in the simulator too).
+    #[arg(long)]
+    pub(crate) camera_px: Option<u32>,
     /// Tactile image height x width (112x64 for tiny, 224x128 for paper).
     #[arg(long, default_value = "112x64")]
     pub(crate) tactile_size: String,
@@ -38,7 +39,7 @@ impl HardwareArgs {
             .split_once('x')
             .and_then(|(h, w)| Some((h.parse::<u32>().ok()?, w.parse::<u32>().ok()?)))
             .with_context(|| format!("--tactile-size {:?}: expected HxW, e.g. 112x64", self.tactile_size))?;
-        let px = self.camera_px;
+        let px = self.camera_px.unwrap_or(64);
         let cam = |d: &String| -> anyhow::Result<Box<dyn CameraSource>> {
             Ok(Box::new(V4l2Camera::open(d, (640, 480), (px, px))?))
         };

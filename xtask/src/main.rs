@@ -88,3 +88,28 @@ fn workspace_root() -> std::path::PathBuf {
     let here = std::path::Path::new(env!("CARGO_MANIFEST_DIR"));
     here.parent().unwrap_or(here).to_path_buf()
 }
+
+#[cfg(test)]
+mod tests {
+    use clap::CommandFactory;
+
+    /// clap's own consistency checks over every subcommand (duplicate flags, bad defaults), which
+    /// otherwise only fire when that subcommand is run.
+    #[test]
+    fn the_command_line_is_well_formed() {
+        super::Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn eval_trials_parses_its_defaults_and_the_sensor_flags() {
+        use clap::Parser;
+        for args in [
+            &["xtask", "eval-trials"][..],
+            &["xtask", "eval-trials", "--conditions", "demos", "--sensors", "paper", "--camera-px", "128"],
+            &["xtask", "gen-demos", "--camera-px", "128"],
+        ] {
+            assert!(super::Cli::try_parse_from(args).is_ok(), "{args:?}");
+        }
+        assert!(super::Cli::try_parse_from(["xtask", "eval-trials", "--conditions", "train"]).is_err());
+    }
+}
