@@ -120,10 +120,10 @@ impl Workers {
             }
             Ok((grads, out))
         };
-        let results: Vec<Result<(GradientsParams, T), E>> = if shards.len() <= 1 && !precision.is_mixed() {
-            shards.into_iter().map(|rows| run(model, rows)).collect()
-        } else if shards.len() <= 1 {
-            shards.into_iter().map(|rows| run(&replica(model, precision), rows)).collect()
+        let results: Vec<Result<(GradientsParams, T), E>> = if shards.len() <= 1 {
+            // f32 runs on the model itself; bf16 needs its cast replica even for one shard.
+            let cast = precision.is_mixed().then(|| replica(model, precision));
+            shards.into_iter().map(|rows| run(cast.as_ref().unwrap_or(model), rows)).collect()
         } else {
             std::thread::scope(|scope| {
                 let handles: Vec<_> = shards

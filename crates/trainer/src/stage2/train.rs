@@ -128,10 +128,7 @@ pub fn batch_gradients(
         let t = stage2_loss(replica, decoder, batch.rows(rows.clone()), noise.rows(rows), variant, weights)
             .map_err(|e| TrainError::Data { what: "stage 2 step".into(), detail: e.to_string() })?;
         let named = terms_of(&t);
-        if !named["total"].is_finite() {
-            return Err(TrainError::Diverged { step: 0, loss: named["total"] as f32 });
-        }
-        Ok((t.total.mul_scalar(share * scale), (named, share)))
+        Ok::<_, TrainError>((t.total.mul_scalar(share * scale), (named, share)))
     })?;
     let mut sum = Terms::new();
     for (named, share) in shards {
@@ -302,11 +299,10 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
                 w,
                 precision,
                 1.0 / accum as f64,
-            )
-            .map_err(|e| match e {
-                TrainError::Diverged { loss, .. } => TrainError::Diverged { step, loss },
-                e => e,
-            })?;
+            )?;
+            if !named["total"].is_finite() {
+                return Err(TrainError::Diverged { step, loss: named["total"] as f32 });
+            }
             add_terms(&mut sum, &named, n as f64);
             n_step += n;
             acc.accumulate(&model, grads);
