@@ -35,6 +35,10 @@ pub(crate) struct Args {
     /// demonstrations were recorded (`gen-demos --preset`); a policy refuses other camera sizes.
     #[arg(long, default_value = "tiny")]
     sensors: String,
+    /// Overhead camera placement in the simulator (wide, workspace), as the policy's
+    /// demonstrations were recorded (`gen-demos --framing`); default: the sensor preset's.
+    #[arg(long)]
+    framing: Option<sim::rig::Framing>,
     /// Scripted reference controllers run on the same conditions (expert, open-loop; `none`).
     #[arg(long, default_value = "expert,open-loop")]
     references: String,
@@ -267,7 +271,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             deadline_s: args.deadline_ms.map(|ms| ms / 1e3),
             ..LoopConfig::default()
         },
-        env: crate::sim_check::env_config("--sensors", &args.sensors, args.hardware.camera_px)?,
+        env: crate::sim_check::env_config("--sensors", &args.sensors, args.hardware.camera_px, args.framing)?,
     };
     let names: Vec<&str> = methods.iter().map(|m| m.name.as_str()).collect();
     println!(

@@ -32,10 +32,14 @@ pub(crate) struct Args {
     /// encoder's factor).
     #[arg(long)]
     pub(crate) camera_px: Option<u32>,
+    /// Overhead camera placement: wide (the whole scene) or workspace (the objects' region);
+    /// default: the sensor preset's.
+    #[arg(long)]
+    pub(crate) framing: Option<sim::rig::Framing>,
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
-    let config = crate::sim_check::env_config("--preset", &args.preset, args.camera_px)?;
+    let config = crate::sim_check::env_config("--preset", &args.preset, args.camera_px, args.framing)?;
     let tasks = crate::sim_check::tasks(&args.task)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let total = tasks.len() as u64 * u64::from(args.episodes);

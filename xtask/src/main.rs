@@ -12,6 +12,7 @@ mod hardware;
 mod info;
 mod mot_info;
 mod record;
+mod replay_check;
 mod sensor_probe;
 mod show_mask;
 mod sim_check;
@@ -57,6 +58,9 @@ enum Command {
     /// Closed-loop trials of trained policies on the simulator: results, tables with Wilson
     /// intervals, force-rollout figures, per-trial MCAP records.
     EvalTrials(eval_trials::Args),
+    /// Open-loop check of a policy on its training and held-out episodes: per-joint errors in
+    /// physical units, beside the hold-position and mean-action references.
+    ReplayCheck(replay_check::Args),
     /// The generator presets' widths and parameter counts.
     MotInfo(mot_info::Args),
     /// Show the compute device a run would use, and check it with a small computation.
@@ -76,6 +80,7 @@ fn main() -> anyhow::Result<()> {
         Command::Train(args) => train::run(&args),
         Command::EvalStage1(args) => eval_stage1::run(&args),
         Command::EvalTrials(args) => eval_trials::run(&args),
+        Command::ReplayCheck(args) => replay_check::run(&args),
         Command::ShowMask(args) => show_mask::run(&args),
         Command::SensorProbe(args) => sensor_probe::run(&args),
         Command::SimSnapshot(args) => sim_snapshot::run(&args),

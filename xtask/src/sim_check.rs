@@ -24,10 +24,19 @@ pub(crate) struct Args {
 }
 
 /// The simulator's sensors: the preset `name` (given as `flag`), with the camera size
-/// overridden by `camera_px` (a positive multiple of 16, the appearance encoder's factor).
-pub(crate) fn env_config(flag: &str, name: &str, camera_px: Option<u32>) -> anyhow::Result<EnvConfig> {
+/// overridden by `camera_px` (a positive multiple of 16, the appearance encoder's factor) and
+/// the overhead camera's placement by `framing`.
+pub(crate) fn env_config(
+    flag: &str,
+    name: &str,
+    camera_px: Option<u32>,
+    framing: Option<sim::rig::Framing>,
+) -> anyhow::Result<EnvConfig> {
     let mut c = EnvConfig::preset(name)
         .with_context(|| format!("{flag} `{name}`: expected one of {}", EnvConfig::PRESETS.join(", ")))?;
+    if let Some(f) = framing {
+        c.framing = f;
+    }
     if let Some(px) = camera_px {
         anyhow::ensure!(px > 0 && px % 16 == 0, "--camera-px {px}: expected a positive multiple of 16");
         c.camera_px = px;

@@ -18,12 +18,15 @@ pub(crate) struct Args {
     /// Camera resolution per view (square).
     #[arg(long, default_value_t = 224)]
     camera_px: u32,
+    /// Overhead camera placement (wide, workspace); default: the simulator's.
+    #[arg(long, default_value_t = sim::rig::Framing::default())]
+    framing: sim::rig::Framing,
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let grasp = cherry_grasp()?;
-    let overhead = Rig::overhead_camera(args.camera_px, args.camera_px).render(&grasp.scene);
+    let overhead = Rig::overhead_camera_framed(args.framing, args.camera_px, args.camera_px).render(&grasp.scene);
     let wrist = grasp.rig.wrist_camera(args.camera_px, args.camera_px).render(&grasp.scene);
     let mut pad = SyntheticSensor::new(Side::Left, PadParams::default(), OpticsParams::default(), (128, 224), 0);
     let tactile = pad.step(&grasp.indenters[..1], Slide::default());

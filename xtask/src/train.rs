@@ -247,5 +247,6 @@ fn ensure_demos(dir: &Path) -> anyhow::Result<()> {
         seed: 0,
         preset: "tiny".into(),
         camera_px: None,
+        framing: None,
     })
 }

@@ -43,7 +43,7 @@ pub mod scripted;
 pub mod testing;
 
 pub use control::{ChunkPolicy, LoopConfig, LoopReport, Pacing, run_loop};
-pub use runtime::{Chunk, PolicyRuntime, RuntimeOptions, Sampler, TactilePrediction};
+pub use runtime::{AnchorInputs, Chunk, PolicyRuntime, RuntimeOptions, Sampler, TactilePrediction};
 pub use safety::{Intervention, InterventionKind, SafetyLayer};
 
 /// Why deployment stopped.

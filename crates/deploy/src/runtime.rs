@@ -73,6 +73,21 @@ pub struct Chunk {
     pub compute_s: f64,
 }
 
+/// The network inputs of one observation, as host values (see [`PolicyRuntime::anchor_inputs`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct AnchorInputs {
+    /// The video anchor `[C, h, w]`, row-major.
+    pub video: Vec<f32>,
+    /// Its shape.
+    pub video_dims: [usize; 3],
+    /// `z_tac` of the current frame.
+    pub tactile: Vec<f32>,
+    /// The normalized joints.
+    pub proprio: Vec<f32>,
+    /// The history window's latents, oldest first, `[W * z_dim]`.
+    pub history: Vec<f32>,
+}
+
 struct HistoryEntry {
     time: Timestamp,
     features: TactileFeatures,
@@ -234,29 +249,12 @@ impl PolicyRuntime {
                 return Err(DeployError::Input { what: "policy".into(), detail: "call reset(prompt) first".into() });
             }
         };
-        let input = |what: &str| {
-            let what = what.to_string();
-            move |e: policy::features::FeatureError| DeployError::Input { what, detail: e.to_string() }
-        };
         let g = self.geometry;
         let device = self.device.clone();
         let d = &device;
         // Anchors: the video latent of the camera pair, z_tac of the current frame, the joints.
-        let mut pixels = Vec::new();
-        let [h, w] = camera_pair(&obs.cameras.overhead, &obs.cameras.wrist, &mut pixels).map_err(input("cameras"))?;
-        let v0 = self.appearance.encode(Tensor::<4>::from_data(TensorData::new(pixels, [1, 3, h, w]), d));
+        let v0 = self.video_anchor(obs)?;
         let [_, c, lh, lw] = v0.dims();
-        if let Some(want) = self.spec.video_latent
-            && want != [c, lh, lw]
-        {
-            return Err(DeployError::Input {
-                what: "cameras".into(),
-                detail: format!(
-                    "the {h} x {w} px camera pair gives a {c} x {lh} x {lw} video latent, but the policy was trained on {} x {} x {}: run the cameras (or the simulator's sensor preset) at the training size",
-                    want[0], want[1], want[2]
-                ),
-            });
-        }
         let video0: Tensor<5> = v0.reshape([1, c, 1, lh, lw]);
         let sampler = self.sampler();
         let needs_history = sampler == Sampler::Joint && self.variant.uses_history();
@@ -265,7 +263,7 @@ impl PolicyRuntime {
         let z_dim = self.spec.saf.latent_dim;
         let z0 = self.history[last].z.clone().unwrap_or_default();
         let tactile0 = Tensor::<1>::from_floats(z0.as_slice(), d).reshape([1, 1, z_dim]);
-        let q = normalized(&self.stats, Quantity::Joints, &obs.joints.position()).map_err(input("joints"))?;
+        let q = self.proprio(obs)?;
         let proprio = Tensor::<1>::from_floats(q.as_slice(), d).reshape([1, N_JOINTS]);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let ha = g.action_horizon;
@@ -292,16 +290,7 @@ impl PolicyRuntime {
                 });
                 let (c_tac, contact_prob) = match (&self.model.history, needs_history) {
                     (Some(enc), true) => {
-                        // The window, oldest first; at the episode start frame 0 repeats (SPEC 4.2).
-                        let mut window: Vec<f32> = Vec::with_capacity(g.history * z_dim);
-                        let pad = g.history - self.history.len();
-                        let first = self.history[0].z.clone().unwrap_or_default();
-                        for _ in 0..pad {
-                            window.extend_from_slice(&first);
-                        }
-                        for e in &self.history {
-                            window.extend_from_slice(e.z.as_deref().unwrap_or_default());
-                        }
+                        let window = self.history_window();
                         let out =
                             enc.forward(Tensor::<1>::from_floats(window.as_slice(), d).reshape([1, g.history, z_dim]));
                         let p = host(burn::tensor::activation::sigmoid(out.contact_logits));
@@ -329,15 +318,82 @@ impl PolicyRuntime {
             }
         };
         let mut values = action.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default();
-        self.stats
-            .denormalize(Quantity::Actions, &mut values)
-            .map_err(|e| DeployError::Model(format!("denormalizing actions: {e}")))?;
+        self.spec
+            .actions
+            .decode(&self.stats, &mut values, &obs.joints.position())
+            .map_err(|e| DeployError::Model(format!("decoding the action chunk: {e}")))?;
         let actions = values
             .chunks(N_JOINTS)
             .enumerate()
             .map(|(i, a)| Action::new(a).map_err(|e| DeployError::Model(format!("action {i} of the chunk: {e}"))))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Chunk { actions, prediction, sampler, compute_s: started.elapsed().as_secs_f64() })
+    }
+
+    /// The video anchor: the appearance encoder's latent of the camera pair, `[1, C, h, w]`,
+    /// checked against the latent size the policy was trained on.
+    fn video_anchor(&self, obs: &Observation) -> Result<Tensor<4>, DeployError> {
+        let mut pixels = Vec::new();
+        let [h, w] = camera_pair(&obs.cameras.overhead, &obs.cameras.wrist, &mut pixels)
+            .map_err(|e| DeployError::Input { what: "cameras".into(), detail: e.to_string() })?;
+        let v0 = self.appearance.encode(Tensor::<4>::from_data(TensorData::new(pixels, [1, 3, h, w]), &self.device));
+        let [_, c, lh, lw] = v0.dims();
+        if let Some(want) = self.spec.video_latent
+            && want != [c, lh, lw]
+        {
+            return Err(DeployError::Input {
+                what: "cameras".into(),
+                detail: format!(
+                    "the {h} x {w} px camera pair gives a {c} x {lh} x {lw} video latent, but the policy was trained on {} x {} x {}: run the cameras (or the simulator's sensor preset) at the training size",
+                    want[0], want[1], want[2]
+                ),
+            });
+        }
+        Ok(v0)
+    }
+
+    /// The proprio input: the observed joints, normalized.
+    fn proprio(&self, obs: &Observation) -> Result<Vec<f32>, DeployError> {
+        normalized(&self.stats, Quantity::Joints, &obs.joints.position())
+            .map_err(|e| DeployError::Input { what: "joints".into(), detail: e.to_string() })
+    }
+
+    /// The history window of encoded latents, oldest first; at the episode start the first
+    /// frame repeats (SPEC 4.2). Entries must be encoded.
+    fn history_window(&self) -> Vec<f32> {
+        let g = self.geometry;
+        let z_dim = self.spec.saf.latent_dim;
+        let mut window: Vec<f32> = Vec::with_capacity(g.history * z_dim);
+        let pad = g.history.saturating_sub(self.history.len());
+        let first = self.history.front().and_then(|h| h.z.clone()).unwrap_or_default();
+        for _ in 0..pad {
+            window.extend_from_slice(&first);
+        }
+        for e in &self.history {
+            window.extend_from_slice(e.z.as_deref().unwrap_or_default());
+        }
+        window
+    }
+
+    /// The inputs the runtime builds for `obs` (observed first if it is not the history's
+    /// newest frame), as host values: what the train/deploy parity check compares with the
+    /// latent cache.
+    pub fn anchor_inputs(&mut self, obs: &Observation) -> Result<AnchorInputs, DeployError> {
+        if self.history.back().is_none_or(|h| h.time != obs.time) {
+            self.observe(obs)?;
+        }
+        let v0 = self.video_anchor(obs)?;
+        let [_, c, h, w] = v0.dims();
+        let video = v0.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default();
+        self.encode_history(0);
+        let last = self.history.len() - 1;
+        Ok(AnchorInputs {
+            video,
+            video_dims: [c, h, w],
+            tactile: self.history[last].z.clone().unwrap_or_default(),
+            proprio: self.proprio(obs)?,
+            history: self.history_window(),
+        })
     }
 
     /// `R_tac` on the predicted futures `T1..TH`: per step and pad `|F_resultant|` in N.

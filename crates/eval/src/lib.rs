@@ -3,6 +3,7 @@
 //! deployment loop with its safety layer and MCAP trial records ([`run`]), and the run folder
 //! gets `results.json` / `results.csv`, `tables.md` shaped like the paper's success tables with
 //! Wilson 95% intervals ([`report`], [`wilson`]) and force-rollout figures ([`rollout`]).
+//! [`replay`] is the open-loop check on recorded episodes, with reference predictors.
 //!
 //! Main design decision: trials run in virtual time (the world waits for the policy), each
 //! worker with its own copy of every policy and a single-threaded compute pool, so a run's
@@ -22,6 +23,7 @@
 use std::path::PathBuf;
 
 pub mod conditions;
+pub mod replay;
 pub mod report;
 pub mod rollout;
 pub mod run;
@@ -36,6 +38,9 @@ pub enum EvalError {
     /// The simulator failed.
     #[error("simulator: {0}")]
     Sim(String),
+    /// A recorded episode could not be read.
+    #[error(transparent)]
+    Episode(#[from] tactile_io::episode::EpisodeError),
     /// A figure could not be drawn.
     #[error(transparent)]
     Plot(#[from] plots::PlotError),

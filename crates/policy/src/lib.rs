@@ -1,6 +1,8 @@
 //! `policy`: the assembled TacWAM network and everything training and deployment must agree on
 //! about it, below both `trainer` and `deploy` (SPEC 9).
 //!
+//! - [`actions`]: [`ActionEncoding`], how a chunk of joint targets becomes the action stream's
+//!   targets (absolute, or relative to the joints observed at the chunk's start) and back.
 //! - [`chunk`]: the chunk geometry (9 video frames at stride 4, 32 tactile futures, 32 actions,
 //!   a 32-frame history) and its padding at episode edges.
 //! - [`variant`]: TacWAM, the paper's staged ablations and the baselines, each as a mask, a
@@ -29,12 +31,14 @@
 //! assert_eq!((pixels[0], pixels[4]), (1.0, 0.0), "red channel: overhead left, wrist right");
 //! ```
 
+pub mod actions;
 pub mod chunk;
 pub mod features;
 pub mod model;
 pub mod spec;
 pub mod variant;
 
+pub use actions::ActionEncoding;
 pub use chunk::ChunkGeometry;
 pub use model::{Stage2Model, TEXT_VOCAB};
 pub use spec::{PolicySpec, SafWidths};

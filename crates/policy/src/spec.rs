@@ -73,6 +73,10 @@ pub struct PolicySpec {
     /// written before it was recorded (not checked).
     #[serde(default)]
     pub video_latent: Option<[usize; 3]>,
+    /// How the action stream encodes joint targets; `absolute` in checkpoints written before it
+    /// was recorded.
+    #[serde(default)]
+    pub actions: crate::ActionEncoding,
 }
 
 impl PolicySpec {
@@ -109,14 +113,17 @@ mod tests {
             stage1_checkpoint: "runs/stage1/checkpoints/000136".into(),
             stage1_weights_fnv64: "00ff".into(),
             video_latent: Some([48, 4, 8]),
+            actions: crate::ActionEncoding::Relative { scale: vec![0.1; 7] },
         };
         let extra = serde_json::json!({ "variant": "tacwam", EXTRA_KEY: spec });
         assert_eq!(PolicySpec::from_extra(&extra).unwrap(), spec);
         // Checkpoints written before the latent size was recorded still load (unchecked).
         let mut old = serde_json::to_value(&spec).unwrap();
         old.as_object_mut().unwrap().remove("video_latent");
+        old.as_object_mut().unwrap().remove("actions");
         let old = PolicySpec::from_extra(&serde_json::json!({ EXTRA_KEY: old })).unwrap();
         assert_eq!(old.video_latent, None);
+        assert_eq!(old.actions, crate::ActionEncoding::Absolute);
         assert_eq!(spec.saf.config().latent_dim, 128);
         assert!(PolicySpec::from_extra(&serde_json::json!({})).unwrap_err().contains("extra.policy"));
         let bad = serde_json::json!({ EXTRA_KEY: { "variant": "tacwam" } });

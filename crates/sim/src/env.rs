@@ -10,7 +10,7 @@ use tactile_io::synthetic::{OpticsParams, PadParams, Slide, SyntheticSensor};
 
 use crate::piper::{ControlReport, IkSolver, tcp_pose};
 use crate::render::{Object, Scene, Shape};
-use crate::rig::Rig;
+use crate::rig::{Framing, Rig};
 use crate::tasks::{ERASER_CONTACT, ERASER_REACH_MM, ERASER_WIDTH_MM, TaskKind, Trial};
 
 /// Frame period, s.
@@ -27,12 +27,20 @@ pub struct EnvConfig {
     pub pad: PadParams,
     /// Tactile optics (noise included).
     pub optics: OpticsParams,
+    /// Where the overhead camera stands.
+    pub framing: Framing,
 }
 
 impl EnvConfig {
     /// `tiny`: 64 x 64 cameras, 64 x 112 tactile images.
     pub fn tiny() -> Self {
-        Self { camera_px: 64, tactile_wh: (64, 112), pad: PadParams::default(), optics: OpticsParams::default() }
+        Self {
+            camera_px: 64,
+            tactile_wh: (64, 112),
+            pad: PadParams::default(),
+            optics: OpticsParams::default(),
+            framing: Framing::default(),
+        }
     }
 
     /// `paper`: 224 x 224 cameras, 128 x 224 tactile images.
@@ -240,7 +248,7 @@ impl Env {
         let scene = self.scene();
         let px = self.config.camera_px;
         let cameras = CameraFrame {
-            overhead: Rig::overhead_camera(px, px).render(&scene),
+            overhead: Rig::overhead_camera_framed(self.config.framing, px, px).render(&scene),
             wrist: self.rig.wrist_camera(px, px).render(&scene),
         };
         let q = self.rig.arm.q.map(|v| v as f32);

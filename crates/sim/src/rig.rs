@@ -13,6 +13,50 @@ pub const FINGER_HALF_MM: [f64; 3] = [10.0, 4.0, 22.0];
 /// Wrist camera position in the flange frame, mm (est.: above the gripper, looking along the tool axis).
 pub const WRIST_CAMERA_MM: [f64; 3] = [-70.0, 0.0, 70.0];
 
+/// Where the fixed overhead camera stands and how much it sees.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Framing {
+    /// The whole scene, arm included, from the front right (60 degree field of view; about
+    /// 10.6 mm per pixel at the objects with 64 px cameras).
+    #[default]
+    Wide,
+    /// The workspace only (the objects' region, the plate and the wiping board), from in front of
+    /// the arm and above it (36 degree field of view; about 4.6 mm per pixel at the objects with
+    /// 64 px cameras).
+    Workspace,
+}
+
+impl Framing {
+    /// The names, in the order of the variants.
+    pub const NAMES: [&'static str; 2] = ["wide", "workspace"];
+
+    /// The framing's name.
+    pub fn name(self) -> &'static str {
+        match self {
+            Framing::Wide => "wide",
+            Framing::Workspace => "workspace",
+        }
+    }
+}
+
+impl std::fmt::Display for Framing {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for Framing {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        match s {
+            "wide" => Ok(Framing::Wide),
+            "workspace" => Ok(Framing::Workspace),
+            other => Err(format!("unknown camera framing `{other}`: expected wide or workspace")),
+        }
+    }
+}
+
 /// The arm, gripper and cameras in one place.
 #[derive(Clone, Debug)]
 pub struct Rig {
@@ -86,16 +130,19 @@ impl Rig {
         out
     }
 
-    /// The fixed overhead camera (est.: 0.42 m above the table, in front of and beside the arm, looking at the workspace).
+    /// The fixed overhead camera in the [`Framing::Wide`] placement (est.: 0.42 m above the
+    /// table, in front of and beside the arm, looking at the whole scene).
     pub fn overhead_camera(width: u32, height: u32) -> Camera {
-        Camera::look_at(
-            Point3::new(560.0, -300.0, 420.0),
-            Point3::new(230.0, 0.0, 40.0),
-            Vector3::z(),
-            60.0,
-            width,
-            height,
-        )
+        Self::overhead_camera_framed(Framing::Wide, width, height)
+    }
+
+    /// The fixed overhead camera in the placement `framing`.
+    pub fn overhead_camera_framed(framing: Framing, width: u32, height: u32) -> Camera {
+        let (eye, target, fov) = match framing {
+            Framing::Wide => (Point3::new(560.0, -300.0, 420.0), Point3::new(230.0, 0.0, 40.0), 60.0),
+            Framing::Workspace => (Point3::new(520.0, 20.0, 400.0), Point3::new(255.0, 20.0, 20.0), 36.0),
+        };
+        Camera::look_at(eye, target, Vector3::z(), fov, width, height)
     }
 
     /// The wrist camera on link 6, looking along the tool axis between the fingers.

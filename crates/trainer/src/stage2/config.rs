@@ -32,6 +32,15 @@ pub struct Stage2Model {
     pub preset: String,
     /// Prompt length in tokens.
     pub text_len: usize,
+    /// Action targets: `absolute` (normalized with the dataset statistics, the paper) or
+    /// `relative` (to the joints at the chunk's start, scaled per component by the training
+    /// chunks' RMS offset; see `policy::actions`).
+    #[serde(default = "absolute")]
+    pub actions: String,
+}
+
+fn absolute() -> String {
+    "absolute".into()
 }
 
 /// Stage 2 loss weights (SPEC 4.5).
@@ -131,7 +140,7 @@ impl Stage2Config {
                 eval_samples: 64,
                 contact_threshold_n: 0.5,
             },
-            model: Stage2Model { preset: "paper".into(), text_len: 128 },
+            model: Stage2Model { preset: "paper".into(), text_len: 128, actions: absolute() },
             loss: Stage2Loss {
                 video: 1.0,
                 action: 1.0,
@@ -164,7 +173,7 @@ impl Stage2Config {
     pub fn cpu() -> Self {
         let mut c = Self::paper();
         c.preset = "cpu".into();
-        c.model = Stage2Model { preset: "tiny".into(), text_len: 16 };
+        c.model = Stage2Model { preset: "tiny".into(), text_len: 16, actions: absolute() };
         c.data.chunk_stride = 4;
         c.loss.decoded_steps = 4;
         c.train.grad_accumulation = 1;

@@ -3,6 +3,9 @@
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 use losses::contact::{N_CONTACT_LABELS, contact_targets};
 
+use policy::ActionEncoding;
+use tactile_io::stats::{DatasetStats, Quantity};
+
 use super::cache::Shard;
 use super::chunk::ChunkGeometry;
 use crate::TrainError;
@@ -128,6 +131,13 @@ impl Stage2Batch {
     }
 }
 
+/// Physical joints and actions of each episode, for action encodings other than absolute.
+#[derive(Clone, Debug)]
+struct Physical {
+    joints: Vec<Vec<f32>>,
+    actions: Vec<Vec<f32>>,
+}
+
 /// Chunks over cached episodes.
 #[derive(Clone, Debug)]
 pub struct Stage2Dataset {
@@ -139,6 +149,9 @@ pub struct Stage2Dataset {
     pub samples: Vec<(usize, usize)>,
     /// Future tactile indices (1-based into `T0:H`) whose decoder targets a batch carries.
     pub decoded: Vec<usize>,
+    /// How the action targets are encoded.
+    pub actions: ActionEncoding,
+    physical: Option<Physical>,
 }
 
 /// `n` indices in `1..=h`, evenly spaced and ending at `h` (`n >= h`: all of them).
@@ -157,7 +170,58 @@ impl Stage2Dataset {
             .flat_map(|(e, ep)| geometry.starts(ep.n, stride).into_iter().map(move |t| (e, t)))
             .collect();
         let decoded = decoded_indices(geometry.tactile_horizon, geometry.tactile_horizon);
-        Self { episodes, geometry, samples, decoded }
+        Self { episodes, geometry, samples, decoded, actions: ActionEncoding::Absolute, physical: None }
+    }
+
+    /// Encodes the action targets with `actions` (the cache holds them normalized with `stats`,
+    /// the absolute encoding).
+    pub fn with_actions(mut self, actions: ActionEncoding, stats: &DatasetStats) -> Result<Self, TrainError> {
+        self.physical = match actions {
+            ActionEncoding::Absolute => None,
+            ActionEncoding::Relative { .. } => {
+                let denorm = |q: Quantity, v: &[f32]| {
+                    let mut v = v.to_vec();
+                    stats.denormalize(q, &mut v).map(|()| v)
+                };
+                let stats_err = |e: tactile_io::stats::StatsError| TrainError::Data {
+                    what: "dataset statistics".into(),
+                    detail: e.to_string(),
+                };
+                let joints =
+                    self.episodes.iter().map(|e| denorm(Quantity::Joints, &e.joints)).collect::<Result<_, _>>();
+                let acts =
+                    self.episodes.iter().map(|e| denorm(Quantity::Actions, &e.actions)).collect::<Result<_, _>>();
+                Some(Physical { joints: joints.map_err(stats_err)?, actions: acts.map_err(stats_err)? })
+            }
+        };
+        self.actions = actions;
+        Ok(self)
+    }
+
+    /// The offsets `a_{t0+k} - q_{t0}` (physical) of every unpadded action of the samples
+    /// `indices`, `N_JOINTS` values each: what [`ActionEncoding::fit_relative`] measures.
+    pub fn action_offsets(&self, indices: &[usize], stats: &DatasetStats) -> Result<Vec<[f32; 7]>, TrainError> {
+        let stats_err = |e: tactile_io::stats::StatsError| TrainError::Data {
+            what: "dataset statistics".into(),
+            detail: e.to_string(),
+        };
+        let mut out = Vec::new();
+        for &i in indices {
+            let (e, t0) = self.samples[i];
+            let ep = &self.episodes[e];
+            let Some(ix) = self.geometry.indices(t0, ep.n) else { continue };
+            let mut q0 = ep.joints[t0 * 7..(t0 + 1) * 7].to_vec();
+            stats.denormalize(Quantity::Joints, &mut q0).map_err(stats_err)?;
+            for (&t, &pad) in ix.action.iter().zip(&ix.action_is_pad) {
+                if pad {
+                    continue;
+                }
+                let mut a = ep.actions[t * 7..(t + 1) * 7].to_vec();
+                stats.denormalize(Quantity::Actions, &mut a).map_err(stats_err)?;
+                out.push(std::array::from_fn(|j| a[j] - q0[j]));
+            }
+        }
+        Ok(out)
     }
 
     /// Carries decoder targets for `n` evenly spaced future steps only.
@@ -206,8 +270,19 @@ impl Stage2Dataset {
             }
             let window: Vec<bool> = ix.history.iter().map(|&t| ep.contact[t]).collect();
             contact.extend(contact_targets(&window));
-            for &t in &ix.action {
-                action.extend_from_slice(&ep.actions[t * 7..(t + 1) * 7]);
+            match (&self.physical, &self.actions) {
+                (Some(p), ActionEncoding::Relative { scale }) => {
+                    let q0 = &p.joints[e][t0 * 7..(t0 + 1) * 7];
+                    for &t in &ix.action {
+                        let a = &p.actions[e][t * 7..(t + 1) * 7];
+                        action.extend((0..7).map(|j| (a[j] - q0[j]) / scale[j]));
+                    }
+                }
+                _ => {
+                    for &t in &ix.action {
+                        action.extend_from_slice(&ep.actions[t * 7..(t + 1) * 7]);
+                    }
+                }
             }
             pad.extend(ix.action_is_pad.iter().copied());
             proprio.extend_from_slice(&ep.joints[t0 * 7..(t0 + 1) * 7]);

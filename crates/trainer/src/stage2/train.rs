@@ -32,7 +32,7 @@ use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps}
 use crate::stage1::data::{episode_files, epoch_order, split_by_task};
 use crate::stage1::{RunOptions, Stage1Config, stage1_checkpoint};
 use crate::{TrainError, config, init};
-use policy::{PolicySpec, SafWidths, Stage2Variant};
+use policy::{ActionEncoding, PolicySpec, SafWidths, Stage2Variant};
 
 /// The loss terms, by name (`video`, `action`, `tac_latent`, `tac_decoded`, `contact`, `total`).
 pub type Terms = BTreeMap<String, f64>;
@@ -198,9 +198,29 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     bar.finish_and_clear();
     let tasks: Vec<String> = latents.iter().map(|e| e.task.clone()).collect();
     let (train_eps, held_eps) = split_by_task(&tasks, cfg.data.held_out_fraction, cfg.train.seed);
+    let names = |ix: &[usize]| -> Vec<String> {
+        ix.iter()
+            .map(|&i| episodes[i].file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
+            .collect()
+    };
+    let split = crate::stage1::Split { train: names(&train_eps), held_out: names(&held_eps) };
     let data = Stage2Dataset::new(latents, ChunkGeometry::paper(), cfg.data.chunk_stride as usize)
         .with_decoded(cfg.loss.decoded_steps);
     let train_samples = data.samples_of(&train_eps);
+    let actions = match cfg.model.actions.as_str() {
+        "absolute" => ActionEncoding::Absolute,
+        "relative" => {
+            let offsets = data.action_offsets(&train_samples, &stats)?;
+            ActionEncoding::fit_relative(offsets.iter().map(|o| o.as_slice()))
+        }
+        other => {
+            return Err(config::ConfigError::Invalid(format!(
+                "model.actions {other:?}: expected absolute or relative"
+            ))
+            .into());
+        }
+    };
+    let data = data.with_actions(actions.clone(), &stats)?;
     let held_all = data.samples_of(&held_eps);
     let held_all = if held_all.is_empty() { train_samples.clone() } else { held_all };
     let k = (cfg.data.eval_samples as usize).clamp(1, held_all.len().max(1));
@@ -244,6 +264,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         stage1_checkpoint: s1_dir.display().to_string(),
         stage1_weights_fnv64: s1.info.weights_fnv64.clone(),
         video_latent: data.episodes.first().map(|e| e.video_dims),
+        actions,
     };
     let save = |model: &Stage2Model, optim: &ModuleOptimizer, step: u64| {
         let mut info = CheckpointInfo::new("stage2", step, step / steps_per_epoch);
@@ -252,6 +273,8 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             "stage1_checkpoint": s1_dir.display().to_string(),
             "stage1_weights_fnv64": s1.info.weights_fnv64,
             "total_steps": total,
+            "data_dir": cfg.data.dir,
+            "split": split,
             policy::spec::EXTRA_KEY: policy_spec,
         });
         let bytes = optim

@@ -1,0 +1,210 @@
+//! [`ActionEncoding`]: how the generator's action stream encodes a chunk of joint targets, used
+//! by the trainer to build the flow-matching targets and by the runtime to turn a sampled chunk
+//! back into joint targets, so that the two agree by construction.
+//!
+//! - [`ActionEncoding::Absolute`] (the paper, FastWAM): each target `a_{t0+k}` normalized with
+//!   the dataset's action statistics.
+//! - [`ActionEncoding::Relative`]: each target relative to the joint position observed at the
+//!   chunk's start, `(a_{t0+k} - q_{t0}) / scale`, with one `scale` per component measured on
+//!   the training chunks (the root mean square of the offsets). A chunk that holds still is all
+//!   zeros whatever the pose, so the network spends no capacity reproducing the absolute pose,
+//!   and small motions (a gripper squeeze of tenths of a millimetre) are not dwarfed by the
+//!   range of the whole dataset (a 45 mm opening). Relative joint chunks are what pi0 and UMI
+//!   deploy; the measurements that chose them here are in `docs/policies.md`.
+
+use serde::{Deserialize, Serialize};
+use tactile_io::payload::N_JOINTS;
+use tactile_io::stats::{DatasetStats, Quantity};
+
+/// Smallest relative scale per component (rad or m): a component that never moves in the
+/// training chunks still gets a finite, well-conditioned target.
+pub const RELATIVE_SCALE_FLOOR: f32 = 1e-4;
+
+/// Why actions could not be encoded or decoded.
+#[derive(Debug, thiserror::Error)]
+pub enum ActionError {
+    /// A vector of the wrong length.
+    #[error("{what}: {got} values, expected a multiple of {N_JOINTS} (and {N_JOINTS} for the joint state)")]
+    Length {
+        /// Which vector.
+        what: &'static str,
+        /// Its length.
+        got: usize,
+    },
+    /// A relative scale that is not positive and finite.
+    #[error("relative action scale {index}: {value} is not a positive finite number")]
+    Scale {
+        /// Component.
+        index: usize,
+        /// Value.
+        value: f32,
+    },
+    /// The statistics could not normalize.
+    #[error("normalizing actions: {0}")]
+    Stats(#[source] tactile_io::stats::StatsError),
+}
+
+/// How a chunk of joint targets is encoded for the generator (see the module docs).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case")]
+pub enum ActionEncoding {
+    /// Normalized with the dataset's action statistics.
+    #[default]
+    Absolute,
+    /// `(a - q_t0) / scale` per component.
+    Relative {
+        /// Per component (J1..J6 in rad, the gripper in m).
+        scale: Vec<f32>,
+    },
+}
+
+impl ActionEncoding {
+    /// The name used in configs (`absolute`, `relative`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            ActionEncoding::Absolute => "absolute",
+            ActionEncoding::Relative { .. } => "relative",
+        }
+    }
+
+    /// A relative encoding with the root mean square of `offsets` (each `a - q_t0`, `N_JOINTS`
+    /// values) per component as its scale, floored at [`RELATIVE_SCALE_FLOOR`].
+    pub fn fit_relative<'a>(offsets: impl IntoIterator<Item = &'a [f32]>) -> Self {
+        let (mut sum, mut n) = ([0f64; N_JOINTS], 0u64);
+        for d in offsets {
+            for (s, &v) in sum.iter_mut().zip(d) {
+                *s += f64::from(v) * f64::from(v);
+            }
+            n += 1;
+        }
+        let scale = sum
+            .iter()
+            .map(|&s| if n == 0 { 1.0 } else { ((s / n as f64).sqrt() as f32).max(RELATIVE_SCALE_FLOOR) })
+            .collect();
+        ActionEncoding::Relative { scale }
+    }
+
+    fn check(&self, values: &[f32], q0: &[f32]) -> Result<(), ActionError> {
+        if values.len() % N_JOINTS != 0 {
+            return Err(ActionError::Length { what: "action chunk", got: values.len() });
+        }
+        if q0.len() != N_JOINTS {
+            return Err(ActionError::Length { what: "joint state", got: q0.len() });
+        }
+        if let ActionEncoding::Relative { scale } = self {
+            if scale.len() != N_JOINTS {
+                return Err(ActionError::Length { what: "relative action scale", got: scale.len() });
+            }
+            if let Some((index, &value)) = scale.iter().enumerate().find(|(_, s)| !(s.is_finite() && **s > 0.0)) {
+                return Err(ActionError::Scale { index, value });
+            }
+        }
+        Ok(())
+    }
+
+    /// Encodes `values` (joint targets in physical units, `[H * 7]`) in place, given the joint
+    /// position `q0` (physical) observed at the chunk's start.
+    pub fn encode(&self, stats: &DatasetStats, values: &mut [f32], q0: &[f32]) -> Result<(), ActionError> {
+        self.check(values, q0)?;
+        match self {
+            ActionEncoding::Absolute => stats.normalize(Quantity::Actions, values).map_err(ActionError::Stats),
+            ActionEncoding::Relative { scale } => {
+                for a in values.chunks_mut(N_JOINTS) {
+                    for ((x, q), s) in a.iter_mut().zip(q0).zip(scale) {
+                        *x = (*x - q) / s;
+                    }
+                }
+                Ok(())
+            }
+        }
+    }
+
+    /// The inverse of [`ActionEncoding::encode`]: generator output to physical joint targets.
+    pub fn decode(&self, stats: &DatasetStats, values: &mut [f32], q0: &[f32]) -> Result<(), ActionError> {
+        self.check(values, q0)?;
+        match self {
+            ActionEncoding::Absolute => stats.denormalize(Quantity::Actions, values).map_err(ActionError::Stats),
+            ActionEncoding::Relative { scale } => {
+                for a in values.chunks_mut(N_JOINTS) {
+                    for ((x, q), s) in a.iter_mut().zip(q0).zip(scale) {
+                        *x = *x * s + q;
+                    }
+                }
+                Ok(())
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn stats() -> DatasetStats {
+        let mut acc = tactile_io::stats::StatsAccumulator::default();
+        for frame in tactile_io::demo::DemoConfig::tiny().frames().take(3) {
+            acc.add_frame(&frame);
+        }
+        acc.finish(DatasetStats::DEFAULT_CLIP_SIGMA).unwrap()
+    }
+
+    #[test]
+    fn absolute_chunks_are_the_normalized_targets() {
+        let stats = stats();
+        let q0 = [0.0; 7];
+        let truth: Vec<f32> = stats.actions.mean.iter().map(|m| m + 0.01).collect();
+        let mut v = truth.clone();
+        ActionEncoding::Absolute.encode(&stats, &mut v, &q0).unwrap();
+        let mut want = truth.clone();
+        stats.normalize(Quantity::Actions, &mut want).unwrap();
+        assert_eq!(v, want);
+        ActionEncoding::Absolute.decode(&stats, &mut v, &q0).unwrap();
+        for (a, b) in v.iter().zip(&truth) {
+            assert!((a - b).abs() < 1e-5, "{a} {b}");
+        }
+    }
+
+    #[test]
+    fn relative_chunks_round_trip_and_a_still_chunk_is_zero() {
+        let stats = stats();
+        let q0 = [0.1, 0.5, -0.4, 0.0, 0.3, -0.2, 0.04];
+        let offsets: Vec<[f32; 7]> = vec![[0.01, -0.02, 0.0, 0.0, 0.02, 0.1, 0.002]; 3];
+        let enc = ActionEncoding::fit_relative(offsets.iter().map(|o| o.as_slice()));
+        let ActionEncoding::Relative { scale } = &enc else { unreachable!() };
+        assert!((scale[0] - 0.01).abs() < 1e-7 && (scale[6] - 0.002).abs() < 1e-7);
+        assert_eq!(scale[3], RELATIVE_SCALE_FLOOR, "a component that never moves gets the floor");
+        let mut still: Vec<f32> = q0.repeat(2);
+        enc.encode(&stats, &mut still, &q0).unwrap();
+        assert!(still.iter().all(|v| v.abs() < 1e-6), "{still:?}");
+        let truth: Vec<f32> = q0.iter().zip(&offsets[0]).map(|(q, o)| q + o).collect();
+        let mut v = truth.clone();
+        enc.encode(&stats, &mut v, &q0).unwrap();
+        assert!((v[0] - 1.0).abs() < 1e-5 && (v[6] - 1.0).abs() < 1e-4, "{v:?}");
+        enc.decode(&stats, &mut v, &q0).unwrap();
+        for (a, b) in v.iter().zip(&truth) {
+            assert!((a - b).abs() < 1e-6);
+        }
+    }
+
+    #[test]
+    fn bad_lengths_and_scales_are_named() {
+        let stats = stats();
+        let enc = ActionEncoding::Relative { scale: vec![1.0; 7] };
+        let e = enc.encode(&stats, &mut [0.0; 6], &[0.0; 7]).unwrap_err().to_string();
+        assert!(e.contains("action chunk") && e.contains('6'), "{e}");
+        let e = enc.decode(&stats, &mut [0.0; 7], &[0.0; 6]).unwrap_err().to_string();
+        assert!(e.contains("joint state"), "{e}");
+        let bad = ActionEncoding::Relative { scale: vec![1.0, 1.0, 0.0, 1.0, 1.0, 1.0, 1.0] };
+        let e = bad.decode(&stats, &mut [0.0; 7], &[0.0; 7]).unwrap_err().to_string();
+        assert!(e.contains("scale 2"), "{e}");
+    }
+
+    #[test]
+    fn the_encoding_round_trips_through_json_and_defaults_to_absolute() {
+        let enc = ActionEncoding::Relative { scale: vec![0.5; 7] };
+        let json = serde_json::to_value(&enc).unwrap();
+        assert_eq!(json["kind"], "relative");
+        assert_eq!(serde_json::from_value::<ActionEncoding>(json).unwrap(), enc);
+        assert_eq!(ActionEncoding::default().name(), "absolute");
+    }
+}

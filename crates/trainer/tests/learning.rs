@@ -1,0 +1,110 @@
+//! Learning-sanity checks: what training caches for a frame equals what the runtime builds from
+//! the same observation (train/deploy parity), and the action targets the trainer builds decode
+//! back to the recorded actions through the policy's own encoding.
+
+use std::path::{Path, PathBuf};
+
+use deploy::{PolicyRuntime, RuntimeOptions};
+use tactile_io::demo::DemoConfig;
+use tactile_io::episode::{EpisodeReader, EpisodeWriter, SyncConfig, WriterConfig};
+use tactile_io::payload::{EpisodeOutcome, Observation};
+use trainer::stage1::{RunOptions, Stage1Config};
+use trainer::stage2::data::{EpisodeLatents, Stage2Dataset};
+use trainer::stage2::{ChunkGeometry, LatentCache, Stage2Config, train};
+
+fn episodes(dir: &Path) -> Vec<PathBuf> {
+    std::fs::create_dir_all(dir).unwrap();
+    (0..2)
+        .map(|i| {
+            let demo = DemoConfig { n_frames: 48, seed: 7 + i, ..DemoConfig::tiny() };
+            let path = dir.join(format!("{}_{i}.mcap", demo.meta().task));
+            let mut w = EpisodeWriter::create(&path, demo.meta(), &WriterConfig::default()).unwrap();
+            for f in demo.frames() {
+                w.write_frame(&f).unwrap();
+            }
+            w.finish(&EpisodeOutcome { success: Some(true), failure_reason: None }).unwrap();
+            path
+        })
+        .collect()
+}
+
+fn max_abs(a: &[f32], b: &[f32]) -> f32 {
+    assert_eq!(a.len(), b.len());
+    a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
+}
+
+#[test]
+fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_recorded_actions() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let paths = episodes(&data);
+    let mut s1 = Stage1Config::smoke();
+    s1.data.dir = data.display().to_string();
+    s1.data.held_out_fraction = 0.5;
+    s1.train.max_steps = 2;
+    s1.output.dir = tmp.path().join("stage1").display().to_string();
+    trainer::stage1::train(&s1, &RunOptions::quiet_cpu()).unwrap();
+
+    let mut c = Stage2Config::smoke();
+    c.data.dir = s1.data.dir.clone();
+    c.data.stage1 = s1.output.dir.clone();
+    c.data.cache_dir = tmp.path().join("cache").display().to_string();
+    c.data.held_out_fraction = 0.5;
+    c.data.chunk_stride = 8;
+    c.model.actions = "relative".into();
+    c.train.max_steps = 1;
+    c.output_dir = tmp.path().join("runs/{variant}").display().to_string();
+    let report = train(&c, &RunOptions::quiet_cpu()).unwrap();
+
+    let device = backend::cpu();
+    let mut rt = PolicyRuntime::load(&report.checkpoint, &device, RuntimeOptions::default()).unwrap();
+    assert_eq!(rt.spec().actions.name(), "relative");
+    let s1_ck = checkpoint::Checkpoint::open(&rt.spec().stage1_checkpoint).unwrap();
+    let mut cache =
+        LatentCache::open(&c.data.cache_dir, &format!("{}-pixel_unshuffle-v1", s1_ck.info.weights_fnv64)).unwrap();
+    let path = &paths[0];
+    let (shard, _) = cache.get_or_build(path, || panic!("training cached every episode")).unwrap();
+    let (_, video) = shard.get("video").unwrap().clone();
+    let (_, z_tac) = shard.get("z_tac").unwrap().clone();
+    let (_, joints) = shard.get("joints").unwrap().clone();
+
+    let reader = EpisodeReader::open(path).unwrap();
+    rt.reset(&reader.index().meta.prompt).unwrap();
+    let frames: Vec<_> = reader.frames(SyncConfig::default()).unwrap().map(|f| f.unwrap()).collect();
+    let g = ChunkGeometry::paper();
+    let mut checked = 0;
+    for (t, f) in frames.iter().enumerate() {
+        let obs = Observation {
+            time: f.time,
+            cameras: f.cameras.clone(),
+            tactile: f.tactile.clone(),
+            joints: f.joints,
+            contact: false,
+        };
+        rt.observe(&obs).unwrap();
+        if t % 5 != 0 {
+            continue;
+        }
+        let a = rt.anchor_inputs(&obs).unwrap();
+        let v = a.video.len();
+        assert!(max_abs(&a.video, &video[t * v..(t + 1) * v]) <= 1e-6, "video latent of frame {t}");
+        let d = a.tactile.len();
+        assert!(max_abs(&a.tactile, &z_tac[t * d..(t + 1) * d]) <= 1e-6, "z_tac of frame {t}");
+        assert!(max_abs(&a.proprio, &joints[t * 7..(t + 1) * 7]) <= 1e-6, "proprio of frame {t}");
+        let window: Vec<f32> =
+            history::window_indices(t, g.history).iter().flat_map(|&k| z_tac[k * d..(k + 1) * d].to_vec()).collect();
+        assert!(max_abs(&a.history, &window) <= 1e-6, "history window at frame {t}");
+        checked += 1;
+    }
+    assert!(checked >= 9);
+
+    // The trainer's relative targets decode, through the policy's encoding, to the recorded actions.
+    let ep = EpisodeLatents::from_shard(&shard, "episode 0").unwrap();
+    let ds = Stage2Dataset::new(vec![ep], g, 8).with_actions(rt.spec().actions.clone(), rt.stats()).unwrap();
+    let b = ds.batch(&[1], &device);
+    let t0 = ds.samples[1].1;
+    let mut targets = b.action.into_data().convert::<f32>().try_into_vec::<f32>().unwrap();
+    rt.spec().actions.decode(rt.stats(), &mut targets, &frames[t0].joints.position()).unwrap();
+    let recorded: Vec<f32> = frames[t0..t0 + g.action_horizon].iter().flat_map(|f| f.action.target()).collect();
+    assert!(max_abs(&targets, &recorded) <= 1e-5, "decoded targets vs recorded actions");
+}
