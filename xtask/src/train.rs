@@ -14,7 +14,9 @@ pub(crate) struct Args {
     /// Which stage: 1 (SAF encoder/decoder), 2 (generator) or all.
     #[arg(long, default_value = "all")]
     stage: String,
-    /// Named preset both stages start from: cpu (tiny generator, CPU-sized), paper, smoke.
+    /// Named preset both stages start from: cpu (tiny generator, CPU-sized, the default demos),
+    /// sim (the closed-loop candidate recipe: 40 workspace-framed demos per task, relative
+    /// actions, 5000 steps; see docs/policies.md), paper, smoke.
     #[arg(long, default_value = "cpu")]
     preset: String,
     /// TOML file merged over the Stage 2 preset (over Stage 1's with `--stage 1`).
@@ -224,7 +226,29 @@ fn run_stage1(cfg: &Stage1Config, opts: &RunOptions) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Generates the default simulator demos when the default data folder is empty.
+/// The simulator demos a preset's default data folder holds: `runs/demos` (the `cpu` preset's:
+/// 4 per task, wide overhead framing) and `runs/demos-sim` (the `sim` recipe's: 40 per task,
+/// workspace framing).
+fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
+    let (episodes, framing) = if dir == Path::new("runs/demos") {
+        (4, sim::rig::Framing::Wide)
+    } else if dir == Path::new("runs/demos-sim") {
+        (40, sim::rig::Framing::Workspace)
+    } else {
+        return None;
+    };
+    Some(crate::gen_demos::Args {
+        task: "all".into(),
+        episodes,
+        out: dir.to_path_buf(),
+        seed: 0,
+        preset: "tiny".into(),
+        camera_px: None,
+        framing: Some(framing),
+    })
+}
+
+/// Generates a preset's default simulator demos when its data folder is empty.
 fn ensure_demos(dir: &Path) -> anyhow::Result<()> {
     let has_episodes = std::fs::read_dir(dir)
         .map(|d| d.flatten().any(|e| e.path().extension().is_some_and(|x| x == "mcap")))
@@ -232,21 +256,18 @@ fn ensure_demos(dir: &Path) -> anyhow::Result<()> {
     if has_episodes || dir.is_file() {
         return Ok(());
     }
-    if dir != Path::new("runs/demos") {
+    let Some(demos) = default_demos(dir) else {
         anyhow::bail!(
             "{}: no *.mcap episodes (record some with `cargo xtask gen-demos --out {}`)",
             dir.display(),
             dir.display()
         );
-    }
-    println!("no demos in {}: generating them with the simulator experts", dir.display());
-    crate::gen_demos::run(&crate::gen_demos::Args {
-        task: "all".into(),
-        episodes: 4,
-        out: dir.to_path_buf(),
-        seed: 0,
-        preset: "tiny".into(),
-        camera_px: None,
-        framing: None,
-    })
+    };
+    println!(
+        "no demos in {}: generating {} per task with the simulator experts ({} overhead framing)",
+        dir.display(),
+        demos.episodes,
+        demos.framing.unwrap_or_default()
+    );
+    crate::gen_demos::run(&demos)
 }

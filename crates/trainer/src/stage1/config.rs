@@ -120,7 +120,7 @@ pub struct Stage1Config {
 
 impl Stage1Config {
     /// Names accepted by [`Stage1Config::preset`].
-    pub const PRESETS: [&'static str; 3] = ["paper", "cpu", "smoke"];
+    pub const PRESETS: [&'static str; 4] = ["paper", "cpu", "sim", "smoke"];
 
     /// The paper's settings: batch 32, 20 epochs, AdamW lr 1e-4 cosine, wd 1e-2, clip 1.0, seed 42.
     pub fn paper() -> Self {
@@ -179,6 +179,19 @@ impl Stage1Config {
         c
     }
 
+    /// The closed-loop candidate recipe's Stage 1 (`docs/policies.md`): `cpu` on the 40-per-task
+    /// workspace-framed demos of `runs/demos-sim`, one episode in ten held out, capped at 200
+    /// steps (about 2.5 min on 2 cores; the held-out loss has flattened by then).
+    pub fn sim() -> Self {
+        let mut c = Self::cpu();
+        c.preset = "sim".into();
+        c.data.dir = "runs/demos-sim".into();
+        c.data.held_out_fraction = 0.1;
+        c.train.max_steps = 200;
+        c.output.dir = "runs/sim/stage1".into();
+        c
+    }
+
     /// Seconds-long runs for tests and examples: tiny batches, a handful of steps.
     pub fn smoke() -> Self {
         let mut c = Self::cpu();
@@ -197,6 +210,7 @@ impl Stage1Config {
         match name {
             "paper" => Some(Self::paper()),
             "cpu" => Some(Self::cpu()),
+            "sim" => Some(Self::sim()),
             "smoke" => Some(Self::smoke()),
             _ => None,
         }

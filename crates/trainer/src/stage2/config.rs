@@ -123,7 +123,7 @@ pub struct Stage2Config {
 
 impl Stage2Config {
     /// Preset names.
-    pub const PRESETS: [&'static str; 3] = ["paper", "cpu", "smoke"];
+    pub const PRESETS: [&'static str; 4] = ["paper", "cpu", "sim", "smoke"];
 
     /// The paper's settings: batch 8 with accumulation 2, 20 epochs, AdamW lr 1e-4 cosine, wd
     /// 1e-2, clip 1.0, seed 42; the `paper` generator.
@@ -188,6 +188,26 @@ impl Stage2Config {
         c
     }
 
+    /// The closed-loop candidate recipe (`docs/policies.md`): `cpu` on the 40-per-task
+    /// workspace-framed demos of `runs/demos-sim` with one episode in ten held out, relative
+    /// action chunks, and 5000 steps (about 26 min on 2 cores). It fits the demonstrations two to
+    /// three times better than `cpu` on the default demos, but does not yet succeed in closed
+    /// loop.
+    pub fn sim() -> Self {
+        let mut c = Self::cpu();
+        c.preset = "sim".into();
+        c.data.dir = "runs/demos-sim".into();
+        c.data.stage1 = "runs/sim/stage1".into();
+        c.data.held_out_fraction = 0.1;
+        c.model.actions = "relative".into();
+        c.train.epochs = 100;
+        c.train.max_steps = 5000;
+        c.train.eval_every = 250;
+        c.train.checkpoint_every = 1000;
+        c.output_dir = "runs/sim/{variant}".into();
+        c
+    }
+
     /// Seconds-long runs for tests.
     pub fn smoke() -> Self {
         let mut c = Self::cpu();
@@ -207,6 +227,7 @@ impl Stage2Config {
         match name {
             "paper" => Some(Self::paper()),
             "cpu" => Some(Self::cpu()),
+            "sim" => Some(Self::sim()),
             "smoke" => Some(Self::smoke()),
             _ => None,
         }
