@@ -85,7 +85,7 @@ impl ActionEncoding {
     }
 
     fn check(&self, values: &[f32], q0: &[f32]) -> Result<(), ActionError> {
-        if values.len() % N_JOINTS != 0 {
+        if !values.len().is_multiple_of(N_JOINTS) {
             return Err(ActionError::Length { what: "action chunk", got: values.len() });
         }
         if q0.len() != N_JOINTS {
