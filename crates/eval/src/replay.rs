@@ -70,8 +70,8 @@ impl Acc {
             }
             self.actions += 1;
         }
-        for j in 0..N_JOINTS {
-            self.max_sum[j] += max[j];
+        for (sum, m) in self.max_sum.iter_mut().zip(max) {
+            *sum += m;
         }
         self.chunks += 1;
     }
