@@ -7,11 +7,11 @@ use backend::DeviceChoice;
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Reference-named weights.
-    #[arg(long, default_value = "../shared/fixtures/fastwam-parity/weights.safetensors")]
+    /// Reference-named weights (a relative path is taken from the workspace root).
+    #[arg(long, default_value = "fixtures/fastwam-parity/weights.safetensors")]
     weights: PathBuf,
-    /// The case (inputs and reference outputs).
-    #[arg(long, default_value = "../shared/fixtures/fastwam-parity/case.safetensors")]
+    /// The case (inputs and reference outputs; relative: from the workspace root).
+    #[arg(long, default_value = "fixtures/fastwam-parity/case.safetensors")]
     case: PathBuf,
     /// Compute device.
     #[arg(long, default_value = "cpu")]
@@ -19,7 +19,10 @@ pub(crate) struct Args {
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
-    let read = |p: &PathBuf| std::fs::read(p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()));
+    let read = |p: &PathBuf| {
+        let p = if p.is_relative() && !p.exists() { crate::workspace_root().join(p) } else { p.clone() };
+        std::fs::read(&p).map_err(|e| anyhow::anyhow!("{}: {e}", p.display()))
+    };
     let (weights, case) = (read(&args.weights)?, read(&args.case)?);
     let started = std::time::Instant::now();
     let results = mot_generator::parity::check(&weights, &case, &args.device.device()?)?;

@@ -34,3 +34,43 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     eprintln!("==> ci: all checks passed");
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use std::path::Path;
+
+    /// Every text file of the repository that a build, test, script or reader uses.
+    fn text_files(dir: &Path, out: &mut Vec<std::path::PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else { return };
+        for e in entries.flatten() {
+            let p = e.path();
+            let name = e.file_name().to_string_lossy().into_owned();
+            if p.is_dir() {
+                if !matches!(name.as_str(), "target" | "runs" | ".git") {
+                    text_files(&p, out);
+                }
+            } else if ["rs", "toml", "md", "sh", "py", "json", "yml", "yaml"]
+                .iter()
+                .any(|x| p.extension().is_some_and(|e| e == *x))
+                || name == "run"
+            {
+                out.push(p);
+            }
+        }
+    }
+
+    /// A clone must work where no `shared` folder lies beside it: nothing may point there.
+    #[test]
+    fn nothing_in_the_repository_refers_to_a_folder_beside_the_clone() {
+        let needle = concat!("..", "/shared");
+        let mut files = Vec::new();
+        text_files(&crate::workspace_root(), &mut files);
+        assert!(files.len() > 50, "walked the repository ({} files)", files.len());
+        let offenders: Vec<String> = files
+            .iter()
+            .filter(|p| std::fs::read_to_string(p).is_ok_and(|s| s.contains(needle)))
+            .map(|p| p.display().to_string())
+            .collect();
+        assert!(offenders.is_empty(), "files referring to {needle}: {offenders:?}");
+    }
+}

@@ -5,7 +5,6 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
-use sim::demos::record_demo;
 use sim::expert::Policy;
 use sim::trial::Tally;
 use tactile_io::episode::SyncConfig;
@@ -36,10 +35,20 @@ pub(crate) struct Args {
     /// default: the sensor preset's.
     #[arg(long)]
     pub(crate) framing: Option<sim::rig::Framing>,
+    /// DART-style perturbation of the executed actions (the recorded actions are the
+    /// expert's): 0 = none, 1 = 0.01 rad on J1..J6 and 0.1 mm on the gripper (per-task share),
+    /// correlated over 20 frames; see `sim::trial::ActionNoise`.
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) noise: f64,
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     let config = crate::sim_check::env_config("--preset", &args.preset, args.camera_px, args.framing)?;
+    anyhow::ensure!(
+        args.noise.is_finite() && args.noise >= 0.0,
+        "--noise {}: expected a non-negative scale (0 = none, 1 = the reference perturbation)",
+        args.noise
+    );
     let tasks = crate::sim_check::tasks(&args.task)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let total = tasks.len() as u64 * u64::from(args.episodes);
@@ -53,7 +62,8 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             let seed = args.seed + u64::from(i);
             let path = args.out.join(format!("{}_{seed:05}.mcap", task.name()));
             bar.set_message(format!("{} seed {seed}", task.name()));
-            let r = record_demo(*task, Policy::Expert, seed, config, &path)?;
+            let noise = sim::trial::ActionNoise::scaled(args.noise);
+            let r = sim::demos::record_demo_perturbed(*task, Policy::Expert, seed, config, noise, &path)?;
             tally.add(&r);
             paths.push(path);
             bar.inc(1);

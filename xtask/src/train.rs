@@ -245,6 +245,7 @@ fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
         preset: "tiny".into(),
         camera_px: None,
         framing: Some(framing),
+        noise: 0.0,
     })
 }
 

@@ -1,4 +1,4 @@
-//! Golden values from the FastWAM parity fixture (`shared/fixtures/fastwam-parity/case.safetensors`):
+//! Golden values from the FastWAM parity fixture (`fixtures/fastwam-parity/case.safetensors`):
 //! shift map, 20-step schedule, scheduler weights, noising, targets and the training losses.
 
 use std::path::PathBuf;
@@ -8,7 +8,7 @@ use losses::flow::{FlowMatching, add_noise, velocity_target};
 use losses::objective::{action_flow_loss, video_flow_loss};
 
 fn fixture_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/fastwam-parity/case.safetensors")
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/fastwam-parity/case.safetensors")
 }
 
 struct Case(Vec<u8>);

@@ -1,5 +1,5 @@
 //! The FastWAM parity check: computes every output of a parity case (`case.safetensors` of
-//! `shared/fixtures/fastwam-parity`) with weights loaded by reference names, and compares each
+//! `fixtures/fastwam-parity`) with weights loaded by reference names, and compares each
 //! with the stored reference. Sizes, timesteps and the sampler's step count come from the case.
 
 use std::collections::HashMap;

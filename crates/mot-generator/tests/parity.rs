@@ -1,4 +1,4 @@
-//! Golden test: the shared FastWAM parity fixture (`shared/fixtures/fastwam-parity`) reproduced
+//! Golden test: the shared FastWAM parity fixture (`fixtures/fastwam-parity`) reproduced
 //! output by output, and strict weight loading by reference names.
 
 use std::path::PathBuf;
@@ -9,7 +9,7 @@ use mot_generator::parity;
 use mot_generator::weights::{config_from_reference, load_reference, reference_tensors, save_reference};
 
 fn fixture(name: &str) -> Vec<u8> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../../shared/fixtures/fastwam-parity").join(name);
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/fastwam-parity").join(name);
     std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()))
 }
 

@@ -8,7 +8,7 @@ use tactile_io::payload::{EpisodeMeta, EpisodeOutcome, Frame};
 use crate::env::{EnvConfig, EnvError};
 use crate::expert::Policy;
 use crate::tasks::TaskKind;
-use crate::trial::{TrialResult, run_trial};
+use crate::trial::{ActionNoise, TrialResult, run_trial_perturbed};
 
 /// Why a demonstration could not be recorded.
 #[derive(Debug, thiserror::Error)]
@@ -42,10 +42,23 @@ pub fn record_demo(
     config: EnvConfig,
     path: &Path,
 ) -> Result<TrialResult, DemoError> {
+    record_demo_perturbed(task, policy, seed, config, ActionNoise::NONE, path)
+}
+
+/// [`record_demo`] with the executed actions perturbed by `noise` (see [`ActionNoise`]); the
+/// file records the controller's own actions.
+pub fn record_demo_perturbed(
+    task: TaskKind,
+    policy: Policy,
+    seed: u64,
+    config: EnvConfig,
+    noise: ActionNoise,
+    path: &Path,
+) -> Result<TrialResult, DemoError> {
     let mut writer = EpisodeWriter::create(path, episode_meta(task, seed), &WriterConfig::default())?;
     let mut write_err: Option<EpisodeError> = None;
     let mut index = 0u32;
-    let result = run_trial(task, policy, seed, config, |obs, action| {
+    let result = run_trial_perturbed(task, policy, seed, config, noise, |obs, action| {
         if write_err.is_some() {
             return;
         }

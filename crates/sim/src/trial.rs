@@ -28,15 +28,106 @@ pub fn run_trial(
     policy: Policy,
     seed: u64,
     config: EnvConfig,
+    record: impl FnMut(&Observation, &Action),
+) -> Result<TrialResult, EnvError> {
+    run_trial_perturbed(task, policy, seed, config, ActionNoise::NONE, record)
+}
+
+/// DART-style perturbation of a recorded trial (Laskey et al., 2017): the environment executes
+/// the controller's action plus a slowly varying offset, while the recording keeps the
+/// controller's own action. The controller follows its plan (and, for forces, the true state),
+/// so after a perturbation its next actions lead back: the demonstrations then show how to
+/// recover from the small departures a learned policy makes, which clean demonstrations never
+/// contain (the compounding-error problem of behaviour cloning).
+///
+/// Each component's offset is an AR(1) process `n_{t+1} = rho n_t + sqrt(1 - rho^2) sigma e_t`
+/// with stationary std `sigma`: `joint_rad` for J1..J6 and `gripper_mm` for the gripper, each
+/// scaled per task ([`ActionNoise::joint_factor`], [`ActionNoise::gripper_factor`]) (none where a tenth of a millimetre already breaks the
+/// object or changes the wiping force), seeded by the trial's seed.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActionNoise {
+    /// Stationary std of the J1..J6 offsets, rad.
+    pub joint_rad: f64,
+    /// Stationary std of the gripper offset, mm, before the task factor.
+    pub gripper_mm: f64,
+    /// Per-frame correlation of the offsets (0.95: a time constant of 20 frames, 0.67 s).
+    pub rho: f64,
+}
+
+impl ActionNoise {
+    /// No perturbation.
+    pub const NONE: Self = Self { joint_rad: 0.0, gripper_mm: 0.0, rho: 0.0 };
+
+    /// `scale` times the reference perturbation: 0.01 rad (about 3 mm at the gripper) on the
+    /// arm joints and 0.1 mm on the gripper, correlated over 20 frames.
+    pub fn scaled(scale: f64) -> Self {
+        Self { joint_rad: 0.01 * scale, gripper_mm: 0.1 * scale, rho: 0.95 }
+    }
+
+    /// Whether this perturbs nothing.
+    pub fn is_none(&self) -> bool {
+        self.joint_rad == 0.0 && self.gripper_mm == 0.0
+    }
+
+    /// The share of `joint_rad` a task gets: wiping a quarter (0.01 rad of J2/J3 is about 3 mm
+    /// of height, 5-9 N on the foam against a 2-8 N band: the expert failed every wipe at the
+    /// full share), the others all.
+    pub fn joint_factor(task: TaskKind) -> f64 {
+        if task == TaskKind::Wiping { 0.25 } else { 1.0 }
+    }
+
+    /// The share of `gripper_mm` a task gets: the chip (20-60 N/mm, breaking at 1.5-3 N) and the
+    /// wiping grasp (its squeeze sets the friction that holds the eraser) get none; the cherry
+    /// gets all; the pens (a 1.5-2.5 N band) half.
+    pub fn gripper_factor(task: TaskKind) -> f64 {
+        match task {
+            TaskKind::Chip | TaskKind::Wiping => 0.0,
+            TaskKind::Cherry => 1.0,
+            TaskKind::Twirling => 0.5,
+        }
+    }
+}
+
+/// [`run_trial`] with the executed actions perturbed by `noise` (the recorded ones are not).
+pub fn run_trial_perturbed(
+    task: TaskKind,
+    policy: Policy,
+    seed: u64,
+    config: EnvConfig,
+    noise: ActionNoise,
     mut record: impl FnMut(&Observation, &Action),
 ) -> Result<TrialResult, EnvError> {
+    use rand::{Rng, SeedableRng};
     let mut env = Env::new(task, config);
     let mut obs = env.reset(seed);
     let mut ctrl = Scripted::new(policy, &env, seed);
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xDA27_0000_0000_0001);
+    let sigma: [f64; 7] = std::array::from_fn(|i| {
+        if i < 6 {
+            noise.joint_rad * ActionNoise::joint_factor(task)
+        } else {
+            noise.gripper_mm * 1e-3 * ActionNoise::gripper_factor(task)
+        }
+    });
+    let mut offset = [0f64; 7];
+    let innovation = (1.0 - noise.rho * noise.rho).max(0.0).sqrt();
     loop {
         let action = ctrl.act(&env);
         record(&obs, &action);
-        let step = env.step(&action)?;
+        let executed = if noise.is_none() {
+            action
+        } else {
+            for (o, s) in offset.iter_mut().zip(sigma) {
+                // Box-Muller.
+                let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
+                let e = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                *o = noise.rho * *o + innovation * s * e;
+            }
+            let t = action.target();
+            let v: [f32; 7] = std::array::from_fn(|i| (f64::from(t[i]) + offset[i]) as f32);
+            Action::new(&v).map_err(EnvError::Action)?
+        };
+        let step = env.step(&executed)?;
         if let Some(outcome) = step.outcome {
             return Ok(TrialResult { task, seed, outcome, frames: env.frame() });
         }
