@@ -65,10 +65,25 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             let noise = sim::trial::ActionNoise::scaled(args.noise);
             let r = sim::demos::record_demo_perturbed(*task, Policy::Expert, seed, config, noise, &path)?;
             tally.add(&r);
-            paths.push(path);
+            if r.outcome.is_ok() {
+                paths.push(path);
+            } else {
+                // A failed trial is not a demonstration: keep it aside, out of training's *.mcap.
+                let aside = path.with_extension("mcap.failed");
+                std::fs::rename(&path, &aside).with_context(|| format!("moving {} aside", path.display()))?;
+            }
             bar.inc(1);
         }
-        bar.suspend(|| println!("{:9} {}/{} expert successes", task.name(), tally.successes, tally.trials));
+        let failed = tally.trials - tally.successes;
+        bar.suspend(|| {
+            println!(
+                "{:9} {}/{} expert successes{}",
+                task.name(),
+                tally.successes,
+                tally.trials,
+                if failed > 0 { format!(" ({failed} failed trials kept aside as *.mcap.failed)") } else { String::new() }
+            )
+        });
     }
     bar.finish_and_clear();
     let stats = DatasetStats::compute(&paths, SyncConfig::default(), DatasetStats::DEFAULT_CLIP_SIGMA)?;
