@@ -81,7 +81,11 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
                 task.name(),
                 tally.successes,
                 tally.trials,
-                if failed > 0 { format!(" ({failed} failed trials kept aside as *.mcap.failed)") } else { String::new() }
+                if failed > 0 {
+                    format!(" ({failed} failed trials kept aside as *.mcap.failed)")
+                } else {
+                    String::new()
+                }
             )
         });
     }

@@ -14,7 +14,7 @@ use std::path::Path;
 use deploy::PolicyRuntime;
 use serde::Serialize;
 use tactile_io::episode::{EpisodeReader, SyncConfig};
-use tactile_io::payload::{N_JOINTS, Observation};
+use tactile_io::payload::N_JOINTS;
 
 use crate::EvalError;
 
@@ -100,13 +100,7 @@ pub fn replay_episode(
     let mean: [f32; N_JOINTS] = std::array::from_fn(|j| runtime.stats().actions.mean.get(j).copied().unwrap_or(0.0));
     let (mut pol, mut hold, mut avg) = (Acc::default(), Acc::default(), Acc::default());
     for (t, f) in frames.iter().enumerate() {
-        let obs = Observation {
-            time: f.time,
-            cameras: f.cameras.clone(),
-            tactile: f.tactile.clone(),
-            joints: f.joints,
-            contact: false,
-        };
+        let obs = f.observation();
         runtime.observe(&obs)?;
         if t % every.max(1) != 0 {
             continue;

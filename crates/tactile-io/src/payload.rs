@@ -464,6 +464,21 @@ pub struct Frame {
     pub action: Action,
 }
 
+impl Frame {
+    /// The observation the robot reported for this frame (the recorded action left out; the
+    /// contact flag recomputed under the default threshold), as a policy replaying the episode
+    /// sees it.
+    pub fn observation(&self) -> Observation {
+        Observation {
+            time: self.time,
+            cameras: self.cameras.clone(),
+            tactile: self.tactile.clone(),
+            joints: self.joints,
+            contact: self.tactile.contact(ContactThreshold::default()),
+        }
+    }
+}
+
 /// What a robot (real or simulated) reports each 30 Hz step: every observation stream of SPEC 2.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Observation {

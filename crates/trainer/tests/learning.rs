@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use deploy::{PolicyRuntime, RuntimeOptions};
 use tactile_io::demo::DemoConfig;
 use tactile_io::episode::{EpisodeReader, EpisodeWriter, SyncConfig, WriterConfig};
-use tactile_io::payload::{EpisodeOutcome, Observation};
+use tactile_io::payload::EpisodeOutcome;
 use trainer::stage1::{RunOptions, Stage1Config};
 use trainer::stage2::data::{EpisodeLatents, Stage2Dataset};
 use trainer::stage2::{ChunkGeometry, LatentCache, Stage2Config, train};
@@ -74,13 +74,7 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     let g = ChunkGeometry::paper();
     let mut checked = 0;
     for (t, f) in frames.iter().enumerate() {
-        let obs = Observation {
-            time: f.time,
-            cameras: f.cameras.clone(),
-            tactile: f.tactile.clone(),
-            joints: f.joints,
-            contact: false,
-        };
+        let obs = f.observation();
         rt.observe(&obs).unwrap();
         if t % 5 != 0 {
             continue;
