@@ -180,3 +180,36 @@ impl Tally {
         f64::from(self.successes) / f64::from(self.trials.max(1))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(noise: ActionNoise) -> (Result<(), FailureReason>, Vec<[f32; 7]>, Vec<[f32; 7]>) {
+        let (mut joints, mut actions) = (Vec::new(), Vec::new());
+        let r = run_trial_perturbed(TaskKind::Cherry, Policy::Expert, 0, EnvConfig::tiny(), noise, |o, a| {
+            joints.push(o.joints.position());
+            actions.push(a.target());
+        })
+        .unwrap();
+        (r.outcome, joints, actions)
+    }
+
+    #[test]
+    fn perturbed_trials_move_the_arm_off_the_plan_and_record_the_experts_recovery() {
+        let (clean_outcome, clean_joints, clean_actions) = run(ActionNoise::NONE);
+        let (outcome, joints, actions) = run(ActionNoise::scaled(1.0));
+        assert_eq!(clean_outcome, Ok(()));
+        assert_eq!(outcome, Ok(()), "the expert still succeeds under the reference perturbation");
+        assert_eq!(actions[0], clean_actions[0], "the first action is the expert's, before any perturbation");
+        let dev = joints
+            .iter()
+            .zip(&clean_joints)
+            .flat_map(|(a, b)| a[..6].iter().zip(&b[..6]).map(|(x, y)| (x - y).abs()))
+            .fold(0f32, f32::max);
+        assert!(dev > 0.005, "the executed trajectory departs from the clean one by {dev} rad");
+        // The recorded actions stay on the expert's plan while the arm is off it (the approach
+        // is planned in time, not from the arm's state): they are the way back.
+        assert_eq!(actions[..50], clean_actions[..50]);
+    }
+}

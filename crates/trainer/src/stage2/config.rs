@@ -250,3 +250,21 @@ impl Stage2Config {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_carry_their_names_and_the_sim_recipe_chains_its_stages() {
+        for name in Stage2Config::PRESETS {
+            assert_eq!(Stage2Config::preset(name).map(|c| c.preset), Some(name.to_string()));
+            assert_eq!(crate::stage1::Stage1Config::preset(name).map(|c| c.preset), Some(name.to_string()));
+        }
+        let (s1, s2) = (crate::stage1::Stage1Config::sim(), Stage2Config::sim());
+        assert_eq!(s2.data.stage1, s1.output.dir, "Stage 2 reads the recipe's own Stage 1");
+        assert_eq!(s2.data.dir, s1.data.dir);
+        assert_eq!(s2.model.actions, "relative");
+        assert_eq!(Stage2Config::cpu().model.actions, "absolute", "the cpu preset keeps the paper's targets");
+    }
+}
