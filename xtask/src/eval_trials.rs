@@ -256,6 +256,24 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let device = args.device.device()?;
+    let env = crate::sim_check::env_config("--sensors", &args.sensors, args.hardware.camera_px, args.framing)?;
+    if args.robot == "sim" {
+        // A policy trained on simulated demonstrations names their camera setup: refuse another.
+        let here = sim::demos::robot_description(&env);
+        for m in &methods {
+            let MethodSource::Checkpoint(p) = &m.source else { continue };
+            let Some(dir) = checkpoint::resolve(p)? else { continue };
+            let spec = policy::PolicySpec::from_extra(&checkpoint::Checkpoint::open(&dir)?.info.extra)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+            if let Some(r) = spec.recorded_on.filter(|r| r.starts_with("sim-piper;")) {
+                anyhow::ensure!(
+                    r == here,
+                    "{}: trained on demonstrations recorded as `{r}`, but this simulator is `{here}`: pass the --framing, --sensors or --camera-px its demonstrations had",
+                    p.display()
+                );
+            }
+        }
+    }
     let cfg = EvalConfig {
         methods: methods.clone(),
         tasks: tasks.clone(),
@@ -271,7 +289,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             deadline_s: args.deadline_ms.map(|ms| ms / 1e3),
             ..LoopConfig::default()
         },
-        env: crate::sim_check::env_config("--sensors", &args.sensors, args.hardware.camera_px, args.framing)?,
+        env,
     };
     let names: Vec<&str> = methods.iter().map(|m| m.name.as_str()).collect();
     println!(

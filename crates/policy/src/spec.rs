@@ -77,6 +77,10 @@ pub struct PolicySpec {
     /// was recorded.
     #[serde(default)]
     pub actions: crate::ActionEncoding,
+    /// The robot description of the training episodes (their metadata's `robot`), e.g. the
+    /// simulator's camera setup; `None` in checkpoints written before it was recorded.
+    #[serde(default)]
+    pub recorded_on: Option<String>,
 }
 
 impl PolicySpec {
@@ -114,6 +118,7 @@ mod tests {
             stage1_weights_fnv64: "00ff".into(),
             video_latent: Some([48, 4, 8]),
             actions: crate::ActionEncoding::Relative { scale: vec![0.1; 7] },
+            recorded_on: Some("sim-piper; cameras 64 px; overhead workspace".into()),
         };
         let extra = serde_json::json!({ "variant": "tacwam", EXTRA_KEY: spec });
         assert_eq!(PolicySpec::from_extra(&extra).unwrap(), spec);

@@ -33,6 +33,13 @@ pub fn episode_meta(task: TaskKind, seed: u64) -> EpisodeMeta {
     }
 }
 
+/// The robot description simulated demonstrations record: `sim-piper` with the cameras'
+/// size and the overhead framing (`sim-piper; cameras 64 px; overhead workspace`), so that a
+/// policy trained on them can refuse a simulator set up otherwise.
+pub fn robot_description(config: &EnvConfig) -> String {
+    format!("sim-piper; cameras {} px; overhead {}", config.camera_px, config.framing)
+}
+
 /// Runs `policy` on `task` trial `seed` and writes every frame (observation `o_t` with the action
 /// `a_t` taken from it) to `path`. Same seed, same config: byte-identical file.
 pub fn record_demo(
@@ -55,7 +62,8 @@ pub fn record_demo_perturbed(
     noise: ActionNoise,
     path: &Path,
 ) -> Result<TrialResult, DemoError> {
-    let mut writer = EpisodeWriter::create(path, episode_meta(task, seed), &WriterConfig::default())?;
+    let meta = EpisodeMeta { robot: robot_description(&config), ..episode_meta(task, seed) };
+    let mut writer = EpisodeWriter::create(path, meta, &WriterConfig::default())?;
     let mut write_err: Option<EpisodeError> = None;
     let mut index = 0u32;
     let result = run_trial_perturbed(task, policy, seed, config, noise, |obs, action| {

@@ -265,6 +265,17 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         stage1_weights_fnv64: s1.info.weights_fnv64.clone(),
         video_latent: data.episodes.first().map(|e| e.video_dims),
         actions,
+        recorded_on: match episodes.first() {
+            Some(p) => Some(
+                tactile_io::episode::EpisodeReader::open(p)
+                    .map_err(|e| TrainError::Data { what: p.display().to_string(), detail: e.to_string() })?
+                    .index()
+                    .meta
+                    .robot
+                    .clone(),
+            ),
+            None => None,
+        },
     };
     let save = |model: &Stage2Model, optim: &ModuleOptimizer, step: u64| {
         let mut info = CheckpointInfo::new("stage2", step, step / steps_per_epoch);
