@@ -15,8 +15,8 @@ pub(crate) struct Args {
     #[arg(long, default_value = "all")]
     stage: String,
     /// Named preset both stages start from: cpu (tiny generator, CPU-sized, the default demos),
-    /// sim (the closed-loop candidate recipe: 40 workspace-framed demos per task, relative
-    /// actions, 5000 steps; see docs/policies.md), paper, smoke.
+    /// sim (the closed-loop candidate recipe: 40 workspace-framed, noise-perturbed demos per
+    /// task, relative actions, 5000 steps; see docs/policies.md), paper, smoke.
     #[arg(long, default_value = "cpu")]
     preset: String,
     /// TOML file merged over the Stage 2 preset (over Stage 1's with `--stage 1`).
@@ -228,12 +228,12 @@ fn run_stage1(cfg: &Stage1Config, opts: &RunOptions) -> anyhow::Result<()> {
 
 /// The simulator demos a preset's default data folder holds: `runs/demos` (the `cpu` preset's:
 /// 4 per task, wide overhead framing) and `runs/demos-sim` (the `sim` recipe's: 40 per task,
-/// workspace framing).
+/// workspace framing, DART-style action noise 1).
 fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
-    let (episodes, framing) = if dir == Path::new("runs/demos") {
-        (4, sim::rig::Framing::Wide)
+    let (episodes, framing, noise) = if dir == Path::new("runs/demos") {
+        (4, sim::rig::Framing::Wide, 0.0)
     } else if dir == Path::new("runs/demos-sim") {
-        (40, sim::rig::Framing::Workspace)
+        (40, sim::rig::Framing::Workspace, 1.0)
     } else {
         return None;
     };
@@ -245,7 +245,7 @@ fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
         preset: "tiny".into(),
         camera_px: None,
         framing: Some(framing),
-        noise: 0.0,
+        noise,
     })
 }
 

@@ -180,7 +180,7 @@ impl Stage1Config {
     }
 
     /// The closed-loop candidate recipe's Stage 1 (`docs/policies.md`): `cpu` on the 40-per-task
-    /// workspace-framed demos of `runs/demos-sim`, one episode in ten held out, capped at 200
+    /// workspace-framed, noise-perturbed (DART) demos of `runs/demos-sim`, one episode in ten held out, capped at 200
     /// steps (about 2.5 min on 2 cores; the held-out loss has flattened by then).
     pub fn sim() -> Self {
         let mut c = Self::cpu();

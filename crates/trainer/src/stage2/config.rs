@@ -189,10 +189,10 @@ impl Stage2Config {
     }
 
     /// The closed-loop candidate recipe (`docs/policies.md`): `cpu` on the 40-per-task
-    /// workspace-framed demos of `runs/demos-sim` with one episode in ten held out, relative
+    /// workspace-framed, noise-perturbed (DART) demos of `runs/demos-sim` with one episode in ten held out, relative
     /// action chunks, and 5000 steps (about 26 min on 2 cores). It fits the demonstrations two to
-    /// three times better than `cpu` on the default demos, but does not yet succeed in closed
-    /// loop.
+    /// three times better than `cpu` on the default demos, but succeeds in closed loop in 1 of
+    /// 80 trials only (`docs/policies.md`, row 6).
     pub fn sim() -> Self {
         let mut c = Self::cpu();
         c.preset = "sim".into();
