@@ -185,7 +185,10 @@ impl Tally {
 mod tests {
     use super::*;
 
-    fn run(noise: ActionNoise) -> (Result<(), FailureReason>, Vec<[f32; 7]>, Vec<[f32; 7]>) {
+    /// The outcome, the observed joints and the recorded actions of a perturbed cherry trial.
+    type Run = (Result<(), FailureReason>, Vec<[f32; 7]>, Vec<[f32; 7]>);
+
+    fn run(noise: ActionNoise) -> Run {
         let (mut joints, mut actions) = (Vec::new(), Vec::new());
         let r = run_trial_perturbed(TaskKind::Cherry, Policy::Expert, 0, EnvConfig::tiny(), noise, |o, a| {
             joints.push(o.joints.position());
