@@ -97,7 +97,12 @@ pub fn replay_episode(
     let meta = reader.index().meta.clone();
     runtime.reset(&meta.prompt)?;
     let frames: Vec<_> = reader.frames(SyncConfig::default())?.collect::<Result<_, _>>()?;
-    let mean: [f32; N_JOINTS] = std::array::from_fn(|j| runtime.stats().actions.mean.get(j).copied().unwrap_or(0.0));
+    let mean: [f32; N_JOINTS] = runtime.stats().actions.mean.as_slice().try_into().map_err(|_| {
+        EvalError::Deploy(deploy::DeployError::Model(format!(
+            "the policy's action statistics hold {} means, not {N_JOINTS}",
+            runtime.stats().actions.mean.len()
+        )))
+    })?;
     let (mut pol, mut hold, mut avg) = (Acc::default(), Acc::default(), Acc::default());
     for (t, f) in frames.iter().enumerate() {
         let obs = f.observation();

@@ -178,46 +178,38 @@ impl Stage2Dataset {
     pub fn with_actions(mut self, actions: ActionEncoding, stats: &DatasetStats) -> Result<Self, TrainError> {
         self.physical = match actions {
             ActionEncoding::Absolute => None,
-            ActionEncoding::Relative { .. } => {
-                let denorm = |q: Quantity, v: &[f32]| {
-                    let mut v = v.to_vec();
-                    stats.denormalize(q, &mut v).map(|()| v)
-                };
-                let stats_err = |e: tactile_io::stats::StatsError| TrainError::Data {
-                    what: "dataset statistics".into(),
-                    detail: e.to_string(),
-                };
-                let joints =
-                    self.episodes.iter().map(|e| denorm(Quantity::Joints, &e.joints)).collect::<Result<_, _>>();
-                let acts =
-                    self.episodes.iter().map(|e| denorm(Quantity::Actions, &e.actions)).collect::<Result<_, _>>();
-                Some(Physical { joints: joints.map_err(stats_err)?, actions: acts.map_err(stats_err)? })
-            }
+            ActionEncoding::Relative { .. } => Some(self.physical(stats)?),
         };
         self.actions = actions;
         Ok(self)
     }
 
+    /// Every episode's joints and actions in physical units (the cache holds them normalized).
+    fn physical(&self, stats: &DatasetStats) -> Result<Physical, TrainError> {
+        let denorm = |q: Quantity, v: &[f32]| {
+            let mut v = v.to_vec();
+            stats
+                .denormalize(q, &mut v)
+                .map(|()| v)
+                .map_err(|e| TrainError::Data { what: "dataset statistics".into(), detail: e.to_string() })
+        };
+        Ok(Physical {
+            joints: self.episodes.iter().map(|e| denorm(Quantity::Joints, &e.joints)).collect::<Result<_, _>>()?,
+            actions: self.episodes.iter().map(|e| denorm(Quantity::Actions, &e.actions)).collect::<Result<_, _>>()?,
+        })
+    }
+
     /// The offsets `a_{t0+k} - q_{t0}` (physical) of every unpadded action of the samples
     /// `indices`, `N_JOINTS` values each: what [`ActionEncoding::fit_relative`] measures.
     pub fn action_offsets(&self, indices: &[usize], stats: &DatasetStats) -> Result<Vec<[f32; 7]>, TrainError> {
-        let stats_err = |e: tactile_io::stats::StatsError| TrainError::Data {
-            what: "dataset statistics".into(),
-            detail: e.to_string(),
-        };
+        let p = self.physical(stats)?;
         let mut out = Vec::new();
         for &i in indices {
             let (e, t0) = self.samples[i];
-            let ep = &self.episodes[e];
-            let Some(ix) = self.geometry.indices(t0, ep.n) else { continue };
-            let mut q0 = ep.joints[t0 * 7..(t0 + 1) * 7].to_vec();
-            stats.denormalize(Quantity::Joints, &mut q0).map_err(stats_err)?;
-            for (&t, &pad) in ix.action.iter().zip(&ix.action_is_pad) {
-                if pad {
-                    continue;
-                }
-                let mut a = ep.actions[t * 7..(t + 1) * 7].to_vec();
-                stats.denormalize(Quantity::Actions, &mut a).map_err(stats_err)?;
+            let Some(ix) = self.geometry.indices(t0, self.episodes[e].n) else { continue };
+            let q0 = &p.joints[e][t0 * 7..(t0 + 1) * 7];
+            for (&t, _) in ix.action.iter().zip(&ix.action_is_pad).filter(|(_, pad)| !**pad) {
+                let a = &p.actions[e][t * 7..(t + 1) * 7];
                 out.push(std::array::from_fn(|j| a[j] - q0[j]));
             }
         }
