@@ -15,8 +15,9 @@ pub(crate) struct Args {
     #[arg(long, default_value = "all")]
     stage: String,
     /// Named preset both stages start from: cpu (tiny generator, CPU-sized, the default demos),
-    /// sim (the closed-loop candidate recipe: 40 workspace-framed, noise-perturbed demos per
-    /// task, relative actions, 5000 steps; see docs/policies.md), paper, smoke.
+    /// sim (the closed-loop candidate recipe: 100 workspace-framed, noise-perturbed demos per
+    /// task, absolute arm and relative gripper targets, a proprio lag of 3 frames, 5000 steps;
+    /// see docs/policies.md), paper, smoke.
     #[arg(long, default_value = "cpu")]
     preset: String,
     /// TOML file merged over the Stage 2 preset (over Stage 1's with `--stage 1`).
@@ -227,13 +228,13 @@ fn run_stage1(cfg: &Stage1Config, opts: &RunOptions) -> anyhow::Result<()> {
 }
 
 /// The simulator demos a preset's default data folder holds: `runs/demos` (the `cpu` preset's:
-/// 4 per task, wide overhead framing) and `runs/demos-sim` (the `sim` recipe's: 40 per task,
+/// 4 per task, wide overhead framing) and `runs/demos-sim` (the `sim` recipe's: 100 per task,
 /// workspace framing, DART-style action noise 1).
 fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
     let (episodes, framing, noise) = if dir == Path::new("runs/demos") {
         (4, sim::rig::Framing::Wide, 0.0)
     } else if dir == Path::new("runs/demos-sim") {
-        (40, sim::rig::Framing::Workspace, 1.0)
+        (100, sim::rig::Framing::Workspace, 1.0)
     } else {
         return None;
     };

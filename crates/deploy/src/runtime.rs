@@ -14,7 +14,7 @@ use losses::flow::{FlowMatching, Schedule, standard_normals};
 use mot_generator::model::{JointInput, Mixing};
 use mot_generator::sampler::{ActionQuery, sample_actions, sample_joint};
 use mot_generator::text::TextEncoder;
-use policy::features::{TactileFeatures, camera_pair, normalized, saf_input};
+use policy::features::{TactileFeatures, camera_pair, saf_input};
 use policy::{ChunkGeometry, PolicySpec, Stage2Model, Stage2Variant};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -82,7 +82,7 @@ pub struct AnchorInputs {
     pub video_dims: [usize; 3],
     /// `z_tac` of the current frame.
     pub tactile: Vec<f32>,
-    /// The normalized joints.
+    /// The proprio input (the normalized joints, then the policy's displacement terms).
     pub proprio: Vec<f32>,
     /// The history window's latents, oldest first, `[W * z_dim]`.
     pub history: Vec<f32>,
@@ -90,6 +90,7 @@ pub struct AnchorInputs {
 
 struct HistoryEntry {
     time: Timestamp,
+    joints: [f32; N_JOINTS],
     features: TactileFeatures,
     z: Option<Vec<f32>>,
 }
@@ -148,6 +149,18 @@ impl PolicyRuntime {
                 ),
             ));
         }
+        let geometry = ChunkGeometry::paper();
+        if spec.proprio.max_lag() >= geometry.history {
+            return Err(bad(
+                &dir,
+                format!(
+                    "proprio lag {} reaches past the {}-frame history window the runtime keeps",
+                    spec.proprio.max_lag(),
+                    geometry.history
+                ),
+            ));
+        }
+        spec.proprio.validate().map_err(|e| bad(&dir, e.to_string()))?;
         let saf = s1.load_weights(spec.saf.config().init_autoencoder(device))?;
         let model = ck.load_weights(Stage2Model::new(mot, variant, spec.text_len, device))?;
         Ok(Self {
@@ -159,7 +172,7 @@ impl PolicyRuntime {
             decoder: saf.decoder,
             appearance: PixelUnshuffleEncoder,
             stats: ck.stats,
-            geometry: ChunkGeometry::paper(),
+            geometry,
             schedule: FlowMatching::default().inference_schedule(options.n_steps.max(1)),
             options,
             history: VecDeque::new(),
@@ -215,7 +228,7 @@ impl PolicyRuntime {
         }
         let features = TactileFeatures::from_frame(&obs.tactile, &self.stats)
             .map_err(|e| DeployError::Input { what: "tactile frame".into(), detail: e.to_string() })?;
-        self.history.push_back(HistoryEntry { time: obs.time, features, z: None });
+        self.history.push_back(HistoryEntry { time: obs.time, joints: obs.joints.position(), features, z: None });
         while self.history.len() > self.geometry.history {
             self.history.pop_front();
         }
@@ -264,7 +277,7 @@ impl PolicyRuntime {
         let z0 = self.history[last].z.clone().unwrap_or_default();
         let tactile0 = Tensor::<1>::from_floats(z0.as_slice(), d).reshape([1, 1, z_dim]);
         let q = self.proprio(obs)?;
-        let proprio = Tensor::<1>::from_floats(q.as_slice(), d).reshape([1, N_JOINTS]);
+        let proprio = Tensor::<1>::from_floats(q.as_slice(), d).reshape([1, q.len()]);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let ha = g.action_horizon;
         let noise = Tensor::<1>::from_floats(standard_normals(&mut rng, ha * N_JOINTS).as_slice(), d)
@@ -352,9 +365,18 @@ impl PolicyRuntime {
         Ok(v0)
     }
 
-    /// The proprio input: the observed joints, normalized.
+    /// The proprio input: the observed joints, normalized, then the displacements over the
+    /// policy's lags from the joints observed that many ticks before (the episode's first
+    /// observation while it is younger; lags lie inside the history window).
     fn proprio(&self, obs: &Observation) -> Result<Vec<f32>, DeployError> {
-        normalized(&self.stats, Quantity::Joints, &obs.joints.position())
+        let n = self.history.len();
+        let past = |lag: usize| {
+            let i = n.saturating_sub(1 + lag);
+            self.history.get(i).map_or(obs.joints.position(), |h| h.joints)
+        };
+        self.spec
+            .proprio
+            .encode(&self.stats, &obs.joints.position(), past)
             .map_err(|e| DeployError::Input { what: "joints".into(), detail: e.to_string() })
     }
 

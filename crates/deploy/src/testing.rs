@@ -40,6 +40,7 @@ pub fn write_untrained_policy(
         // The tiny simulator's camera pair (two 64 px views): 48 x 4 x 8.
         video_latent: Some([48, 4, 8]),
         actions: policy::ActionEncoding::Absolute,
+        proprio: policy::ProprioEncoding::position(),
         recorded_on: None,
     };
     let model = Stage2Model::new(mot, variant, spec.text_len, device);

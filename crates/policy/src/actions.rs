@@ -11,6 +11,11 @@
 //!   and small motions (a gripper squeeze of tenths of a millimetre) are not dwarfed by the
 //!   range of the whole dataset (a 45 mm opening). Relative joint chunks are what pi0 and UMI
 //!   deploy; the measurements that chose them here are in `docs/policies.md`.
+//! - [`ActionEncoding::RelativeGripper`]: the arm joints absolute (normalized, as
+//!   [`ActionEncoding::Absolute`]), the gripper relative to its observed opening (as
+//!   [`ActionEncoding::Relative`]): arm targets that cannot drift over re-plans, and a
+//!   gripper whose "close a little more from here" does not need the absolute opening to a
+//!   hundredth of a millimetre.
 
 use serde::{Deserialize, Serialize};
 use tactile_io::payload::N_JOINTS;
@@ -56,6 +61,11 @@ pub enum ActionEncoding {
         /// Per component (J1..J6 in rad, the gripper in m).
         scale: Vec<f32>,
     },
+    /// J1..J6 normalized with the dataset's action statistics; the gripper `(a - q_t0) / scale`.
+    RelativeGripper {
+        /// The gripper's scale, m.
+        scale: f32,
+    },
 }
 
 impl ActionEncoding {
@@ -64,6 +74,7 @@ impl ActionEncoding {
         match self {
             ActionEncoding::Absolute => "absolute",
             ActionEncoding::Relative { .. } => "relative",
+            ActionEncoding::RelativeGripper { .. } => "relative_gripper",
         }
     }
 
@@ -84,6 +95,20 @@ impl ActionEncoding {
         ActionEncoding::Relative { scale }
     }
 
+    /// A [`ActionEncoding::RelativeGripper`] encoding with the gripper's scale of
+    /// [`ActionEncoding::fit_relative`] on the same offsets.
+    pub fn fit_relative_gripper<'a>(offsets: impl IntoIterator<Item = &'a [f32]>) -> Self {
+        match Self::fit_relative(offsets) {
+            ActionEncoding::Relative { scale } => ActionEncoding::RelativeGripper { scale: scale[N_JOINTS - 1] },
+            other => other,
+        }
+    }
+
+    /// Whether decoding needs the joints observed at the chunk's start.
+    pub fn reads_joints(&self) -> bool {
+        !matches!(self, ActionEncoding::Absolute)
+    }
+
     fn check(&self, values: &[f32], q0: &[f32]) -> Result<(), ActionError> {
         if !values.len().is_multiple_of(N_JOINTS) {
             return Err(ActionError::Length { what: "action chunk", got: values.len() });
@@ -98,6 +123,11 @@ impl ActionEncoding {
             if let Some((index, &value)) = scale.iter().enumerate().find(|(_, s)| !(s.is_finite() && **s > 0.0)) {
                 return Err(ActionError::Scale { index, value });
             }
+        }
+        if let ActionEncoding::RelativeGripper { scale } = self
+            && !(scale.is_finite() && *scale > 0.0)
+        {
+            return Err(ActionError::Scale { index: N_JOINTS - 1, value: *scale });
         }
         Ok(())
     }
@@ -116,6 +146,15 @@ impl ActionEncoding {
                 }
                 Ok(())
             }
+            ActionEncoding::RelativeGripper { scale } => {
+                let grips: Vec<f32> =
+                    values.chunks(N_JOINTS).map(|a| (a[N_JOINTS - 1] - q0[N_JOINTS - 1]) / scale).collect();
+                stats.normalize(Quantity::Actions, values).map_err(ActionError::Stats)?;
+                for (a, g) in values.chunks_mut(N_JOINTS).zip(grips) {
+                    a[N_JOINTS - 1] = g;
+                }
+                Ok(())
+            }
         }
     }
 
@@ -129,6 +168,15 @@ impl ActionEncoding {
                     for ((x, q), s) in a.iter_mut().zip(q0).zip(scale) {
                         *x = *x * s + q;
                     }
+                }
+                Ok(())
+            }
+            ActionEncoding::RelativeGripper { scale } => {
+                let grips: Vec<f32> =
+                    values.chunks(N_JOINTS).map(|a| a[N_JOINTS - 1] * scale + q0[N_JOINTS - 1]).collect();
+                stats.denormalize(Quantity::Actions, values).map_err(ActionError::Stats)?;
+                for (a, g) in values.chunks_mut(N_JOINTS).zip(grips) {
+                    a[N_JOINTS - 1] = g;
                 }
                 Ok(())
             }
@@ -184,6 +232,29 @@ mod tests {
         for (a, b) in v.iter().zip(&truth) {
             assert!((a - b).abs() < 1e-6);
         }
+    }
+
+    #[test]
+    fn relative_gripper_chunks_keep_the_arm_absolute_and_round_trip() {
+        let stats = stats();
+        let q0 = [0.1, 0.5, -0.4, 0.0, 0.3, -0.2, 0.04];
+        let offsets: Vec<[f32; 7]> = vec![[0.01, -0.02, 0.0, 0.0, 0.02, 0.1, 0.002]; 3];
+        let enc = ActionEncoding::fit_relative_gripper(offsets.iter().map(|o| o.as_slice()));
+        assert_eq!(enc, ActionEncoding::RelativeGripper { scale: 0.002 });
+        assert_eq!(enc.name(), "relative_gripper");
+        let truth: Vec<f32> = q0.iter().zip(&offsets[0]).map(|(q, o)| q + o).collect();
+        let mut v = truth.clone();
+        enc.encode(&stats, &mut v, &q0).unwrap();
+        let mut arm = truth.clone();
+        stats.normalize(Quantity::Actions, &mut arm).unwrap();
+        assert_eq!(&v[..6], &arm[..6], "the arm is encoded as absolute");
+        assert!((v[6] - 1.0).abs() < 1e-4, "the gripper relative: {}", v[6]);
+        enc.decode(&stats, &mut v, &q0).unwrap();
+        for (a, b) in v.iter().zip(&truth) {
+            assert!((a - b).abs() < 1e-5, "{a} {b}");
+        }
+        let e = ActionEncoding::RelativeGripper { scale: 0.0 }.decode(&stats, &mut v, &q0).unwrap_err();
+        assert!(e.to_string().contains("scale 6"), "{e}");
     }
 
     #[test]

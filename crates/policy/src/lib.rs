@@ -12,6 +12,8 @@
 //! - [`features`]: how payloads become network inputs (camera pair side by side, normalized
 //!   tactile fields in channel-first layout, normalized joints), used by the latent cache at
 //!   training time and by the runtime on the robot, so the two can never drift apart.
+//! - [`proprio`]: [`ProprioEncoding`], what the proprio context token reads: the joints (the
+//!   paper) and optionally their displacement over the last few frames.
 //! - [`spec`]: [`PolicySpec`], the description a Stage 2 checkpoint carries of how to rebuild
 //!   its network and which frozen Stage 1 checkpoint it was trained against.
 //!
@@ -35,11 +37,13 @@ pub mod actions;
 pub mod chunk;
 pub mod features;
 pub mod model;
+pub mod proprio;
 pub mod spec;
 pub mod variant;
 
 pub use actions::ActionEncoding;
 pub use chunk::ChunkGeometry;
 pub use model::{Stage2Model, TEXT_VOCAB};
+pub use proprio::ProprioEncoding;
 pub use spec::{PolicySpec, SafWidths};
 pub use variant::{LossSet, Stage2Variant};

@@ -77,6 +77,10 @@ pub struct PolicySpec {
     /// was recorded.
     #[serde(default)]
     pub actions: crate::ActionEncoding,
+    /// What the proprio token reads; the joints only in checkpoints written before it was
+    /// recorded.
+    #[serde(default)]
+    pub proprio: crate::ProprioEncoding,
     /// The robot description of the training episodes (their metadata's `robot`), e.g. the
     /// simulator's camera setup; `None` in checkpoints written before it was recorded.
     #[serde(default)]
@@ -88,6 +92,7 @@ impl PolicySpec {
     pub fn mot_config(&self) -> Option<mot_generator::config::MotConfig> {
         let mut cfg = mot_generator::config::MotConfig::preset(&self.preset)?;
         cfg.layers = self.layers;
+        cfg.proprio_dim = self.proprio.dim();
         Some(cfg)
     }
 
@@ -118,6 +123,7 @@ mod tests {
             stage1_weights_fnv64: "00ff".into(),
             video_latent: Some([48, 4, 8]),
             actions: crate::ActionEncoding::Relative { scale: vec![0.1; 7] },
+            proprio: crate::ProprioEncoding { lags: vec![3], scale: vec![0.01; 7] },
             recorded_on: Some("sim-piper; cameras 64 px; overhead workspace".into()),
         };
         let extra = serde_json::json!({ "variant": "tacwam", EXTRA_KEY: spec });
@@ -126,9 +132,12 @@ mod tests {
         let mut old = serde_json::to_value(&spec).unwrap();
         old.as_object_mut().unwrap().remove("video_latent");
         old.as_object_mut().unwrap().remove("actions");
+        old.as_object_mut().unwrap().remove("proprio");
         let old = PolicySpec::from_extra(&serde_json::json!({ EXTRA_KEY: old })).unwrap();
         assert_eq!(old.video_latent, None);
         assert_eq!(old.actions, crate::ActionEncoding::Absolute);
+        assert_eq!(old.proprio, crate::ProprioEncoding::position());
+        assert_eq!(spec.mot_config().unwrap().proprio_dim, 14);
         assert_eq!(spec.saf.config().latent_dim, 128);
         assert!(PolicySpec::from_extra(&serde_json::json!({})).unwrap_err().contains("extra.policy"));
         let bad = serde_json::json!({ EXTRA_KEY: { "variant": "tacwam" } });

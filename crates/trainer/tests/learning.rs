@@ -1,5 +1,5 @@
 //! Learning-sanity checks: what training caches for a frame equals what the runtime builds from
-//! the same observation (train/deploy parity), and the action targets the trainer builds decode
+//! the same observation (train/deploy parity, the proprio displacement terms included), and the action targets the trainer builds decode
 //! back to the recorded actions through the policy's own encoding.
 
 use std::path::{Path, PathBuf};
@@ -52,6 +52,7 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     c.data.held_out_fraction = 0.5;
     c.data.chunk_stride = 8;
     c.model.actions = "relative".into();
+    c.model.proprio_lags = vec![3, 9];
     c.train.max_steps = 1;
     c.output_dir = tmp.path().join("runs/{variant}").display().to_string();
     let report = train(&c, &RunOptions::quiet_cpu()).unwrap();
@@ -59,6 +60,7 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     let device = backend::cpu();
     let mut rt = PolicyRuntime::load(&report.checkpoint, &device, RuntimeOptions::default()).unwrap();
     assert_eq!(rt.spec().actions.name(), "relative");
+    assert_eq!(rt.spec().proprio.lags, [3, 9]);
     let s1_ck = checkpoint::Checkpoint::open(&rt.spec().stage1_checkpoint).unwrap();
     let mut cache =
         LatentCache::open(&c.data.cache_dir, &format!("{}-pixel_unshuffle-v1", s1_ck.info.weights_fnv64)).unwrap();
@@ -68,10 +70,16 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     let (_, z_tac) = shard.get("z_tac").unwrap().clone();
     let (_, joints) = shard.get("joints").unwrap().clone();
 
+    // The trainer's own samples of this episode, one per frame, for the proprio input.
+    let ep = EpisodeLatents::from_shard(&shard, "episode 0").unwrap();
+    let g = ChunkGeometry::paper();
+    let per_frame =
+        Stage2Dataset::new(vec![ep.clone()], g, 1).with_proprio(rt.spec().proprio.clone(), rt.stats()).unwrap();
+    let scale = rt.spec().proprio.scale.clone();
+
     let reader = EpisodeReader::open(path).unwrap();
     rt.reset(&reader.index().meta.prompt).unwrap();
     let frames: Vec<_> = reader.frames(SyncConfig::default()).unwrap().map(|f| f.unwrap()).collect();
-    let g = ChunkGeometry::paper();
     let mut checked = 0;
     for (t, f) in frames.iter().enumerate() {
         let obs = f.observation();
@@ -84,7 +92,21 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
         assert!(max_abs(&a.video, &video[t * v..(t + 1) * v]) <= 1e-6, "video latent of frame {t}");
         let d = a.tactile.len();
         assert!(max_abs(&a.tactile, &z_tac[t * d..(t + 1) * d]) <= 1e-6, "z_tac of frame {t}");
-        assert!(max_abs(&a.proprio, &joints[t * 7..(t + 1) * 7]) <= 1e-6, "proprio of frame {t}");
+        assert_eq!(a.proprio.len(), 21, "joints and two displacement terms");
+        assert!(max_abs(&a.proprio[..7], &joints[t * 7..(t + 1) * 7]) <= 1e-6, "proprio joints of frame {t}");
+        // The displacement terms, compared in physical units (rad, m): the cache holds
+        // normalized joints, so the trainer's displacements carry their round-off divided by
+        // the small displacement scales.
+        let trained =
+            per_frame.batch(&[t], &device).proprio.into_data().convert::<f32>().try_into_vec::<f32>().unwrap();
+        assert_eq!(per_frame.samples[t], (0, t));
+        let physical = |v: &[f32]| -> Vec<f32> { v[7..].iter().zip(&scale).map(|(x, s)| x * s).collect() };
+        assert!(max_abs(&trained[..7], &a.proprio[..7]) <= 1e-6, "trained proprio joints of frame {t}");
+        assert!(max_abs(&physical(&trained), &physical(&a.proprio)) <= 1e-6, "proprio displacements of frame {t}");
+        if t >= 9 {
+            let d3 = frames[t].joints.position()[0] - frames[t - 3].joints.position()[0];
+            assert!((a.proprio[7] * scale[0] - d3).abs() <= 1e-6, "J1 moved {d3} rad over 3 frames to frame {t}");
+        }
         let window: Vec<f32> =
             history::window_indices(t, g.history).iter().flat_map(|&k| z_tac[k * d..(k + 1) * d].to_vec()).collect();
         assert!(max_abs(&a.history, &window) <= 1e-6, "history window at frame {t}");
@@ -93,7 +115,6 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     assert!(checked >= 9);
 
     // The trainer's relative targets decode, through the policy's encoding, to the recorded actions.
-    let ep = EpisodeLatents::from_shard(&shard, "episode 0").unwrap();
     let ds = Stage2Dataset::new(vec![ep], g, 8).with_actions(rt.spec().actions.clone(), rt.stats()).unwrap();
     let b = ds.batch(&[1], &device);
     let t0 = ds.samples[1].1;

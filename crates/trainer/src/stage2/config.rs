@@ -34,9 +34,14 @@ pub struct Stage2Model {
     pub text_len: usize,
     /// Action targets: `absolute` (normalized with the dataset statistics, the paper) or
     /// `relative` (to the joints at the chunk's start, scaled per component by the training
-    /// chunks' RMS offset; see `policy::actions`).
+    /// chunks' RMS offset; see `policy::actions`), or `relative_gripper` (the arm absolute,
+    /// the gripper relative).
     #[serde(default = "absolute")]
     pub actions: String,
+    /// Frames back of the joint displacements the proprio token reads besides the joints
+    /// (`policy::ProprioEncoding`); empty: the joints only (the paper).
+    #[serde(default)]
+    pub proprio_lags: Vec<usize>,
 }
 
 fn absolute() -> String {
@@ -140,7 +145,7 @@ impl Stage2Config {
                 eval_samples: 64,
                 contact_threshold_n: 0.5,
             },
-            model: Stage2Model { preset: "paper".into(), text_len: 128, actions: absolute() },
+            model: Stage2Model { preset: "paper".into(), text_len: 128, actions: absolute(), proprio_lags: Vec::new() },
             loss: Stage2Loss {
                 video: 1.0,
                 action: 1.0,
@@ -173,7 +178,7 @@ impl Stage2Config {
     pub fn cpu() -> Self {
         let mut c = Self::paper();
         c.preset = "cpu".into();
-        c.model = Stage2Model { preset: "tiny".into(), text_len: 16, actions: absolute() };
+        c.model = Stage2Model { preset: "tiny".into(), text_len: 16, actions: absolute(), proprio_lags: Vec::new() };
         c.data.chunk_stride = 4;
         c.loss.decoded_steps = 4;
         c.train.grad_accumulation = 1;
@@ -188,18 +193,22 @@ impl Stage2Config {
         c
     }
 
-    /// The closed-loop candidate recipe (`docs/policies.md`): `cpu` on the 40-per-task
-    /// workspace-framed, noise-perturbed (DART) demos of `runs/demos-sim` with one episode in ten held out, relative
-    /// action chunks, and 5000 steps (about 26 min on 2 cores). It fits the demonstrations two to
-    /// three times better than `cpu` on the default demos, but succeeds in closed loop in 1 of
-    /// 80 trials only (`docs/policies.md`, row 6).
+    /// The closed-loop candidate recipe (`docs/policies.md`, row 11): `cpu` on the 100-per-task
+    /// workspace-framed, noise-perturbed (DART) demos of `runs/demos-sim` with one episode in
+    /// ten held out, absolute arm targets with a relative gripper (`relative_gripper`), a
+    /// proprio token that also reads the joints' displacement over the last 3 frames, and 5000
+    /// steps (about 43 min on 2 cores: 2 min of demos, 41 min of training measured with
+    /// absolute targets on the same data, partly beside another job). It succeeds in 7 of
+    /// 80 trials (twirling 6 of 20, cherry 1 of 20) with `n_action_steps` 32: not yet a
+    /// working policy.
     pub fn sim() -> Self {
         let mut c = Self::cpu();
         c.preset = "sim".into();
         c.data.dir = "runs/demos-sim".into();
         c.data.stage1 = "runs/sim/stage1".into();
         c.data.held_out_fraction = 0.1;
-        c.model.actions = "relative".into();
+        c.model.actions = "relative_gripper".into();
+        c.model.proprio_lags = vec![3];
         c.train.epochs = 100;
         c.train.max_steps = 5000;
         c.train.eval_every = 250;
@@ -264,7 +273,8 @@ mod tests {
         let (s1, s2) = (crate::stage1::Stage1Config::sim(), Stage2Config::sim());
         assert_eq!(s2.data.stage1, s1.output.dir, "Stage 2 reads the recipe's own Stage 1");
         assert_eq!(s2.data.dir, s1.data.dir);
-        assert_eq!(s2.model.actions, "relative");
+        assert_eq!(s2.model.actions, "relative_gripper");
+        assert_eq!(s2.model.proprio_lags, [3]);
         assert_eq!(Stage2Config::cpu().model.actions, "absolute", "the cpu preset keeps the paper's targets");
     }
 }

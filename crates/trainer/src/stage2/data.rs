@@ -3,7 +3,7 @@
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 use losses::contact::{N_CONTACT_LABELS, contact_targets};
 
-use policy::ActionEncoding;
+use policy::{ActionEncoding, ProprioEncoding};
 use tactile_io::stats::{DatasetStats, Quantity};
 
 use super::cache::Shard;
@@ -85,7 +85,8 @@ pub struct Stage2Batch {
     pub action: Tensor<3>,
     /// `true` = padding past the episode end, `[B, H]`.
     pub action_is_pad: Tensor<2, Bool>,
-    /// Normalized joints at `t0`, `[B, 7]`.
+    /// The proprio input at `t0`, `[B, P]`: the normalized joints, then the displacement
+    /// terms of the dataset's [`ProprioEncoding`] (`P = 7` for the paper's token).
     pub proprio: Tensor<2>,
     /// Indices (into `T0:H`) of the futures the targets belong to.
     pub decoded: Vec<usize>,
@@ -136,6 +137,7 @@ impl Stage2Batch {
 struct Physical {
     joints: Vec<Vec<f32>>,
     actions: Vec<Vec<f32>>,
+    stats: DatasetStats,
 }
 
 /// Chunks over cached episodes.
@@ -151,6 +153,7 @@ pub struct Stage2Dataset {
     pub decoded: Vec<usize>,
     /// How the action targets are encoded.
     pub actions: ActionEncoding,
+    proprio: ProprioEncoding,
     physical: Option<Physical>,
 }
 
@@ -170,18 +173,51 @@ impl Stage2Dataset {
             .flat_map(|(e, ep)| geometry.starts(ep.n, stride).into_iter().map(move |t| (e, t)))
             .collect();
         let decoded = decoded_indices(geometry.tactile_horizon, geometry.tactile_horizon);
-        Self { episodes, geometry, samples, decoded, actions: ActionEncoding::Absolute, physical: None }
+        Self {
+            episodes,
+            geometry,
+            samples,
+            decoded,
+            actions: ActionEncoding::Absolute,
+            proprio: ProprioEncoding::position(),
+            physical: None,
+        }
     }
 
     /// Encodes the action targets with `actions` (the cache holds them normalized with `stats`,
     /// the absolute encoding).
     pub fn with_actions(mut self, actions: ActionEncoding, stats: &DatasetStats) -> Result<Self, TrainError> {
-        self.physical = match actions {
-            ActionEncoding::Absolute => None,
-            ActionEncoding::Relative { .. } => Some(self.physical(stats)?),
-        };
+        let mut probe = stats.actions.mean.clone();
+        actions
+            .encode(stats, &mut probe, &stats.joints.mean)
+            .map_err(|e| TrainError::Data { what: "action encoding".into(), detail: e.to_string() })?;
+        if actions.reads_joints() && self.physical.is_none() {
+            self.physical = Some(self.physical(stats)?);
+        }
         self.actions = actions;
         Ok(self)
+    }
+
+    /// Builds the proprio inputs with `proprio` (its displacement terms need the physical joints).
+    pub fn with_proprio(mut self, proprio: ProprioEncoding, stats: &DatasetStats) -> Result<Self, TrainError> {
+        proprio.validate().map_err(|e| TrainError::Data { what: "proprio encoding".into(), detail: e.to_string() })?;
+        if !proprio.lags.is_empty() && self.physical.is_none() {
+            self.physical = Some(self.physical(stats)?);
+        }
+        self.proprio = proprio;
+        Ok(self)
+    }
+
+    /// What the proprio input reads.
+    pub fn proprio(&self) -> &ProprioEncoding {
+        &self.proprio
+    }
+
+    /// The physical joints of the episodes `episodes`, `N_JOINTS` per frame: what
+    /// [`ProprioEncoding::fit`] measures.
+    pub fn physical_joints(&self, episodes: &[usize], stats: &DatasetStats) -> Result<Vec<Vec<f32>>, TrainError> {
+        let p = self.physical(stats)?;
+        Ok(episodes.iter().map(|&e| p.joints[e].clone()).collect())
     }
 
     /// Every episode's joints and actions in physical units (the cache holds them normalized).
@@ -196,6 +232,7 @@ impl Stage2Dataset {
         Ok(Physical {
             joints: self.episodes.iter().map(|e| denorm(Quantity::Joints, &e.joints)).collect::<Result<_, _>>()?,
             actions: self.episodes.iter().map(|e| denorm(Quantity::Actions, &e.actions)).collect::<Result<_, _>>()?,
+            stats: stats.clone(),
         })
     }
 
@@ -262,12 +299,15 @@ impl Stage2Dataset {
             }
             let window: Vec<bool> = ix.history.iter().map(|&t| ep.contact[t]).collect();
             contact.extend(contact_targets(&window));
-            match (&self.physical, &self.actions) {
-                (Some(p), ActionEncoding::Relative { scale }) => {
+            match &self.physical {
+                Some(p) if self.actions.reads_joints() => {
                     let q0 = &p.joints[e][t0 * 7..(t0 + 1) * 7];
-                    for &t in &ix.action {
-                        let a = &p.actions[e][t * 7..(t + 1) * 7];
-                        action.extend((0..7).map(|j| (a[j] - q0[j]) / scale[j]));
+                    let mut chunk: Vec<f32> =
+                        ix.action.iter().flat_map(|&t| p.actions[e][t * 7..(t + 1) * 7].to_vec()).collect();
+                    // `with_actions` checked the encoding against these statistics and the
+                    // chunk holds whole actions, so this cannot fail.
+                    if self.actions.encode(&p.stats, &mut chunk, q0).is_ok() {
+                        action.extend(chunk);
                     }
                 }
                 _ => {
@@ -278,6 +318,11 @@ impl Stage2Dataset {
             }
             pad.extend(ix.action_is_pad.iter().copied());
             proprio.extend_from_slice(&ep.joints[t0 * 7..(t0 + 1) * 7]);
+            if let Some(p) = self.physical.as_ref().filter(|_| !self.proprio.lags.is_empty()) {
+                let at = |t: usize| -> [f32; 7] { std::array::from_fn(|j| p.joints[e][t * 7 + j]) };
+                // `with_proprio` validated the encoding, so this cannot fail.
+                proprio.extend(self.proprio.motion(&at(t0), |lag| at(t0.saturating_sub(lag))).into_iter().flatten());
+            }
             prompts.push(ep.prompt.clone());
         }
         let (f, ht, ha, hw) = (g.video_frames, g.tactile_horizon, g.action_horizon, g.history);
@@ -289,7 +334,7 @@ impl Stage2Dataset {
             contact: Tensor::from_data(TensorData::new(contact, [b, N_CONTACT_LABELS]), device),
             action: Tensor::from_data(TensorData::new(action, [b, ha, 7]), device),
             action_is_pad: Tensor::from_data(TensorData::new(pad, [b, ha]), device),
-            proprio: Tensor::from_data(TensorData::new(proprio, [b, 7]), device),
+            proprio: Tensor::from_data(TensorData::new(proprio, [b, self.proprio.dim()]), device),
             decoded: self.decoded.clone(),
             target_force: Tensor::from_data(TensorData::new(force, [b * kd, 2, 3, 35, 20]), device),
             target_flow: Tensor::from_data(TensorData::new(flow, [b * kd, 2, 3, 35, 20]), device),

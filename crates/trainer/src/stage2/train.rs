@@ -32,7 +32,7 @@ use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps}
 use crate::stage1::data::{episode_files, epoch_order, split_by_task};
 use crate::stage1::{RunOptions, Stage1Config, stage1_checkpoint};
 use crate::{TrainError, config, init};
-use policy::{ActionEncoding, PolicySpec, SafWidths, Stage2Variant};
+use policy::{ActionEncoding, PolicySpec, ProprioEncoding, SafWidths, Stage2Variant};
 
 /// The loss terms, by name (`video`, `action`, `tac_latent`, `tac_decoded`, `contact`, `total`).
 pub type Terms = BTreeMap<String, f64>;
@@ -213,14 +213,35 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             let offsets = data.action_offsets(&train_samples, &stats)?;
             ActionEncoding::fit_relative(offsets.iter().map(|o| o.as_slice()))
         }
+        "relative_gripper" => {
+            let offsets = data.action_offsets(&train_samples, &stats)?;
+            ActionEncoding::fit_relative_gripper(offsets.iter().map(|o| o.as_slice()))
+        }
         other => {
             return Err(config::ConfigError::Invalid(format!(
-                "model.actions {other:?}: expected absolute or relative"
+                "model.actions {other:?}: expected absolute, relative or relative_gripper"
             ))
             .into());
         }
     };
     let data = data.with_actions(actions.clone(), &stats)?;
+    let proprio = if cfg.model.proprio_lags.is_empty() {
+        ProprioEncoding::position()
+    } else {
+        // The runtime keeps the history window's frames, so a lag must lie inside it.
+        let longest = ChunkGeometry::paper().history - 1;
+        if let Some(bad) = cfg.model.proprio_lags.iter().find(|&&l| l == 0 || l > longest) {
+            return Err(config::ConfigError::Invalid(format!(
+                "model.proprio_lags: lag {bad} is outside 1..={longest}"
+            ))
+            .into());
+        }
+        let joints = data.physical_joints(&train_eps, &stats)?;
+        ProprioEncoding::fit(&cfg.model.proprio_lags, joints.iter().map(|j| j.as_slice()))
+    };
+    let data = data.with_proprio(proprio.clone(), &stats)?;
+    let mut mot_cfg = mot_cfg;
+    mot_cfg.proprio_dim = proprio.dim();
     let held_all = data.samples_of(&held_eps);
     let held_all = if held_all.is_empty() { train_samples.clone() } else { held_all };
     let k = (cfg.data.eval_samples as usize).clamp(1, held_all.len().max(1));
@@ -265,6 +286,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         stage1_weights_fnv64: s1.info.weights_fnv64.clone(),
         video_latent: data.episodes.first().map(|e| e.video_dims),
         actions,
+        proprio,
         recorded_on: match episodes.first() {
             Some(p) => Some(
                 tactile_io::episode::EpisodeReader::open(p)
