@@ -188,13 +188,7 @@ impl ActionEncoding {
 mod tests {
     use super::*;
 
-    fn stats() -> DatasetStats {
-        let mut acc = tactile_io::stats::StatsAccumulator::default();
-        for frame in tactile_io::demo::DemoConfig::tiny().frames().take(3) {
-            acc.add_frame(&frame);
-        }
-        acc.finish(DatasetStats::DEFAULT_CLIP_SIGMA).unwrap()
-    }
+    use crate::test_stats as stats;
 
     #[test]
     fn absolute_chunks_are_the_normalized_targets() {

@@ -47,3 +47,13 @@ pub use model::{Stage2Model, TEXT_VOCAB};
 pub use proprio::ProprioEncoding;
 pub use spec::{PolicySpec, SafWidths};
 pub use variant::{LossSet, Stage2Variant};
+
+/// Statistics of three frames of the synthetic tiny demo, for the unit tests.
+#[cfg(test)]
+pub(crate) fn test_stats() -> tactile_io::stats::DatasetStats {
+    let mut acc = tactile_io::stats::StatsAccumulator::default();
+    for frame in tactile_io::demo::DemoConfig::tiny().frames().take(3) {
+        acc.add_frame(&frame);
+    }
+    acc.finish(tactile_io::stats::DatasetStats::DEFAULT_CLIP_SIGMA).unwrap()
+}

@@ -143,13 +143,7 @@ impl ProprioEncoding {
 mod tests {
     use super::*;
 
-    fn stats() -> DatasetStats {
-        let mut acc = tactile_io::stats::StatsAccumulator::default();
-        for frame in tactile_io::demo::DemoConfig::tiny().frames().take(3) {
-            acc.add_frame(&frame);
-        }
-        acc.finish(DatasetStats::DEFAULT_CLIP_SIGMA).unwrap()
-    }
+    use crate::test_stats as stats;
 
     fn normalized(q: &[f32; 7]) -> Vec<f32> {
         let mut v = q.to_vec();
