@@ -150,17 +150,7 @@ impl PolicyRuntime {
             ));
         }
         let geometry = ChunkGeometry::paper();
-        if spec.proprio.max_lag() >= geometry.history {
-            return Err(bad(
-                &dir,
-                format!(
-                    "proprio lag {} reaches past the {}-frame history window the runtime keeps",
-                    spec.proprio.max_lag(),
-                    geometry.history
-                ),
-            ));
-        }
-        spec.proprio.validate().map_err(|e| bad(&dir, e.to_string()))?;
+        spec.proprio.validate(geometry.history).map_err(|e| bad(&dir, e.to_string()))?;
         let saf = s1.load_weights(spec.saf.config().init_autoencoder(device))?;
         let model = ck.load_weights(Stage2Model::new(mot, variant, spec.text_len, device))?;
         Ok(Self {

@@ -37,6 +37,14 @@ pub enum ProprioError {
         /// Its value.
         value: f32,
     },
+    /// A lag of zero, or one reaching past the history window the runtime keeps.
+    #[error("proprio lag {lag}: must lie in 1..{window} (the {window}-frame history window)")]
+    Lag {
+        /// The lag.
+        lag: usize,
+        /// The window's length.
+        window: usize,
+    },
     /// The statistics could not normalize the joints.
     #[error("normalizing joints: {0}")]
     Stats(#[source] StatsError),
@@ -65,11 +73,6 @@ impl ProprioEncoding {
         N_JOINTS * (1 + self.lags.len())
     }
 
-    /// The longest lag (0 for the position-only token): how many past frames the runtime keeps.
-    pub fn max_lag(&self) -> usize {
-        self.lags.iter().copied().max().unwrap_or(0)
-    }
-
     /// The encoding with `lags` and, per lag, the root mean square of `q_t - q_{t-lag}` over
     /// every frame of `episodes` (physical joints, `N_JOINTS` per frame, the start padded with
     /// the first frame), floored at [`MOTION_SCALE_FLOOR`].
@@ -95,8 +98,16 @@ impl ProprioEncoding {
         Self { lags: lags.to_vec(), scale }
     }
 
-    /// Checks that the scales fit the lags and are positive and finite.
-    pub fn validate(&self) -> Result<(), ProprioError> {
+    /// Checks that every lag lies in `1..window` (the runtime keeps the last `window` frames)
+    /// and that the scales fit the lags and are positive and finite.
+    pub fn validate(&self, window: usize) -> Result<(), ProprioError> {
+        if let Some(&lag) = self.lags.iter().find(|&&l| l == 0 || l >= window) {
+            return Err(ProprioError::Lag { lag, window });
+        }
+        self.check_scale()
+    }
+
+    fn check_scale(&self) -> Result<(), ProprioError> {
         if self.scale.len() != self.lags.len() * N_JOINTS {
             return Err(ProprioError::Scale { got: self.scale.len(), lags: self.lags.len() });
         }
@@ -128,7 +139,7 @@ impl ProprioEncoding {
         q: &[f32; N_JOINTS],
         past: impl Fn(usize) -> [f32; N_JOINTS],
     ) -> Result<Vec<f32>, ProprioError> {
-        self.validate()?;
+        self.check_scale()?;
         let mut out = Vec::with_capacity(self.lags.len() * N_JOINTS);
         for (k, &lag) in self.lags.iter().enumerate() {
             let before = past(lag);
@@ -155,7 +166,6 @@ mod tests {
     fn the_default_is_the_papers_position_token() {
         let e = ProprioEncoding::position();
         assert_eq!(e.dim(), 7);
-        assert_eq!(e.max_lag(), 0);
         let q = [0.5; 7];
         assert_eq!(e.encode(&stats(), &q, |_| unreachable!()).unwrap(), normalized(&q));
     }
@@ -183,6 +193,11 @@ mod tests {
         assert!(matches!(bad.encode(&stats(), &[0.0; 7], |_| [0.0; 7]), Err(ProprioError::Scale { got: 6, lags: 1 })));
         let zero = ProprioEncoding { lags: vec![2], scale: vec![0.0; 7] };
         assert!(matches!(zero.encode(&stats(), &[0.0; 7], |_| [0.0; 7]), Err(ProprioError::BadScale { index: 0, .. })));
+        let lag0 = ProprioEncoding { lags: vec![0], scale: vec![1.0; 7] };
+        assert!(matches!(lag0.validate(32), Err(ProprioError::Lag { lag: 0, window: 32 })));
+        let long = ProprioEncoding { lags: vec![32], scale: vec![1.0; 7] };
+        assert!(matches!(long.validate(32), Err(ProprioError::Lag { lag: 32, .. })));
+        assert!(ProprioEncoding { lags: vec![31], scale: vec![1.0; 7] }.validate(32).is_ok());
         // A spec written before the field existed reads as the position token.
         let old: ProprioEncoding = serde_json::from_str("{}").unwrap();
         assert_eq!(old, ProprioEncoding::position());

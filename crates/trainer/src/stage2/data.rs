@@ -200,7 +200,9 @@ impl Stage2Dataset {
 
     /// Builds the proprio inputs with `proprio` (its displacement terms need the physical joints).
     pub fn with_proprio(mut self, proprio: ProprioEncoding, stats: &DatasetStats) -> Result<Self, TrainError> {
-        proprio.validate().map_err(|e| TrainError::Data { what: "proprio encoding".into(), detail: e.to_string() })?;
+        proprio
+            .validate(self.geometry.history)
+            .map_err(|e| TrainError::Data { what: "proprio encoding".into(), detail: e.to_string() })?;
         if !proprio.lags.is_empty() && self.physical.is_none() {
             self.physical = Some(self.physical(stats)?);
         }
@@ -208,16 +210,19 @@ impl Stage2Dataset {
         Ok(self)
     }
 
-    /// What the proprio input reads.
-    pub fn proprio(&self) -> &ProprioEncoding {
-        &self.proprio
-    }
-
     /// The physical joints of the episodes `episodes`, `N_JOINTS` per frame: what
     /// [`ProprioEncoding::fit`] measures.
     pub fn physical_joints(&self, episodes: &[usize], stats: &DatasetStats) -> Result<Vec<Vec<f32>>, TrainError> {
-        let p = self.physical(stats)?;
+        let p = self.physical_view(stats)?;
         Ok(episodes.iter().map(|&e| p.joints[e].clone()).collect())
+    }
+
+    /// The physical arrays: the ones already built, else built now.
+    fn physical_view(&self, stats: &DatasetStats) -> Result<std::borrow::Cow<'_, Physical>, TrainError> {
+        Ok(match &self.physical {
+            Some(p) => std::borrow::Cow::Borrowed(p),
+            None => std::borrow::Cow::Owned(self.physical(stats)?),
+        })
     }
 
     /// Every episode's joints and actions in physical units (the cache holds them normalized).
@@ -239,7 +244,7 @@ impl Stage2Dataset {
     /// The offsets `a_{t0+k} - q_{t0}` (physical) of every unpadded action of the samples
     /// `indices`, `N_JOINTS` values each: what [`ActionEncoding::fit_relative`] measures.
     pub fn action_offsets(&self, indices: &[usize], stats: &DatasetStats) -> Result<Vec<[f32; 7]>, TrainError> {
-        let p = self.physical(stats)?;
+        let p = self.physical_view(stats)?;
         let mut out = Vec::new();
         for &i in indices {
             let (e, t0) = self.samples[i];
@@ -305,10 +310,9 @@ impl Stage2Dataset {
                     let mut chunk: Vec<f32> =
                         ix.action.iter().flat_map(|&t| p.actions[e][t * 7..(t + 1) * 7].to_vec()).collect();
                     // `with_actions` checked the encoding against these statistics and the
-                    // chunk holds whole actions, so this cannot fail.
-                    if self.actions.encode(&p.stats, &mut chunk, q0).is_ok() {
-                        action.extend(chunk);
-                    }
+                    // chunk holds whole actions: an error here is a bug, not bad data.
+                    self.actions.encode(&p.stats, &mut chunk, q0).expect("action encoding validated by with_actions");
+                    action.extend(chunk);
                 }
                 _ => {
                     for &t in &ix.action {
@@ -320,8 +324,9 @@ impl Stage2Dataset {
             proprio.extend_from_slice(&ep.joints[t0 * 7..(t0 + 1) * 7]);
             if let Some(p) = self.physical.as_ref().filter(|_| !self.proprio.lags.is_empty()) {
                 let at = |t: usize| -> [f32; 7] { std::array::from_fn(|j| p.joints[e][t * 7 + j]) };
-                // `with_proprio` validated the encoding, so this cannot fail.
-                proprio.extend(self.proprio.motion(&at(t0), |lag| at(t0.saturating_sub(lag))).into_iter().flatten());
+                // `with_proprio` validated the encoding: an error here is a bug, not bad data.
+                let motion = self.proprio.motion(&at(t0), |lag| at(t0.saturating_sub(lag)));
+                proprio.extend(motion.expect("proprio encoding validated by with_proprio"));
             }
             prompts.push(ep.prompt.clone());
         }

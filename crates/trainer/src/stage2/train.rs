@@ -228,17 +228,13 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let proprio = if cfg.model.proprio_lags.is_empty() {
         ProprioEncoding::position()
     } else {
-        // The runtime keeps the history window's frames, so a lag must lie inside it.
-        let longest = ChunkGeometry::paper().history - 1;
-        if let Some(bad) = cfg.model.proprio_lags.iter().find(|&&l| l == 0 || l > longest) {
-            return Err(config::ConfigError::Invalid(format!(
-                "model.proprio_lags: lag {bad} is outside 1..={longest}"
-            ))
-            .into());
-        }
         let joints = data.physical_joints(&train_eps, &stats)?;
         ProprioEncoding::fit(&cfg.model.proprio_lags, joints.iter().map(|j| j.as_slice()))
     };
+    // The runtime keeps the history window's frames, so a lag must lie inside it.
+    proprio
+        .validate(data.geometry.history)
+        .map_err(|e| config::ConfigError::Invalid(format!("model.proprio_lags: {e}")))?;
     let data = data.with_proprio(proprio.clone(), &stats)?;
     let mut mot_cfg = mot_cfg;
     mot_cfg.proprio_dim = proprio.dim();
