@@ -54,6 +54,10 @@ pub(crate) struct Args {
     /// Actions executed per chunk before the next inference.
     #[arg(long, default_value_t = 32)]
     n_action_steps: usize,
+    /// Action chunks sampled from independent noise and averaged per inference (1: one sample,
+    /// the paper).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    samples: u32,
     /// Charge inference slower than this many ms to the simulated world (held ticks); default:
     /// the world waits for the policy.
     #[arg(long)]
@@ -135,7 +139,7 @@ fn run_piper(
     let stdin = std::io::stdin();
     for m in methods {
         let MethodSource::Checkpoint(path) = &m.source else { continue };
-        let mut runtime = Some(deploy::PolicyRuntime::load(path, device, deploy::RuntimeOptions::default())?);
+        let mut runtime = Some(deploy::PolicyRuntime::load(path, device, runtime_options(args))?);
         for &task in tasks {
             for trial in 0..args.trials {
                 println!("{} / {} / trial {trial}: reset the scene, then Enter (q Enter quits)", m.name, task.name());
@@ -289,6 +293,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             deadline_s: args.deadline_ms.map(|ms| ms / 1e3),
             ..LoopConfig::default()
         },
+        runtime: runtime_options(args),
         env,
     };
     let names: Vec<&str> = methods.iter().map(|m| m.name.as_str()).collect();
@@ -347,7 +352,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     let wall = started.elapsed().as_secs_f64();
     let header = format!(
-        "Simulator, {} trials per task and method, condition seed {}{}, `n_action_steps` {}, virtual pacing{}. Wall time {:.0} s ({:.0} s of trials) on this machine.{}",
+        "Simulator, {} trials per task and method, condition seed {}{}, `n_action_steps` {}{}, virtual pacing{}. Wall time {:.0} s ({:.0} s of trials) on this machine.{}",
         args.trials,
         args.seed,
         match args.conditions {
@@ -356,6 +361,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
                 " (**the demonstrations' own seeds**: a memorization check, not a test)",
         },
         args.n_action_steps,
+        if args.samples > 1 { format!(", {} samples averaged per chunk", args.samples) } else { String::new() },
         args.deadline_ms.map(|d| format!(" with a {d} ms deadline")).unwrap_or_default(),
         wall,
         trials_s,
@@ -373,4 +379,8 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     println!("results in {} ({:.0} s)", args.out.display(), wall);
     Ok(())
+}
+
+fn runtime_options(args: &Args) -> deploy::RuntimeOptions {
+    deploy::RuntimeOptions { samples: args.samples as usize, ..Default::default() }
 }

@@ -42,11 +42,16 @@ pub struct RuntimeOptions {
     pub n_steps: usize,
     /// Also predict the tactile future (joint sampling + `R_tac`) with every chunk.
     pub predict_tactile: bool,
+    /// Chunks sampled from independent noise and averaged into the one returned (1: a single
+    /// sample, the paper): `infer(obs, seed)` returns the mean of the single-sample chunks of
+    /// seeds `seed..seed + samples`, run as one batch. More approaches the conditional mean
+    /// chunk. The fast sampler only; joint sampling always draws one.
+    pub samples: usize,
 }
 
 impl Default for RuntimeOptions {
     fn default() -> Self {
-        Self { n_steps: 20, predict_tactile: false }
+        Self { n_steps: 20, predict_tactile: false, samples: 1 }
     }
 }
 
@@ -272,14 +277,39 @@ impl PolicyRuntime {
         let ha = g.action_horizon;
         let noise = Tensor::<1>::from_floats(standard_normals(&mut rng, ha * N_JOINTS).as_slice(), d)
             .reshape([1, ha, N_JOINTS]);
+        let extra = self.options.samples.max(1) - 1;
         let mixing = Mixing::new(self.variant.mask());
         let has_tactile = self.variant.has_tactile();
         let model_err = |e: mot_generator::model::MotError| DeployError::Model(e.to_string());
 
         let (action, prediction) = match sampler {
             Sampler::Fast => {
-                let query = ActionQuery { video0, tactile0: has_tactile.then_some(tactile0), noise, context, proprio };
-                (sample_actions(&self.model.mot, query, &self.schedule, mixing).map_err(model_err)?, None)
+                // Sample j draws its noise as a single-sample chunk of seed `seed + j` would, so
+                // the average is the mean of those chunks.
+                let k = 1 + extra;
+                let noise = if extra == 0 {
+                    noise
+                } else {
+                    let mut all = vec![noise];
+                    for j in 1..k as u64 {
+                        let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(j));
+                        all.push(
+                            Tensor::<1>::from_floats(standard_normals(&mut rng, ha * N_JOINTS).as_slice(), d)
+                                .reshape([1, ha, N_JOINTS]),
+                        );
+                    }
+                    Tensor::cat(all, 0)
+                };
+                let batch = |t: Tensor<3>| if k == 1 { t } else { Tensor::cat(vec![t; k], 0) };
+                let query = ActionQuery {
+                    video0: if k == 1 { video0 } else { Tensor::cat(vec![video0; k], 0) },
+                    tactile0: has_tactile.then(|| batch(tactile0)),
+                    noise,
+                    context: batch(context),
+                    proprio: if k == 1 { proprio } else { Tensor::cat(vec![proprio; k], 0) },
+                };
+                let a = sample_actions(&self.model.mot, query, &self.schedule, mixing).map_err(model_err)?;
+                (if k == 1 { a } else { a.mean_dim(0) }, None)
             }
             Sampler::Joint => {
                 let vf = g.video_frames - 1;

@@ -42,6 +42,7 @@ pub fn write_untrained_policy(
         actions: policy::ActionEncoding::Absolute,
         proprio: policy::ProprioEncoding::position(),
         recorded_on: None,
+        action_width: None,
     };
     let model = Stage2Model::new(mot, variant, spec.text_len, device);
     let mut info = CheckpointInfo::new("stage2", 0, 0);

@@ -70,6 +70,35 @@ fn the_fast_path_equals_joint_sampling_and_joint_sampling_predicts_forces() {
 }
 
 #[test]
+fn averaged_samples_are_the_mean_of_the_single_sample_chunks_of_consecutive_seeds() {
+    let device = backend::cpu();
+    let dir = tempfile::tempdir().unwrap();
+    let stats = checkpoint::doc_stats();
+    let path = write_untrained_policy(dir.path(), Stage2Variant::Tacwam, tiny(), "tiny", &stats, &device).unwrap();
+    let obs = observations(4);
+    let load = |samples| {
+        let mut rt = PolicyRuntime::load(&path, &device, RuntimeOptions { samples, ..Default::default() }).unwrap();
+        rt.reset("pick up the chip").unwrap();
+        for o in &obs[..3] {
+            rt.observe(o).unwrap();
+        }
+        rt
+    };
+    let (mut one, mut three) = (load(1), load(3));
+    let singles: Vec<_> = (7..10).map(|s| one.infer(&obs[3], s).unwrap().actions).collect();
+    let mean: Vec<tactile_io::payload::Action> = (0..32)
+        .map(|i| {
+            let t: Vec<f32> = (0..7).map(|j| singles.iter().map(|c| c[i].target()[j]).sum::<f32>() / 3.0).collect();
+            tactile_io::payload::Action::new(&t).unwrap()
+        })
+        .collect();
+    let avg = three.infer(&obs[3], 7).unwrap().actions;
+    let d = max_diff(&avg, &mean);
+    assert!(d <= 1e-5, "averaged chunk vs the mean of the three single chunks: {d}");
+    assert!(max_diff(&avg, &singles[0]) > 1e-4, "averaging changes the chunk");
+}
+
+#[test]
 fn variants_that_read_future_tokens_sample_jointly_and_fast_wam_has_no_touch() {
     let device = backend::cpu();
     let stats = checkpoint::doc_stats();

@@ -73,6 +73,8 @@ pub struct EvalConfig {
     pub threads: usize,
     /// The loop's settings (pacing, action steps per chunk).
     pub loop_config: LoopConfig,
+    /// The learned policies' runtime settings (sampler steps, samples averaged per chunk).
+    pub runtime: RuntimeOptions,
     /// Sensor sizes.
     pub env: EnvConfig,
 }
@@ -266,7 +268,7 @@ pub fn run_trials(
                         MethodSource::Checkpoint(path) => {
                             let rt = match runtimes.remove(&m) {
                                 Some(rt) => rt,
-                                None => PolicyRuntime::load(path, device, RuntimeOptions::default())?,
+                                None => PolicyRuntime::load(path, device, cfg.runtime.clone())?,
                             };
                             let (row, rt) = policy_trial(&method.name, rt, c, cfg)?;
                             runtimes.insert(m, rt);

@@ -77,6 +77,7 @@ fn one_twirling_demonstration_is_reproduced_open_loop_and_succeeds_closed_loop()
         record: RecordMode::None,
         threads: 1,
         loop_config: LoopConfig { n_action_steps: 8, ..LoopConfig::default() },
+        runtime: Default::default(),
         env,
     };
     let rows = run_trials(&cfg, &device, &|_, _, _| {}).unwrap();

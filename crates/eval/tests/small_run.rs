@@ -40,6 +40,7 @@ fn results_tables_records_and_rollouts_of_a_small_run() {
         record: RecordMode::All,
         threads: 2,
         loop_config: LoopConfig { max_ticks: 120, ..LoopConfig::default() },
+        runtime: Default::default(),
         env: EnvConfig::tiny(),
     };
     let rows = run_trials(&cfg, &device, &|_, _, _| {}).unwrap();

@@ -85,13 +85,21 @@ pub struct PolicySpec {
     /// simulator's camera setup; `None` in checkpoints written before it was recorded.
     #[serde(default)]
     pub recorded_on: Option<String>,
+    /// The action expert's `[hidden, ffn]` widths where the run replaced the preset's; `None`:
+    /// the preset's.
+    #[serde(default)]
+    pub action_width: Option<[usize; 2]>,
 }
 
 impl PolicySpec {
-    /// The generator config: the preset with the recorded layer count.
+    /// The generator config: the preset with the recorded layer count and action widths.
     pub fn mot_config(&self) -> Option<mot_generator::config::MotConfig> {
         let mut cfg = mot_generator::config::MotConfig::preset(&self.preset)?;
         cfg.layers = self.layers;
+        if let Some([hidden, ffn]) = self.action_width {
+            cfg.action.hidden = hidden;
+            cfg.action.ffn = ffn;
+        }
         cfg.proprio_dim = self.proprio.dim();
         Some(cfg)
     }
@@ -125,6 +133,7 @@ mod tests {
             actions: crate::ActionEncoding::Relative { scale: vec![0.1; 7] },
             proprio: crate::ProprioEncoding { lags: vec![3], scale: vec![0.01; 7] },
             recorded_on: Some("sim-piper; cameras 64 px; overhead workspace".into()),
+            action_width: Some([128, 256]),
         };
         let extra = serde_json::json!({ "variant": "tacwam", EXTRA_KEY: spec });
         assert_eq!(PolicySpec::from_extra(&extra).unwrap(), spec);
@@ -133,11 +142,19 @@ mod tests {
         old.as_object_mut().unwrap().remove("video_latent");
         old.as_object_mut().unwrap().remove("actions");
         old.as_object_mut().unwrap().remove("proprio");
+        old.as_object_mut().unwrap().remove("action_width");
         let old = PolicySpec::from_extra(&serde_json::json!({ EXTRA_KEY: old })).unwrap();
         assert_eq!(old.video_latent, None);
         assert_eq!(old.actions, crate::ActionEncoding::Absolute);
         assert_eq!(old.proprio, crate::ProprioEncoding::position());
+        assert_eq!(old.mot_config().unwrap().action.hidden, 64, "no recorded widths: the preset's");
         assert_eq!(spec.mot_config().unwrap().proprio_dim, 14);
+        let action = spec.mot_config().unwrap().action;
+        assert_eq!(
+            (action.hidden, action.ffn, action.io_dim),
+            (128, 256, 7),
+            "the recorded widths replace the preset's"
+        );
         assert_eq!(spec.saf.config().latent_dim, 128);
         assert!(PolicySpec::from_extra(&serde_json::json!({})).unwrap_err().contains("extra.policy"));
         let bad = serde_json::json!({ EXTRA_KEY: { "variant": "tacwam" } });

@@ -123,6 +123,30 @@ impl LatentCache {
         self.manifest.episodes.is_empty()
     }
 
+    /// The shard of `episode` when the cache holds a valid one (its entry matches the file's
+    /// fingerprint and the shard reads back), else `None`.
+    pub fn lookup(&self, episode: &Path) -> Result<Option<Shard>, TrainError> {
+        let name = episode_name(episode);
+        let fingerprint = file_fingerprint(episode)?;
+        if let Some(entry) = self.manifest.episodes.get(&name)
+            && entry.fingerprint == fingerprint
+            && let Ok(shard) = read_shard(&self.dir.join(&entry.shard))
+        {
+            return Ok(Some(shard));
+        }
+        Ok(None)
+    }
+
+    /// Stores `shard` as `episode`'s and records it in the manifest.
+    pub fn insert(&mut self, episode: &Path, shard: &Shard) -> Result<(), TrainError> {
+        let name = episode_name(episode);
+        let fingerprint = file_fingerprint(episode)?;
+        let file = format!("{}.safetensors", name.trim_end_matches(".mcap"));
+        write_shard(&self.dir.join(&file), shard)?;
+        self.manifest.episodes.insert(name, Entry { fingerprint, shard: file });
+        self.save_manifest()
+    }
+
     /// The shard of `episode`: read when its entry is valid, else computed by `build`, stored
     /// and returned.
     pub fn get_or_build(
@@ -130,24 +154,74 @@ impl LatentCache {
         episode: &Path,
         build: impl FnOnce() -> Result<Shard, TrainError>,
     ) -> Result<(Shard, CacheStatus), TrainError> {
-        let name = episode.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let fingerprint = file_fingerprint(episode)?;
-        if let Some(entry) = self.manifest.episodes.get(&name)
-            && entry.fingerprint == fingerprint
-        {
-            let path = self.dir.join(&entry.shard);
-            if let Ok(shard) = read_shard(&path) {
-                return Ok((shard, CacheStatus::Hit));
-            }
+        if let Some(shard) = self.lookup(episode)? {
+            return Ok((shard, CacheStatus::Hit));
         }
         let shard = build()?;
-        let file = format!("{}.safetensors", name.trim_end_matches(".mcap"));
-        let path = self.dir.join(&file);
-        write_shard(&path, &shard)?;
-        self.manifest.episodes.insert(name, Entry { fingerprint, shard: file });
-        self.save_manifest()?;
+        self.insert(episode, &shard)?;
         Ok((shard, CacheStatus::Miss))
     }
+
+    /// The shards of all `episodes`, in order: hits read back, misses built by `build` on
+    /// `threads` threads at once (each stored as soon as it is built, so an interrupted build
+    /// keeps what it finished). `on_done` sees each episode's status as it completes. The first
+    /// error stops the build and is returned.
+    pub fn get_or_build_all(
+        &mut self,
+        episodes: &[PathBuf],
+        threads: usize,
+        build: impl Fn(&Path) -> Result<Shard, TrainError> + Sync,
+        mut on_done: impl FnMut(CacheStatus),
+    ) -> Result<Vec<Shard>, TrainError> {
+        let mut shards: Vec<Option<Shard>> = Vec::with_capacity(episodes.len());
+        let mut misses = Vec::new();
+        for (i, path) in episodes.iter().enumerate() {
+            let hit = self.lookup(path)?;
+            if hit.is_some() {
+                on_done(CacheStatus::Hit);
+            } else {
+                misses.push(i);
+            }
+            shards.push(hit);
+        }
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let failed = std::sync::atomic::AtomicBool::new(false);
+        let (tx, rx) = std::sync::mpsc::channel::<(usize, Result<Shard, TrainError>)>();
+        std::thread::scope(|scope| -> Result<(), TrainError> {
+            for _ in 0..threads.clamp(1, misses.len().max(1)) {
+                let (tx, next, failed, misses, build) = (tx.clone(), &next, &failed, &misses, &build);
+                scope.spawn(move || {
+                    use std::sync::atomic::Ordering;
+                    while !failed.load(Ordering::Relaxed) {
+                        let k = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(&i) = misses.get(k) else { break };
+                        if tx.send((i, build(&episodes[i]))).is_err() {
+                            break;
+                        }
+                    }
+                });
+            }
+            drop(tx);
+            for (i, built) in rx {
+                match built.and_then(|shard| self.insert(&episodes[i], &shard).map(|()| shard)) {
+                    Ok(shard) => {
+                        shards[i] = Some(shard);
+                        on_done(CacheStatus::Miss);
+                    }
+                    Err(e) => {
+                        failed.store(true, std::sync::atomic::Ordering::Relaxed);
+                        return Err(e);
+                    }
+                }
+            }
+            Ok(())
+        })?;
+        Ok(shards.into_iter().map(|s| s.expect("every episode is a hit or a built miss")).collect())
+    }
+}
+
+fn episode_name(episode: &Path) -> String {
+    episode.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
 }
 
 fn write_shard(path: &Path, shard: &Shard) -> Result<(), TrainError> {
@@ -242,5 +316,65 @@ mod tests {
         let (s, st) = c.get_or_build(&ep, || build(6.0)).unwrap();
         assert_eq!((st, s.get("z_tac").unwrap().1[0]), (CacheStatus::Miss, 6.0));
         assert!(s.get("nope").unwrap_err().to_string().contains("nope"));
+    }
+
+    #[test]
+    fn a_parallel_build_keeps_order_stores_every_shard_and_stops_at_the_first_error() {
+        let tmp = tempfile::tempdir().unwrap();
+        let eps: Vec<PathBuf> = (0..7)
+            .map(|i| {
+                let p = tmp.path().join(format!("chip_{i:05}.mcap"));
+                fs::write(&p, format!("episode {i}")).unwrap();
+                p
+            })
+            .collect();
+        let dir = tmp.path().join("cache");
+        let mut c = LatentCache::open(&dir, "k").unwrap();
+        c.get_or_build(&eps[2], || Ok(shard(2.0))).unwrap();
+        let value = |p: &Path| p.file_stem().unwrap().to_string_lossy()[5..].parse::<f32>().unwrap();
+        let built = std::sync::atomic::AtomicUsize::new(0);
+        let mut seen = Vec::new();
+        let shards = c
+            .get_or_build_all(
+                &eps,
+                3,
+                |p| {
+                    built.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                    Ok(shard(value(p)))
+                },
+                |st| seen.push(st),
+            )
+            .unwrap();
+        let values: Vec<f32> = shards.iter().map(|s| s.get("z_tac").unwrap().1[0]).collect();
+        assert_eq!(values, [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0], "shards come back in the episodes' order");
+        assert_eq!(built.into_inner(), 6, "the one cached episode is not rebuilt");
+        assert_eq!(seen.iter().filter(|&&s| s == CacheStatus::Hit).count(), 1);
+        assert_eq!(seen.len(), 7);
+        // Everything built was stored: a reopened cache hits all of it.
+        let c2 = LatentCache::open(&dir, "k").unwrap();
+        assert_eq!(c2.len(), 7);
+        for p in &eps {
+            assert_eq!(c2.lookup(p).unwrap().unwrap().get("z_tac").unwrap().1[0], value(p));
+        }
+
+        // A failing build is reported, and what finished before it stays stored.
+        let dir = tmp.path().join("cache2");
+        let mut c = LatentCache::open(&dir, "k").unwrap();
+        let err = c
+            .get_or_build_all(
+                &eps,
+                1,
+                |p| {
+                    if value(p) == 3.0 {
+                        Err(TrainError::Data { what: p.display().to_string(), detail: "bad frame".into() })
+                    } else {
+                        Ok(shard(value(p)))
+                    }
+                },
+                |_| {},
+            )
+            .unwrap_err();
+        assert!(err.to_string().contains("chip_00003.mcap"), "{err}");
+        assert!(LatentCache::open(&dir, "k").unwrap().lookup(&eps[2]).unwrap().is_some());
     }
 }

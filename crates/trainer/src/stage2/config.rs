@@ -42,6 +42,10 @@ pub struct Stage2Model {
     /// (`policy::ProprioEncoding`); empty: the joints only (the paper).
     #[serde(default)]
     pub proprio_lags: Vec<usize>,
+    /// The action expert's `[hidden, ffn]` widths, replacing the preset's (empty: the
+    /// preset's). Recorded in the checkpoint's `PolicySpec`.
+    #[serde(default)]
+    pub action_width: Vec<usize>,
 }
 
 fn absolute() -> String {
@@ -145,7 +149,13 @@ impl Stage2Config {
                 eval_samples: 64,
                 contact_threshold_n: 0.5,
             },
-            model: Stage2Model { preset: "paper".into(), text_len: 128, actions: absolute(), proprio_lags: Vec::new() },
+            model: Stage2Model {
+                preset: "paper".into(),
+                text_len: 128,
+                actions: absolute(),
+                proprio_lags: Vec::new(),
+                action_width: Vec::new(),
+            },
             loss: Stage2Loss {
                 video: 1.0,
                 action: 1.0,
@@ -178,7 +188,13 @@ impl Stage2Config {
     pub fn cpu() -> Self {
         let mut c = Self::paper();
         c.preset = "cpu".into();
-        c.model = Stage2Model { preset: "tiny".into(), text_len: 16, actions: absolute(), proprio_lags: Vec::new() };
+        c.model = Stage2Model {
+            preset: "tiny".into(),
+            text_len: 16,
+            actions: absolute(),
+            proprio_lags: Vec::new(),
+            action_width: Vec::new(),
+        };
         c.data.chunk_stride = 4;
         c.loss.decoded_steps = 4;
         c.train.grad_accumulation = 1;

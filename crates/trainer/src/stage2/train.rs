@@ -183,18 +183,25 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let contact = ContactThreshold { force_n: cfg.data.contact_threshold_n };
     let bar = progress_bar(opts.progress, episodes.len() as u64, "latent cache");
     let (mut hits, mut misses) = (0usize, 0usize);
-    let mut latents = Vec::with_capacity(episodes.len());
-    for path in &episodes {
-        let (shard, status) = cache.get_or_build(path, || {
-            encode_episode(path, &stats, &saf.encoder, &PixelUnshuffleEncoder, contact, &plain)
-        })?;
-        match status {
-            CacheStatus::Hit => hits += 1,
-            CacheStatus::Miss => misses += 1,
-        }
-        latents.push(EpisodeLatents::from_shard(&shard, &path.display().to_string())?);
-        bar.inc(1);
-    }
+    // Encoding runs the small Stage 1 networks on one core each: episodes are built side by side.
+    let threads = std::thread::available_parallelism().map_or(1, usize::from);
+    let shards = cache.get_or_build_all(
+        &episodes,
+        threads,
+        |path| encode_episode(path, &stats, &saf.encoder, &PixelUnshuffleEncoder, contact, &plain),
+        |status| {
+            match status {
+                CacheStatus::Hit => hits += 1,
+                CacheStatus::Miss => misses += 1,
+            }
+            bar.inc(1);
+        },
+    )?;
+    let latents = shards
+        .iter()
+        .zip(&episodes)
+        .map(|(shard, path)| EpisodeLatents::from_shard(shard, &path.display().to_string()))
+        .collect::<Result<Vec<_>, _>>()?;
     bar.finish_and_clear();
     let tasks: Vec<String> = latents.iter().map(|e| e.task.clone()).collect();
     let (train_eps, held_eps) = split_by_task(&tasks, cfg.data.held_out_fraction, cfg.train.seed);
@@ -238,6 +245,20 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let data = data.with_proprio(proprio.clone(), &stats)?;
     let mut mot_cfg = mot_cfg;
     mot_cfg.proprio_dim = proprio.dim();
+    let action_width = match cfg.model.action_width[..] {
+        [] => None,
+        [hidden, ffn] if hidden > 0 && ffn > 0 => Some([hidden, ffn]),
+        ref other => {
+            return Err(config::ConfigError::Invalid(format!(
+                "model.action_width {other:?}: expected [] (the preset's) or [hidden, ffn], both at least 1"
+            ))
+            .into());
+        }
+    };
+    if let Some([hidden, ffn]) = action_width {
+        mot_cfg.action.hidden = hidden;
+        mot_cfg.action.ffn = ffn;
+    }
     let held_all = data.samples_of(&held_eps);
     let held_all = if held_all.is_empty() { train_samples.clone() } else { held_all };
     let k = (cfg.data.eval_samples as usize).clamp(1, held_all.len().max(1));
@@ -283,6 +304,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         video_latent: data.episodes.first().map(|e| e.video_dims),
         actions,
         proprio,
+        action_width,
         recorded_on: match episodes.first() {
             Some(p) => Some(
                 tactile_io::episode::EpisodeReader::open(p)
