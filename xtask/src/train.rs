@@ -16,8 +16,8 @@ pub(crate) struct Args {
     stage: String,
     /// Named preset both stages start from: cpu (tiny generator, CPU-sized, the default demos),
     /// sim (the closed-loop candidate recipe: 100 workspace-framed, noise-perturbed demos per
-    /// task, absolute arm and relative gripper targets, a proprio lag of 3 frames, 5000 steps;
-    /// see docs/policies.md), paper, smoke.
+    /// task, absolute arm and relative gripper targets, a proprio lag of 3 frames, the action
+    /// expert at 128 / 256, 10,000 steps; see docs/policies.md), paper, smoke.
     #[arg(long, default_value = "cpu")]
     preset: String,
     /// TOML file merged over the Stage 2 preset (over Stage 1's with `--stage 1`).

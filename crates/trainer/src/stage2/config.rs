@@ -209,14 +209,15 @@ impl Stage2Config {
         c
     }
 
-    /// The closed-loop candidate recipe (`docs/policies.md`, row 11): `cpu` on the 100-per-task
+    /// The closed-loop candidate recipe (`docs/policies.md`, row 15): `cpu` on the 100-per-task
     /// workspace-framed, noise-perturbed (DART) demos of `runs/demos-sim` with one episode in
     /// ten held out, absolute arm targets with a relative gripper (`relative_gripper`), a
-    /// proprio token that also reads the joints' displacement over the last 3 frames, and 5000
-    /// steps (about 43 min on 2 cores: 2 min of demos, 41 min of training measured with
-    /// absolute targets on the same data, partly beside another job). It succeeds in 7 of
-    /// 80 trials (twirling 6 of 20, cherry 1 of 20) with `n_action_steps` 32: not yet a
-    /// working policy.
+    /// proprio token that also reads the joints' displacement over the last 3 frames, the
+    /// action expert widened to 128 / 256, and 10,000 steps (Stage 2 measured at 2916 s on 2
+    /// cores, partly beside evaluations; with demos, Stage 1 and the latent cache about an
+    /// hour, not timed end to end). It succeeds in 12 of 80 trials (twirling 12 of 20) with
+    /// `n_action_steps` 32, and in 18 of 80 (twirling 17 of 20) with 4 samples averaged per
+    /// chunk: not yet a working policy on the grasping tasks and wiping.
     pub fn sim() -> Self {
         let mut c = Self::cpu();
         c.preset = "sim".into();
@@ -225,8 +226,9 @@ impl Stage2Config {
         c.data.held_out_fraction = 0.1;
         c.model.actions = "relative_gripper".into();
         c.model.proprio_lags = vec![3];
+        c.model.action_width = vec![128, 256];
         c.train.epochs = 100;
-        c.train.max_steps = 5000;
+        c.train.max_steps = 10_000;
         c.train.eval_every = 250;
         c.train.checkpoint_every = 1000;
         c.output_dir = "runs/sim/{variant}".into();
@@ -291,6 +293,8 @@ mod tests {
         assert_eq!(s2.data.dir, s1.data.dir);
         assert_eq!(s2.model.actions, "relative_gripper");
         assert_eq!(s2.model.proprio_lags, [3]);
+        assert_eq!(s2.model.action_width, [128, 256]);
+        assert!(Stage2Config::cpu().model.action_width.is_empty(), "the cpu preset keeps tiny's widths");
         assert_eq!(Stage2Config::cpu().model.actions, "absolute", "the cpu preset keeps the paper's targets");
     }
 }
