@@ -28,6 +28,11 @@ fn observations(n: usize) -> Vec<tactile_io::payload::Observation> {
     out
 }
 
+/// An untrained `tacwam` policy at two-layer `tiny`, written into `dir`.
+fn untrained_tacwam(dir: &std::path::Path, device: &burn::tensor::Device) -> std::path::PathBuf {
+    write_untrained_policy(dir, Stage2Variant::Tacwam, tiny(), "tiny", &checkpoint::doc_stats(), device).unwrap()
+}
+
 fn max_diff(a: &[tactile_io::payload::Action], b: &[tactile_io::payload::Action]) -> f32 {
     a.iter()
         .zip(b)
@@ -39,8 +44,7 @@ fn max_diff(a: &[tactile_io::payload::Action], b: &[tactile_io::payload::Action]
 fn the_fast_path_equals_joint_sampling_and_joint_sampling_predicts_forces() {
     let device = backend::cpu();
     let dir = tempfile::tempdir().unwrap();
-    let stats = checkpoint::doc_stats();
-    let path = write_untrained_policy(dir.path(), Stage2Variant::Tacwam, tiny(), "tiny", &stats, &device).unwrap();
+    let path = untrained_tacwam(dir.path(), &device);
     let obs = observations(40);
     let mut fast = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
     let mut joint =
@@ -73,8 +77,7 @@ fn the_fast_path_equals_joint_sampling_and_joint_sampling_predicts_forces() {
 fn averaged_samples_are_the_mean_of_the_single_sample_chunks_of_consecutive_seeds() {
     let device = backend::cpu();
     let dir = tempfile::tempdir().unwrap();
-    let stats = checkpoint::doc_stats();
-    let path = write_untrained_policy(dir.path(), Stage2Variant::Tacwam, tiny(), "tiny", &stats, &device).unwrap();
+    let path = untrained_tacwam(dir.path(), &device);
     let obs = observations(4);
     let load = |samples| {
         let mut rt = PolicyRuntime::load(&path, &device, RuntimeOptions { samples, ..Default::default() }).unwrap();
@@ -119,7 +122,7 @@ fn unusable_checkpoints_and_inputs_are_named() {
     let device = backend::cpu();
     let dir = tempfile::tempdir().unwrap();
     let stats = checkpoint::doc_stats();
-    let path = write_untrained_policy(dir.path(), Stage2Variant::Tacwam, tiny(), "tiny", &stats, &device).unwrap();
+    let path = untrained_tacwam(dir.path(), &device);
     let load = |p: &std::path::Path| PolicyRuntime::load(p, &device, RuntimeOptions::default()).err().unwrap();
     let e = load(&dir.path().join("stage1")).to_string();
     assert!(e.contains("stage1") && e.contains("stage2 checkpoint"), "{e}");

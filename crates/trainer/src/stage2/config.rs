@@ -216,7 +216,7 @@ impl Stage2Config {
     /// action expert widened to 128 / 256, and 10,000 steps (Stage 2 measured at 2916 s on 2
     /// cores, partly beside evaluations; with demos, Stage 1 and the latent cache about an
     /// hour, not timed end to end). It succeeds in 12 of 80 trials (twirling 12 of 20) with
-    /// `n_action_steps` 32, and in 18 of 80 (twirling 17 of 20) with 4 samples averaged per
+    /// `n_action_steps` 32, and in 17 of 80 (twirling 17 of 20) with 4 samples averaged per
     /// chunk: not yet a working policy on the grasping tasks and wiping.
     pub fn sim() -> Self {
         let mut c = Self::cpu();
