@@ -287,29 +287,23 @@ impl PolicyRuntime {
                 // Sample j draws its noise as a single-sample chunk of seed `seed + j` would, so
                 // the average is the mean of those chunks.
                 let k = 1 + extra;
-                let noise = if extra == 0 {
-                    noise
-                } else {
-                    let mut all = vec![noise];
-                    for j in 1..k as u64 {
-                        let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(j));
-                        all.push(
-                            Tensor::<1>::from_floats(standard_normals(&mut rng, ha * N_JOINTS).as_slice(), d)
-                                .reshape([1, ha, N_JOINTS]),
-                        );
-                    }
-                    Tensor::cat(all, 0)
-                };
-                let batch = |t: Tensor<3>| if k == 1 { t } else { Tensor::cat(vec![t; k], 0) };
+                let mut noises = vec![noise];
+                for j in 1..k as u64 {
+                    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(j));
+                    noises.push(
+                        Tensor::<1>::from_floats(standard_normals(&mut rng, ha * N_JOINTS).as_slice(), d)
+                            .reshape([1, ha, N_JOINTS]),
+                    );
+                }
                 let query = ActionQuery {
-                    video0: if k == 1 { video0 } else { Tensor::cat(vec![video0; k], 0) },
-                    tactile0: has_tactile.then(|| batch(tactile0)),
-                    noise,
-                    context: batch(context),
-                    proprio: if k == 1 { proprio } else { Tensor::cat(vec![proprio; k], 0) },
+                    video0: repeat_batch(video0, k),
+                    tactile0: has_tactile.then(|| repeat_batch(tactile0, k)),
+                    noise: Tensor::cat(noises, 0),
+                    context: repeat_batch(context, k),
+                    proprio: repeat_batch(proprio, k),
                 };
                 let a = sample_actions(&self.model.mot, query, &self.schedule, mixing).map_err(model_err)?;
-                (if k == 1 { a } else { a.mean_dim(0) }, None)
+                (a.mean_dim(0), None)
             }
             Sampler::Joint => {
                 let vf = g.video_frames - 1;
@@ -450,4 +444,9 @@ impl PolicyRuntime {
         let force_n = wrench.chunks(12).map(|w| [norm(&w[0..6]), norm(&w[6..12])]).collect();
         Ok(TactilePrediction { force_n, contact_prob })
     }
+}
+
+/// `t` repeated `k` times along the batch dimension (a batch of one stays as it is).
+fn repeat_batch<const D: usize>(t: Tensor<D>, k: usize) -> Tensor<D> {
+    if k == 1 { t } else { Tensor::cat(vec![t; k], 0) }
 }
