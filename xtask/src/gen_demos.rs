@@ -40,6 +40,9 @@ pub(crate) struct Args {
     /// correlated over 20 frames; see `sim::trial::ActionNoise`.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) noise: f64,
+    /// Episodes recorded at once (0 = one per core). The files do not depend on it.
+    #[arg(long, default_value_t = 0)]
+    pub(crate) threads: usize,
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
@@ -55,41 +58,71 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     let bar = ProgressBar::new(total);
     bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed_precise} (eta {eta})  {msg}")?);
     let started = std::time::Instant::now();
-    let mut paths = Vec::new();
-    for task in &tasks {
-        let mut tally = Tally::default();
-        for i in 0..args.episodes {
-            let seed = args.seed + u64::from(i);
-            let path = args.out.join(format!("{}_{seed:05}.mcap", task.name()));
-            bar.set_message(format!("{} seed {seed}", task.name()));
-            let noise = sim::trial::ActionNoise::scaled(args.noise);
-            let r = sim::demos::record_demo_perturbed(*task, Policy::Expert, seed, config, noise, &path)?;
-            tally.add(&r);
-            if r.outcome.is_ok() {
-                paths.push(path);
-            } else {
-                // A failed trial is not a demonstration: keep it aside, out of training's *.mcap.
-                let aside = path.with_extension("mcap.failed");
-                std::fs::rename(&path, &aside).with_context(|| format!("moving {} aside", path.display()))?;
-            }
-            bar.inc(1);
+    // Episodes are independent (each is fixed by its task and seed), so they are recorded on all
+    // cores; results are gathered in (task, seed) order, so the files and stats do not depend on
+    // the thread count.
+    let jobs: Vec<(usize, u32)> = (0..tasks.len()).flat_map(|t| (0..args.episodes).map(move |i| (t, i))).collect();
+    let cores = std::thread::available_parallelism().map_or(1, usize::from);
+    let threads = if args.threads == 0 { cores } else { args.threads }.min(jobs.len().max(1));
+    let next = std::sync::atomic::AtomicUsize::new(0);
+    let record = |(t, i): (usize, u32)| -> anyhow::Result<(std::path::PathBuf, sim::trial::TrialResult)> {
+        let task = tasks[t];
+        let seed = args.seed + u64::from(i);
+        let path = args.out.join(format!("{}_{seed:05}.mcap", task.name()));
+        let noise = sim::trial::ActionNoise::scaled(args.noise);
+        let r = sim::demos::record_demo_perturbed(task, Policy::Expert, seed, config, noise, &path)
+            .with_context(|| format!("recording {} seed {seed}", task.name()))?;
+        if r.outcome.is_err() {
+            // A failed trial is not a demonstration: keep it aside, out of training's *.mcap.
+            let aside = path.with_extension("mcap.failed");
+            std::fs::rename(&path, &aside).with_context(|| format!("moving {} aside", path.display()))?;
         }
-        let failed = tally.trials - tally.successes;
-        bar.suspend(|| {
-            println!(
-                "{:9} {}/{} expert successes{}",
-                task.name(),
-                tally.successes,
-                tally.trials,
-                if failed > 0 {
-                    format!(" ({failed} failed trials kept aside as *.mcap.failed)")
-                } else {
-                    String::new()
-                }
-            )
-        });
+        bar.inc(1);
+        Ok((path, r))
+    };
+    let mut results: Vec<(usize, anyhow::Result<_>)> = std::thread::scope(|scope| {
+        let workers: Vec<_> = (0..threads)
+            .map(|_| {
+                scope.spawn(|| {
+                    let mut done = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(&job) = jobs.get(k) else { break };
+                        let r = record(job);
+                        let failed = r.is_err();
+                        done.push((k, r));
+                        if failed {
+                            // Stop handing out work; the first error is reported below.
+                            next.store(jobs.len(), std::sync::atomic::Ordering::Relaxed);
+                        }
+                    }
+                    done
+                })
+            })
+            .collect();
+        workers.into_iter().flat_map(|w| w.join().unwrap_or_else(|p| std::panic::resume_unwind(p))).collect()
+    });
+    results.sort_by_key(|(k, _)| *k);
+    let mut tallies = vec![Tally::default(); tasks.len()];
+    let mut paths = Vec::new();
+    for (k, r) in results {
+        let (path, r) = r?;
+        tallies[jobs[k].0].add(&r);
+        if r.outcome.is_ok() {
+            paths.push(path);
+        }
     }
     bar.finish_and_clear();
+    for (task, tally) in tasks.iter().zip(&tallies) {
+        let failed = tally.trials - tally.successes;
+        println!(
+            "{:9} {}/{} expert successes{}",
+            task.name(),
+            tally.successes,
+            tally.trials,
+            if failed > 0 { format!(" ({failed} failed trials kept aside as *.mcap.failed)") } else { String::new() }
+        );
+    }
     let stats = DatasetStats::compute(&paths, SyncConfig::default(), DatasetStats::DEFAULT_CLIP_SIGMA)?;
     let stats_path = DatasetStats::path_for(&args.out);
     stats.save(&stats_path)?;
@@ -101,4 +134,41 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         started.elapsed()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(out: PathBuf, threads: usize) -> Args {
+        Args {
+            task: "chip".into(),
+            episodes: 3,
+            out,
+            seed: 7,
+            preset: "tiny".into(),
+            camera_px: None,
+            framing: Some(sim::rig::Framing::Workspace),
+            noise: 1.0,
+            threads,
+        }
+    }
+
+    /// Recording on several threads writes byte for byte the files and statistics that one
+    /// thread writes.
+    #[test]
+    fn episodes_do_not_depend_on_the_thread_count() {
+        let root = std::env::temp_dir().join(format!("tacwam-gen-demos-{}", std::process::id()));
+        let (one, two) = (root.join("one"), root.join("two"));
+        run(&args(one.clone(), 1)).unwrap();
+        run(&args(two.clone(), 2)).unwrap();
+        let mut names: Vec<_> = std::fs::read_dir(&one).unwrap().map(|e| e.unwrap().file_name()).collect();
+        names.sort();
+        assert_eq!(names.len(), 4, "3 episodes (or failures kept aside) and stats.json: {names:?}");
+        for name in &names {
+            let (a, b) = (std::fs::read(one.join(name)).unwrap(), std::fs::read(two.join(name)).unwrap());
+            assert!(a == b, "{name:?} differs between 1 and 2 threads");
+        }
+        std::fs::remove_dir_all(&root).unwrap();
+    }
 }

@@ -247,6 +247,7 @@ fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
         camera_px: None,
         framing: Some(framing),
         noise,
+        threads: 0,
     })
 }
 

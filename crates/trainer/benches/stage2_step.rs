@@ -46,7 +46,7 @@ fn bench(c: &mut Criterion) {
     let shard = encode().expect("encode");
     let cfg = Stage2Config::cpu();
     let ds =
-        Stage2Dataset::new(vec![EpisodeLatents::from_shard(&shard, "demo").expect("shard")], ChunkGeometry::paper(), 4)
+        Stage2Dataset::new(vec![EpisodeLatents::from_shard(shard, "demo").expect("shard")], ChunkGeometry::paper(), 4)
             .with_decoded(cfg.loss.decoded_steps);
     let idx: Vec<usize> = (0..8).collect();
     let mut g = c.benchmark_group("stage2_step_tiny_b8");

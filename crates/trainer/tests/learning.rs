@@ -71,7 +71,7 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     let (_, joints) = shard.get("joints").unwrap().clone();
 
     // The trainer's own samples of this episode, one per frame, for the proprio input.
-    let ep = EpisodeLatents::from_shard(&shard, "episode 0").unwrap();
+    let ep = EpisodeLatents::from_shard(shard, "episode 0").unwrap();
     let g = ChunkGeometry::paper();
     let per_frame =
         Stage2Dataset::new(vec![ep.clone()], g, 1).with_proprio(rt.spec().proprio.clone(), rt.stats()).unwrap();

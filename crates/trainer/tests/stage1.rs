@@ -165,3 +165,40 @@ fn bad_inputs_are_named() {
     let e = evaluate(&tmp.path().join("nope"), None, &burn::tensor::Device::flex()).unwrap_err().to_string();
     assert!(e.contains("not a checkpoint"), "{e}");
 }
+
+/// Loading decodes episodes on all cores; the dataset must still hold them in the given order,
+/// frame for frame as each loads alone, and a damaged episode must be named.
+#[test]
+fn parallel_loading_keeps_the_episode_order_and_names_a_damaged_episode() {
+    use tactile_io::episode::SyncConfig;
+    use tactile_io::payload::ContactThreshold;
+    use tactile_io::stats::DatasetStats;
+    use trainer::stage1::data::{LoadOptions, TactileDataset};
+
+    let tmp = tempfile::tempdir().unwrap();
+    let data = episodes(tmp.path());
+    let mut paths: Vec<PathBuf> = std::fs::read_dir(&data).unwrap().map(|e| e.unwrap().path()).collect();
+    paths.sort();
+    let stats = DatasetStats::compute(&paths, SyncConfig::default(), DatasetStats::DEFAULT_CLIP_SIGMA).unwrap();
+    let options = LoadOptions { contact: ContactThreshold::default(), stride: 1 };
+    let all = TactileDataset::load(&paths, &stats, options, |_, _| {}).unwrap();
+    assert_eq!(all.tasks, ["a", "a", "b", "b"]);
+    let mut row = 0;
+    for (ei, path) in paths.iter().enumerate() {
+        let alone = TactileDataset::load(std::slice::from_ref(path), &stats, options, |_, _| {}).unwrap();
+        for i in 0..alone.len() {
+            assert_eq!(all.samples[row].episode, ei);
+            assert_eq!(all.samples[row].frame, alone.samples[i].frame);
+            assert_eq!(all.force(row), alone.force(i), "episode {ei} frame {i}");
+            assert_eq!(all.flow(row), alone.flow(i));
+            assert_eq!(all.wrench(row), alone.wrench(i));
+            row += 1;
+        }
+    }
+    assert_eq!(row, all.len());
+
+    let bytes = std::fs::read(&paths[2]).unwrap();
+    std::fs::write(&paths[2], &bytes[..bytes.len() / 2]).unwrap();
+    let e = TactileDataset::load(&paths, &stats, options, |_, _| {}).unwrap_err().to_string();
+    assert!(e.contains(&paths[2].file_name().unwrap().to_string_lossy().into_owned()), "{e}");
+}

@@ -151,14 +151,62 @@ pub struct LoadOptions {
 
 impl TactileDataset {
     /// Reads every synchronized frame of `episodes`, normalizing force, flow and wrench with
-    /// `stats`. `progress` is called after each episode with (done, total).
+    /// `stats`. `progress` is called after each episode with (done, total). Episodes are decoded
+    /// on all cores and joined in their given order, so the dataset does not depend on the
+    /// thread count; the error of the first failing episode in that order is returned.
     pub fn load(
         episodes: &[PathBuf],
         stats: &DatasetStats,
         options: LoadOptions,
         mut progress: impl FnMut(usize, usize),
     ) -> Result<Self, TrainError> {
-        let mut ds = Self {
+        let mut ds = Self::empty(episodes);
+        let threads = std::thread::available_parallelism().map_or(1, usize::from).min(episodes.len());
+        if threads <= 1 {
+            for (ei, path) in episodes.iter().enumerate() {
+                ds.append(Self::load_one(ei, path, stats, options)?)?;
+                progress(ei + 1, episodes.len());
+            }
+        } else {
+            let next = std::sync::atomic::AtomicUsize::new(0);
+            let mut parts: Vec<Option<Result<Self, TrainError>>> = (0..episodes.len()).map(|_| None).collect();
+            std::thread::scope(|scope| {
+                let (tx, rx) = std::sync::mpsc::channel();
+                for _ in 0..threads {
+                    let (tx, next) = (tx.clone(), &next);
+                    scope.spawn(move || {
+                        loop {
+                            let ei = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                            let Some(path) = episodes.get(ei) else { break };
+                            let part = Self::load_one(ei, path, stats, options);
+                            let failed = part.is_err();
+                            if tx.send((ei, part)).is_err() || failed {
+                                // A failure ends the load; episodes after it are not needed.
+                                next.store(episodes.len(), std::sync::atomic::Ordering::Relaxed);
+                            }
+                        }
+                    });
+                }
+                drop(tx);
+                for (done, (ei, part)) in rx.iter().enumerate() {
+                    parts[ei] = Some(part);
+                    progress(done + 1, episodes.len());
+                }
+            });
+            for part in parts {
+                // `None` only follows a failed episode, whose error comes first in order.
+                let Some(part) = part else { break };
+                ds.append(part?)?;
+            }
+        }
+        if ds.samples.is_empty() {
+            return Err(TrainError::Data { what: "dataset".into(), detail: "the episodes hold no frames".into() });
+        }
+        Ok(ds)
+    }
+
+    fn empty(episodes: &[PathBuf]) -> Self {
+        Self {
             image_size: [0, 0],
             episodes: episodes.to_vec(),
             tasks: Vec::new(),
@@ -167,25 +215,51 @@ impl TactileDataset {
             force: Vec::new(),
             flow: Vec::new(),
             wrench: Vec::new(),
-        };
-        for (ei, path) in episodes.iter().enumerate() {
-            let reader = EpisodeReader::open(path)?;
-            ds.tasks.push(reader.index().meta.task.clone());
-            for (k, frame) in reader.frames(SyncConfig::default())?.enumerate() {
-                let frame = frame?;
-                if k % options.stride.max(1) != 0 {
-                    continue;
-                }
-                ds.push(ei, frame.index, &frame.tactile, stats, options.contact).map_err(|detail| {
-                    TrainError::Data { what: format!("{} frame {}", path.display(), frame.index), detail }
-                })?;
-            }
-            progress(ei + 1, episodes.len());
         }
-        if ds.samples.is_empty() {
-            return Err(TrainError::Data { what: "dataset".into(), detail: "the episodes hold no frames".into() });
+    }
+
+    /// The frames of episode `ei` alone (its samples already carry `ei`).
+    fn load_one(ei: usize, path: &Path, stats: &DatasetStats, options: LoadOptions) -> Result<Self, TrainError> {
+        let mut ds = Self::empty(&[]);
+        let reader = EpisodeReader::open(path)?;
+        ds.tasks.push(reader.index().meta.task.clone());
+        for (k, frame) in reader.frames(SyncConfig::default())?.enumerate() {
+            let frame = frame?;
+            if k % options.stride.max(1) != 0 {
+                continue;
+            }
+            ds.push(ei, frame.index, &frame.tactile, stats, options.contact).map_err(|detail| TrainError::Data {
+                what: format!("{} frame {}", path.display(), frame.index),
+                detail,
+            })?;
         }
         Ok(ds)
+    }
+
+    /// Appends the frames of the next episode, checking that its tactile images have the
+    /// dataset's size.
+    fn append(&mut self, part: Self) -> Result<(), TrainError> {
+        if let (Some(first), false) = (part.samples.first(), self.samples.is_empty())
+            && part.image_size != self.image_size
+        {
+            return Err(TrainError::Data {
+                what: format!("{} frame {}", self.episodes[first.episode].display(), first.frame),
+                detail: format!(
+                    "tactile image {} x {} differs from the dataset's {} x {}",
+                    part.image_size[0], part.image_size[1], self.image_size[0], self.image_size[1]
+                ),
+            });
+        }
+        if self.samples.is_empty() {
+            self.image_size = part.image_size;
+        }
+        self.tasks.extend(part.tasks);
+        self.samples.extend(part.samples);
+        self.images.extend(part.images);
+        self.force.extend(part.force);
+        self.flow.extend(part.flow);
+        self.wrench.extend(part.wrench);
+        Ok(())
     }
 
     /// The tasks of `episodes` from their indexes alone (no frame decoding).

@@ -36,28 +36,31 @@ const FIELD: usize = 2 * 3 * 35 * 20;
 
 impl EpisodeLatents {
     /// Takes the arrays out of a shard written by [`super::encode::encode_episode`], checking
-    /// that every per-frame array has `n` rows.
-    pub fn from_shard(shard: &Shard, name: &str) -> Result<Self, TrainError> {
+    /// that every per-frame array has `n` rows. The shard is consumed (its arrays are moved, not
+    /// copied: a cache of a thousand episodes is gigabytes).
+    pub fn from_shard(mut shard: Shard, name: &str) -> Result<Self, TrainError> {
         let bad = |detail: String| TrainError::Data { what: format!("latent cache shard of {name}"), detail };
-        let (vshape, video) = shard.get("video")?;
+        shard.get("video")?;
+        let (vshape, video) = shard.tensors.remove("video").unwrap_or_default();
         let n = vshape.first().copied().unwrap_or(0);
         if vshape.len() != 4 || n == 0 {
             return Err(bad(format!("video shape {vshape:?}")));
         }
-        let take = |key: &str, per: usize| -> Result<Vec<f32>, TrainError> {
-            let (shape, v) = shard.get(key)?;
+        let latent = shard.get("z_tac")?.0.get(1).copied().unwrap_or(0);
+        let task = shard.meta.remove("task").unwrap_or_default();
+        let prompt = shard.meta.remove("prompt").unwrap_or_default();
+        let mut take = |key: &str, per: usize| -> Result<Vec<f32>, TrainError> {
+            shard.get(key)?;
+            let (shape, v) = shard.tensors.remove(key).unwrap_or_default();
             if shape.first() != Some(&n) || v.len() != n * per {
                 return Err(bad(format!("{key} shape {shape:?} does not hold {n} frames of {per}")));
             }
-            Ok(v.clone())
+            Ok(v)
         };
-        let latent = shard.get("z_tac")?.0.get(1).copied().unwrap_or(0);
         Ok(Self {
-            task: shard.meta.get("task").cloned().unwrap_or_default(),
-            prompt: shard.meta.get("prompt").cloned().unwrap_or_default(),
             n,
             video_dims: [vshape[1], vshape[2], vshape[3]],
-            video: video.clone(),
+            video,
             z_tac: take("z_tac", latent)?,
             latent,
             force: take("force", FIELD)?,
@@ -66,6 +69,8 @@ impl EpisodeLatents {
             joints: take("joints", 7)?,
             actions: take("actions", 7)?,
             contact: take("contact", 1)?.into_iter().map(|c| c > 0.5).collect(),
+            task,
+            prompt,
         })
     }
 }
@@ -376,7 +381,7 @@ mod tests {
 
     #[test]
     fn batches_gather_the_chunk_frames() {
-        let ep = EpisodeLatents::from_shard(&shard(40), "e").unwrap();
+        let ep = EpisodeLatents::from_shard(shard(40), "e").unwrap();
         let g = ChunkGeometry { video_frames: 3, video_stride: 4, tactile_horizon: 4, action_horizon: 4, history: 6 };
         let ds = Stage2Dataset::new(vec![ep], g, 1);
         assert_eq!(ds.samples.len(), 40);
@@ -416,7 +421,7 @@ mod tests {
     fn short_arrays_are_rejected() {
         let mut s = shard(10);
         s.tensors.insert("actions".into(), (vec![9, 7], vec![0.0; 63]));
-        let e = EpisodeLatents::from_shard(&s, "ep").unwrap_err().to_string();
+        let e = EpisodeLatents::from_shard(s, "ep").unwrap_err().to_string();
         assert!(e.contains("actions") && e.contains("ep"), "{e}");
     }
 }

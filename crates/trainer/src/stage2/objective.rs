@@ -222,7 +222,7 @@ mod tests {
         put("actions", vec![n, 7]);
         s.tensors.insert("contact".into(), (vec![n], (0..n).map(|i| f32::from(u8::from(i > 20))).collect()));
         s.meta.insert("prompt".into(), "grasp the chip".into());
-        Stage2Dataset::new(vec![EpisodeLatents::from_shard(&s, "e").unwrap()], ChunkGeometry::paper(), 1)
+        Stage2Dataset::new(vec![EpisodeLatents::from_shard(s, "e").unwrap()], ChunkGeometry::paper(), 1)
     }
 
     fn tiny() -> MotConfig {

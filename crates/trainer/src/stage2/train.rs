@@ -198,7 +198,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         },
     )?;
     let latents = shards
-        .iter()
+        .into_iter()
         .zip(&episodes)
         .map(|(shard, path)| EpisodeLatents::from_shard(shard, &path.display().to_string()))
         .collect::<Result<Vec<_>, _>>()?;
