@@ -116,8 +116,12 @@ def main():
     if os.path.exists(args.socket):
         os.unlink(args.socket)
     srv = socket.socket(socket.AF_UNIX, socket.SOCK_STREAM)
-    srv.bind(args.socket)
+    # Bind and listen under a temporary name, then rename: the socket path appears only once it
+    # accepts connections, so a client that waits for the path never meets "connection refused".
+    staging = "%s.%d.tmp" % (args.socket, os.getpid())
+    srv.bind(staging)
     srv.listen(1)
+    os.rename(staging, args.socket)
     print("listening on %s" % args.socket, file=sys.stderr, flush=True)
     while True:
         conn, _ = srv.accept()
