@@ -205,7 +205,9 @@ mod tests {
     #[test]
     fn a_bf16_replica_keeps_ids_and_its_gradients_land_on_the_f32_weights() {
         let device = Device::flex().autodiff();
-        let model = LinearConfig::new(4, 2).init(&device);
+        // Seeded: burn's own initialization draws from a process-wide generator, so the weights
+        // (and how much the bf16 rounding of the gradient's terms cancels) changed from run to run.
+        let model = crate::init::seeded(LinearConfig::new(4, 2).init(&device), 7);
         let rep = replica(&model, Precision::Bf16);
         assert_eq!(rep.weight.id, model.weight.id);
         assert_eq!(rep.weight.val().dtype(), DType::BF16);
