@@ -8,14 +8,22 @@ use sim::tasks::TaskKind;
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
-    let usage = "usage: trace_policy <policy> <task> <seed> [n_action_steps] [framing]";
+    let usage = "usage: trace_policy <policy> <task> <seed> [n_action_steps] [framing] [fast|joint]";
     let policy = args.get(1).ok_or(usage)?;
     let task: TaskKind = args.get(2).ok_or(usage)?.parse()?;
     let seed: u64 = args.get(3).ok_or(usage)?.parse()?;
     let n_steps: usize = args.get(4).map_or(Ok(8), |s| s.parse())?;
     let framing: sim::rig::Framing = args.get(5).map_or(Ok(Default::default()), |s| s.parse())?;
+    // `joint`: sample every chunk with the joint sampler (video, tactile and actions denoised
+    // together) instead of the action-only fast path.
+    let predict_tactile = match args.get(6).map(String::as_str) {
+        None | Some("fast") => false,
+        Some("joint") => true,
+        Some(other) => return Err(format!("sampler `{other}`: expected fast or joint ({usage})").into()),
+    };
     let device = backend::cpu();
-    let mut rt = PolicyRuntime::load(std::path::Path::new(policy), &device, RuntimeOptions::default())?;
+    let options = RuntimeOptions { predict_tactile, ..RuntimeOptions::default() };
+    let mut rt = PolicyRuntime::load(std::path::Path::new(policy), &device, options)?;
     let mut env = Env::new(task, EnvConfig { framing, ..EnvConfig::tiny() });
     let mut obs = env.reset(seed);
     rt.reset(task.prompt())?;
