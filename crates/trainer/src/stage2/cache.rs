@@ -35,10 +35,17 @@ pub struct Shard {
 impl Shard {
     /// A tensor by name, or a data error naming the shard.
     pub fn get(&self, name: &str) -> Result<&(Vec<usize>, Vec<f32>), TrainError> {
-        self.tensors
-            .get(name)
-            .ok_or_else(|| TrainError::Data { what: "latent cache shard".into(), detail: format!("no tensor {name}") })
+        self.tensors.get(name).ok_or_else(|| missing(name))
     }
+
+    /// Moves a tensor out by name, or a data error naming the shard (as [`Shard::get`]).
+    pub fn take(&mut self, name: &str) -> Result<(Vec<usize>, Vec<f32>), TrainError> {
+        self.tensors.remove(name).ok_or_else(|| missing(name))
+    }
+}
+
+fn missing(name: &str) -> TrainError {
+    TrainError::Data { what: "latent cache shard".into(), detail: format!("no tensor {name}") }
 }
 
 /// Whether a lookup reused a shard.

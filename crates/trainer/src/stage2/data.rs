@@ -40,8 +40,7 @@ impl EpisodeLatents {
     /// copied: a cache of a thousand episodes is gigabytes).
     pub fn from_shard(mut shard: Shard, name: &str) -> Result<Self, TrainError> {
         let bad = |detail: String| TrainError::Data { what: format!("latent cache shard of {name}"), detail };
-        shard.get("video")?;
-        let (vshape, video) = shard.tensors.remove("video").unwrap_or_default();
+        let (vshape, video) = shard.take("video")?;
         let n = vshape.first().copied().unwrap_or(0);
         if vshape.len() != 4 || n == 0 {
             return Err(bad(format!("video shape {vshape:?}")));
@@ -50,8 +49,7 @@ impl EpisodeLatents {
         let task = shard.meta.remove("task").unwrap_or_default();
         let prompt = shard.meta.remove("prompt").unwrap_or_default();
         let mut take = |key: &str, per: usize| -> Result<Vec<f32>, TrainError> {
-            shard.get(key)?;
-            let (shape, v) = shard.tensors.remove(key).unwrap_or_default();
+            let (shape, v) = shard.take(key)?;
             if shape.first() != Some(&n) || v.len() != n * per {
                 return Err(bad(format!("{key} shape {shape:?} does not hold {n} frames of {per}")));
             }
