@@ -36,7 +36,8 @@ pub(crate) struct Args {
     /// Continue runs from their latest checkpoints.
     #[arg(long, conflicts_with = "fresh")]
     resume: bool,
-    /// Delete earlier runs in the output folders first (Stage 1 included with --stage all).
+    /// Start the runs over (Stage 1 included with --stage all): once the inputs are read, each
+    /// earlier run is moved aside to `<folder>.previous-<n>`, never deleted.
     #[arg(long)]
     fresh: bool,
     /// Compute device: cpu, wgpu (`--features gpu`), cuda (`--features cuda`).

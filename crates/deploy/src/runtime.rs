@@ -81,7 +81,8 @@ pub struct Chunk {
 /// The network inputs of one observation, as host values (see [`PolicyRuntime::anchor_inputs`]).
 #[derive(Clone, Debug, PartialEq)]
 pub struct AnchorInputs {
-    /// The video anchor `[C, h, w]`, row-major.
+    /// The video anchor `[C, h, w]`, row-major, as the generator reads it (normalized with the
+    /// spec's `VideoNorm`).
     pub video: Vec<f32>,
     /// Its shape.
     pub video_dims: [usize; 3],
@@ -119,6 +120,10 @@ pub struct PolicyRuntime {
 }
 
 fn host(t: Tensor<2>) -> Vec<f32> {
+    host_values(t)
+}
+
+fn host_values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
 }
 
@@ -156,6 +161,20 @@ impl PolicyRuntime {
         }
         let geometry = ChunkGeometry::paper();
         spec.proprio.validate(geometry.history).map_err(|e| bad(&dir, e.to_string()))?;
+        let norm = &spec.video_norm;
+        let channels = spec.video_latent.map(|[c, _, _]| c);
+        if !norm.is_identity() && (norm.std.len() != norm.mean.len() || channels.is_some_and(|c| c != norm.mean.len()))
+        {
+            return Err(bad(
+                &dir.join(checkpoint::INFO_FILE),
+                format!(
+                    "video_norm has {} means and {} stds for a {:?}-channel video latent",
+                    norm.mean.len(),
+                    norm.std.len(),
+                    channels
+                ),
+            ));
+        }
         let saf = s1.load_weights(spec.saf.config().init_autoencoder(device))?;
         let model = ck.load_weights(Stage2Model::new(mot, variant, spec.text_len, device))?;
         Ok(Self {
@@ -358,11 +377,24 @@ impl PolicyRuntime {
     }
 
     /// The video anchor: the appearance encoder's latent of the camera pair, `[1, C, h, w]`,
-    /// checked against the latent size the policy was trained on.
+    /// checked against the latent size the policy was trained on, then normalized with the
+    /// spec's `VideoNorm` as the trainer normalized its batches.
     fn video_anchor(&self, obs: &Observation) -> Result<Tensor<4>, DeployError> {
         let mut pixels = Vec::new();
         let [h, w] = camera_pair(&obs.cameras.overhead, &obs.cameras.wrist, &mut pixels)
             .map_err(|e| DeployError::Input { what: "cameras".into(), detail: e.to_string() })?;
+        // The encoder compresses by its factor in both directions; any other size would fail
+        // inside its reshape.
+        let f = self.appearance.factor();
+        if h % f != 0 || w % f != 0 {
+            return Err(DeployError::Input {
+                what: "cameras".into(),
+                detail: format!(
+                    "the {h} x {w} px camera pair (two {h} x {} px views side by side) is not a multiple of the appearance encoder's {f} px factor",
+                    w / 2
+                ),
+            });
+        }
         let v0 = self.appearance.encode(Tensor::<4>::from_data(TensorData::new(pixels, [1, 3, h, w]), &self.device));
         let [_, c, lh, lw] = v0.dims();
         if let Some(want) = self.spec.video_latent
@@ -376,7 +408,15 @@ impl PolicyRuntime {
                 ),
             });
         }
-        Ok(v0)
+        if self.spec.video_norm.is_identity() {
+            return Ok(v0);
+        }
+        let mut values = host_values(v0);
+        self.spec
+            .video_norm
+            .apply(&mut values, lh * lw)
+            .map_err(|e| DeployError::Model(format!("normalizing the video latent: {e}")))?;
+        Ok(Tensor::<4>::from_data(TensorData::new(values, [1, c, lh, lw]), &self.device))
     }
 
     /// The proprio input: the observed joints, normalized, then the displacements over the
@@ -420,7 +460,7 @@ impl PolicyRuntime {
         }
         let v0 = self.video_anchor(obs)?;
         let [_, c, h, w] = v0.dims();
-        let video = v0.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default();
+        let video = host_values(v0);
         self.encode_history(0);
         let last = self.history.len() - 1;
         Ok(AnchorInputs {

@@ -43,6 +43,7 @@ pub fn write_untrained_policy(
         proprio: policy::ProprioEncoding::position(),
         recorded_on: None,
         action_width: None,
+        video_norm: policy::VideoNorm::identity(),
     };
     let model = Stage2Model::new(mot, variant, spec.text_len, device);
     let mut info = CheckpointInfo::new("stage2", 0, 0);

@@ -162,4 +162,42 @@ fn unusable_checkpoints_and_inputs_are_named() {
     rt.observe(&big).unwrap();
     let e = rt.infer(&big, 0).unwrap_err().to_string();
     assert!(e.contains("128 x 256 px") && e.contains("48 x 4 x 8") && e.contains("48 x 8 x 16"), "{e}");
+
+    // A size the appearance encoder cannot compress is an error naming it, not a panic.
+    let mut robot = SimRobot::new(TaskKind::Chip, 5, EnvConfig { camera_px: 60, ..EnvConfig::tiny() });
+    let odd = robot.observe().unwrap().obs;
+    let mut rt = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
+    rt.reset("x").unwrap();
+    rt.observe(&odd).unwrap();
+    let e = rt.infer(&odd, 0).unwrap_err().to_string();
+    assert!(e.contains("60 x 120 px") && e.contains("16 px factor"), "{e}");
+}
+
+/// Sets `extra.policy.video_norm` of the checkpoint at `path` to `mean` / `std` per channel.
+fn set_video_norm(path: &std::path::Path, mean: Vec<f32>, std: Vec<f32>) {
+    let info = path.join(checkpoint::INFO_FILE);
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&info).unwrap()).unwrap();
+    json["extra"][policy::spec::EXTRA_KEY]["video_norm"] = serde_json::json!({ "mean": mean, "std": std });
+    std::fs::write(&info, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+}
+
+#[test]
+fn the_video_anchor_is_normalized_as_recorded_and_a_mismatched_normalization_is_refused() {
+    let device = backend::cpu();
+    let dir = tempfile::tempdir().unwrap();
+    let path = untrained_tacwam(dir.path(), &device);
+    let obs = observations(1);
+    let anchor = |path: &std::path::Path| {
+        let mut rt = PolicyRuntime::load(path, &device, RuntimeOptions::default()).unwrap();
+        rt.reset("x").unwrap();
+        rt.anchor_inputs(&obs[0]).unwrap().video
+    };
+    let raw = anchor(&path);
+    set_video_norm(&path, vec![0.5; 48], vec![0.25; 48]);
+    let normalized = anchor(&path);
+    let worst = raw.iter().zip(&normalized).map(|(r, n)| ((r - 0.5) / 0.25 - n).abs()).fold(0.0, f32::max);
+    assert!(worst <= 1e-5, "anchor normalized per channel (worst {worst})");
+    set_video_norm(&path, vec![0.5; 3], vec![0.25; 3]);
+    let e = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).err().unwrap().to_string();
+    assert!(e.contains("video_norm has 3 means") && e.contains("48"), "{e}");
 }

@@ -14,6 +14,8 @@
 //!   training time and by the runtime on the robot, so the two can never drift apart.
 //! - [`proprio`]: [`ProprioEncoding`], what the proprio context token reads: the joints (the
 //!   paper) and optionally their displacement over the last few frames.
+//! - [`video`]: [`VideoNorm`], the per-channel z-score of the video latents (the role of
+//!   Wan2.2's latent mean and std for the parameter-free encoder).
 //! - [`spec`]: [`PolicySpec`], the description a Stage 2 checkpoint carries of how to rebuild
 //!   its network and which frozen Stage 1 checkpoint it was trained against.
 //!
@@ -40,6 +42,7 @@ pub mod model;
 pub mod proprio;
 pub mod spec;
 pub mod variant;
+pub mod video;
 
 pub use actions::ActionEncoding;
 pub use chunk::ChunkGeometry;
@@ -47,6 +50,7 @@ pub use model::{Stage2Model, TEXT_VOCAB};
 pub use proprio::ProprioEncoding;
 pub use spec::{PolicySpec, SafWidths};
 pub use variant::{LossSet, Stage2Variant};
+pub use video::VideoNorm;
 
 /// Statistics of three frames of the synthetic tiny demo, for the unit tests.
 #[cfg(test)]

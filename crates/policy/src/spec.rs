@@ -89,6 +89,10 @@ pub struct PolicySpec {
     /// the preset's.
     #[serde(default)]
     pub action_width: Option<[usize; 2]>,
+    /// The per-channel normalization of the video latents the generator was trained on; the
+    /// identity in checkpoints written before it was recorded (and in runs without it).
+    #[serde(default)]
+    pub video_norm: crate::VideoNorm,
 }
 
 impl PolicySpec {
@@ -134,6 +138,7 @@ mod tests {
             proprio: crate::ProprioEncoding { lags: vec![3], scale: vec![0.01; 7] },
             recorded_on: Some("sim-piper; cameras 64 px; overhead workspace".into()),
             action_width: Some([128, 256]),
+            video_norm: crate::VideoNorm { mean: vec![0.4; 48], std: vec![0.2; 48] },
         };
         let extra = serde_json::json!({ "variant": "tacwam", EXTRA_KEY: spec });
         assert_eq!(PolicySpec::from_extra(&extra).unwrap(), spec);
@@ -143,8 +148,10 @@ mod tests {
         old.as_object_mut().unwrap().remove("actions");
         old.as_object_mut().unwrap().remove("proprio");
         old.as_object_mut().unwrap().remove("action_width");
+        old.as_object_mut().unwrap().remove("video_norm");
         let old = PolicySpec::from_extra(&serde_json::json!({ EXTRA_KEY: old })).unwrap();
         assert_eq!(old.video_latent, None);
+        assert!(old.video_norm.is_identity(), "no recorded normalization: the latents as encoded");
         assert_eq!(old.actions, crate::ActionEncoding::Absolute);
         assert_eq!(old.proprio, crate::ProprioEncoding::position());
         assert_eq!(old.mot_config().unwrap().action.hidden, 64, "no recorded widths: the preset's");

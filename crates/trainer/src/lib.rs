@@ -74,7 +74,7 @@ pub enum TrainError {
     Plot(#[from] plots::PlotError),
     /// The output folder already holds a run.
     #[error(
-        "{dir} already holds a run with checkpoints: pass --resume to continue it, --fresh to replace it, or choose another output.dir"
+        "{dir} already holds a run with checkpoints: pass --resume to continue it, --fresh to start over (the earlier run is moved aside to {dir}.previous-N), or choose another output.dir"
     )]
     RunExists {
         /// The run folder.

@@ -19,7 +19,8 @@ pub struct RunOptions {
     pub device: Device,
     /// Continue from the run folder's latest checkpoint.
     pub resume: bool,
-    /// Delete an earlier run in the output folder first.
+    /// Start over an earlier run in the output folder: once the new run's inputs are valid, the
+    /// earlier run is moved aside to `<folder>.previous-<n>` (never deleted).
     pub fresh: bool,
     /// Draw a progress bar on stderr.
     pub progress: bool,
@@ -57,22 +58,38 @@ pub fn progress_bar(show: bool, len: u64, what: &'static str) -> ProgressBar {
     bar
 }
 
-/// Applies `--fresh` / `--resume` to a run folder: returns the checkpoint to resume from, and
-/// refuses to start over a run that has checkpoints unless told to. Creates the folder.
-pub(crate) fn prepare_run_dir(
+/// The first half of `--fresh` / `--resume`, before any input is read: the checkpoint to
+/// resume from, and a refusal to start over a run that has checkpoints unless told to. Changes
+/// nothing on disk.
+pub(crate) fn check_run_dir(
     run_dir: &Path,
     ckpts: &CheckpointSet,
     opts: &RunOptions,
 ) -> Result<Option<PathBuf>, TrainError> {
-    if opts.fresh && run_dir.exists() {
-        std::fs::remove_dir_all(run_dir).map_err(crate::io(run_dir, "removing the earlier run"))?;
-    }
     let resume_from = if opts.resume { ckpts.latest()? } else { None };
-    if !opts.resume && !ckpts.steps()?.is_empty() {
+    if !opts.resume && !opts.fresh && !ckpts.steps()?.is_empty() {
         return Err(TrainError::RunExists { dir: run_dir.to_path_buf() });
     }
-    std::fs::create_dir_all(run_dir).map_err(crate::io(run_dir, "creating"))?;
     Ok(resume_from)
+}
+
+/// The second half, once the run's inputs have been read and validated: under `--fresh` an
+/// earlier run in `run_dir` is moved aside to `<run_dir>.previous-<n>` (the first free `n`),
+/// never deleted, so a run that then fails loses nothing; then the folder is created. Returns
+/// where the earlier run went.
+pub(crate) fn claim_run_dir(run_dir: &Path, opts: &RunOptions) -> Result<Option<PathBuf>, TrainError> {
+    let mut moved = None;
+    if opts.fresh && !opts.resume && run_dir.exists() {
+        let name = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
+        let aside = (1..)
+            .map(|n| run_dir.with_file_name(format!("{name}.previous-{n}")))
+            .find(|p| !p.exists())
+            .unwrap_or_else(|| run_dir.with_file_name(format!("{name}.previous")));
+        std::fs::rename(run_dir, &aside).map_err(crate::io(run_dir, "moving the earlier run aside"))?;
+        moved = Some(aside);
+    }
+    std::fs::create_dir_all(run_dir).map_err(crate::io(run_dir, "creating"))?;
+    Ok(moved)
 }
 
 /// Restores `model` and `optim` from the checkpoint in `dir` and returns them with its step.

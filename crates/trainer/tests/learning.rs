@@ -53,6 +53,7 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     c.data.chunk_stride = 8;
     c.model.actions = "relative".into();
     c.model.proprio_lags = vec![3, 9];
+    c.model.video_norm = "channel".into();
     c.train.max_steps = 1;
     c.output_dir = tmp.path().join("runs/{variant}").display().to_string();
     let report = train(&c, &RunOptions::quiet_cpu()).unwrap();
@@ -61,6 +62,8 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     let mut rt = PolicyRuntime::load(&report.checkpoint, &device, RuntimeOptions::default()).unwrap();
     assert_eq!(rt.spec().actions.name(), "relative");
     assert_eq!(rt.spec().proprio.lags, [3, 9]);
+    let norm = rt.spec().video_norm.clone();
+    assert_eq!((norm.mean.len(), norm.std.len()), (48, 48), "a per-channel normalization was recorded");
     let s1_ck = checkpoint::Checkpoint::open(&rt.spec().stage1_checkpoint).unwrap();
     let mut cache =
         LatentCache::open(&c.data.cache_dir, &format!("{}-pixel_unshuffle-v1", s1_ck.info.weights_fnv64)).unwrap();
@@ -73,8 +76,11 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     // The trainer's own samples of this episode, one per frame, for the proprio input.
     let ep = EpisodeLatents::from_shard(shard, "episode 0").unwrap();
     let g = ChunkGeometry::paper();
-    let per_frame =
-        Stage2Dataset::new(vec![ep.clone()], g, 1).with_proprio(rt.spec().proprio.clone(), rt.stats()).unwrap();
+    let per_frame = Stage2Dataset::new(vec![ep.clone()], g, 1)
+        .with_proprio(rt.spec().proprio.clone(), rt.stats())
+        .unwrap()
+        .with_video_norm(norm.clone())
+        .unwrap();
     let scale = rt.spec().proprio.scale.clone();
 
     let reader = EpisodeReader::open(path).unwrap();
@@ -89,7 +95,18 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
         }
         let a = rt.anchor_inputs(&obs).unwrap();
         let v = a.video.len();
-        assert!(max_abs(&a.video, &video[t * v..(t + 1) * v]) <= 1e-6, "video latent of frame {t}");
+        let plane = a.video_dims[1] * a.video_dims[2];
+        let mut cached = video[t * v..(t + 1) * v].to_vec();
+        norm.apply(&mut cached, plane).unwrap();
+        assert!(max_abs(&a.video, &cached) <= 1e-5, "normalized video latent of frame {t}");
+        // The trainer's batch of this frame carries the same anchor (`[B, C, F, h, w]`, frame 0).
+        let batch_video =
+            per_frame.batch(&[t], &device).video.into_data().convert::<f32>().try_into_vec::<f32>().unwrap();
+        let frames_per_sample = batch_video.len() / v;
+        let anchor: Vec<f32> = (0..a.video_dims[0])
+            .flat_map(|ch| batch_video[ch * frames_per_sample * plane..][..plane].to_vec())
+            .collect();
+        assert!(max_abs(&a.video, &anchor) <= 1e-5, "the trainer's video anchor of frame {t}");
         let d = a.tactile.len();
         assert!(max_abs(&a.tactile, &z_tac[t * d..(t + 1) * d]) <= 1e-6, "z_tac of frame {t}");
         assert_eq!(a.proprio.len(), 21, "joints and two displacement terms");

@@ -202,3 +202,39 @@ fn parallel_loading_keeps_the_episode_order_and_names_a_damaged_episode() {
     let e = TactileDataset::load(&paths, &stats, options, |_, _| {}).unwrap_err().to_string();
     assert!(e.contains(&paths[2].file_name().unwrap().to_string_lossy().into_owned()), "{e}");
 }
+
+/// `--fresh` over an earlier run must not cost it: with a damaged episode in the data the run
+/// fails naming the episode and the earlier run is untouched; with valid data the earlier run is
+/// moved aside to `<folder>.previous-<n>`, checkpoints and logs included, never deleted.
+#[test]
+fn a_fresh_run_moves_the_earlier_one_aside_and_only_once_its_inputs_are_valid() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = episodes(tmp.path());
+    let out = tmp.path().join("stage1");
+    let first = train(&config(&data, &out), &RunOptions::quiet_cpu()).unwrap();
+    let before = losses(&out);
+    let e = train(&config(&data, &out), &RunOptions::quiet_cpu()).unwrap_err().to_string();
+    assert!(e.contains("--resume") && e.contains("--fresh"), "{e}");
+
+    let fresh = RunOptions { fresh: true, ..RunOptions::quiet_cpu() };
+    let victim = data.join("b_3.mcap");
+    let bytes = std::fs::read(&victim).unwrap();
+    std::fs::write(&victim, &bytes[..bytes.len() / 2]).unwrap();
+    let e = train(&config(&data, &out), &fresh).unwrap_err().to_string();
+    assert!(e.contains("b_3.mcap"), "{e}");
+    assert!(first.checkpoint.join("model.safetensors").exists(), "the earlier checkpoint survives a failed fresh run");
+    assert_eq!(losses(&out), before, "and so do its logs");
+    assert!(!tmp.path().join("stage1.previous-1").exists(), "nothing was moved for a run that never started");
+
+    std::fs::write(&victim, &bytes).unwrap();
+    train(&config(&data, &out), &fresh).unwrap();
+    let aside = tmp.path().join("stage1.previous-1");
+    assert_eq!(losses(&aside), before, "the earlier run, moved aside with its logs");
+    let ckpt = aside.join(first.checkpoint.strip_prefix(&out).unwrap());
+    assert!(ckpt.join("model.safetensors").exists(), "and its checkpoint");
+    train(&config(&data, &out), &fresh).unwrap();
+    assert!(
+        tmp.path().join("stage1.previous-2").join("train.jsonl").exists(),
+        "a second start over takes the next name"
+    );
+}

@@ -23,7 +23,7 @@ use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
 use crate::precision::{Precision, to_compute, to_f32};
 pub use crate::run::RunOptions;
-use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps};
+use crate::run::{check_run_dir, claim_run_dir, progress_bar, rayon_pool, resume, total_steps};
 use crate::{TrainError, config, init};
 
 /// Resolves a Stage 1 run folder to its latest checkpoint (or takes a checkpoint folder).
@@ -184,20 +184,18 @@ pub fn train_step(
 }
 
 /// Statistics for a run: the configured file, else the dataset's `stats.json`, else computed
-/// over the training episodes (and saved in the run folder).
-fn run_stats(cfg: &Stage1Config, train_eps: &[PathBuf], run_dir: &Path) -> Result<DatasetStats, TrainError> {
+/// over the training episodes (`true`: the caller saves it in the run folder).
+fn run_stats(cfg: &Stage1Config, train_eps: &[PathBuf]) -> Result<(DatasetStats, bool), TrainError> {
     let data_dir = Path::new(&cfg.data.dir);
     let path =
         if cfg.data.stats.is_empty() { DatasetStats::path_for(data_dir) } else { PathBuf::from(&cfg.data.stats) };
     if path.exists() {
-        return Ok(DatasetStats::load(&path)?);
+        return Ok((DatasetStats::load(&path)?, false));
     }
     if !cfg.data.stats.is_empty() {
         return Err(TrainError::Data { what: cfg.data.stats.clone(), detail: "statistics file not found".into() });
     }
-    let stats = DatasetStats::compute(train_eps, Default::default(), cfg.data.clip_sigma)?;
-    stats.save(run_dir.join(tactile_io::stats::STATS_FILE))?;
-    Ok(stats)
+    Ok((DatasetStats::compute(train_eps, Default::default(), cfg.data.clip_sigma)?, true))
 }
 
 /// Trains Stage 1 as `cfg` says and returns the report (also written to `report.json`).
@@ -212,15 +210,10 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     let started = Instant::now();
     let run_dir = PathBuf::from(&cfg.output.dir);
     let ckpts = CheckpointSet::new(run_dir.join("checkpoints"));
-    let resume_from = prepare_run_dir(&run_dir, &ckpts, opts)?;
+    let resume_from = check_run_dir(&run_dir, &ckpts, opts)?;
     let config_toml = config::to_toml(cfg)?;
-    std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(|source| TrainError::Io {
-        path: run_dir.join("config.toml"),
-        op: "writing",
-        source,
-    })?;
 
-    // Data and split.
+    // Data and split, read and validated before the run folder is touched.
     let episodes = episode_files(Path::new(&cfg.data.dir))?;
     let tasks = TactileDataset::tasks_of(&episodes)?;
     let (train_eps, held_eps) = split_by_task(&tasks, cfg.data.held_out_fraction, cfg.train.seed);
@@ -229,7 +222,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         held_out: held_eps.iter().map(|&i| file_name(&episodes[i])).collect(),
     };
     let train_paths: Vec<PathBuf> = train_eps.iter().map(|&i| episodes[i].clone()).collect();
-    let stats = run_stats(cfg, &train_paths, &run_dir)?;
+    let (stats, computed) = run_stats(cfg, &train_paths)?;
     let bar = progress_bar(opts.progress, episodes.len() as u64, "loading episodes");
     let options = LoadOptions {
         contact: ContactThreshold { force_n: cfg.data.contact_threshold_n },
@@ -244,6 +237,15 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
             what: cfg.data.dir.clone(),
             detail: "no training frames after the split".into(),
         });
+    }
+    claim_run_dir(&run_dir, opts)?;
+    std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(|source| TrainError::Io {
+        path: run_dir.join("config.toml"),
+        op: "writing",
+        source,
+    })?;
+    if computed {
+        stats.save(run_dir.join(tactile_io::stats::STATS_FILE))?;
     }
 
     // Model and optimizer.

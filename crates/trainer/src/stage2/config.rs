@@ -18,6 +18,10 @@ pub struct Stage2Data {
     pub held_out_fraction: f64,
     /// A chunk starts every n frames.
     pub chunk_stride: u64,
+    /// Besides, a chunk starts at every one of each episode's first n frames (its opening,
+    /// where only the cameras tell conditions apart; `Stage2Dataset::with_dense_start`); 0: none.
+    #[serde(default)]
+    pub dense_start_frames: u64,
     /// Held-out samples evaluated (spread evenly over the held-out chunks).
     pub eval_samples: u64,
     /// Contact threshold, N.
@@ -46,6 +50,14 @@ pub struct Stage2Model {
     /// preset's). Recorded in the checkpoint's `PolicySpec`.
     #[serde(default)]
     pub action_width: Vec<usize>,
+    /// The video latents' normalization: `none` (as the encoder gives them) or `channel`
+    /// (per-channel z-score over the training frames, `policy::VideoNorm`).
+    #[serde(default = "no_video_norm")]
+    pub video_norm: String,
+}
+
+fn no_video_norm() -> String {
+    "none".into()
 }
 
 fn absolute() -> String {
@@ -106,6 +118,14 @@ pub struct Stage2Loop {
     /// CPU; the paper preset). See `trainer::precision`.
     #[serde(default = "crate::config::f32_precision")]
     pub precision: String,
+    /// Gaussian noise (standard deviation, in normalized units) added to the proprio token's
+    /// joints in training (`ProprioAugment`); 0: none.
+    #[serde(default)]
+    pub proprio_noise: f32,
+    /// Probability that a training sample's proprio displacement terms are zeroed
+    /// (`ProprioAugment`); 0: never.
+    #[serde(default)]
+    pub motion_dropout: f32,
 }
 
 /// A whole Stage 2 run.
@@ -146,6 +166,7 @@ impl Stage2Config {
                 cache_dir: "runs/cache".into(),
                 held_out_fraction: 0.25,
                 chunk_stride: 1,
+                dense_start_frames: 0,
                 eval_samples: 64,
                 contact_threshold_n: 0.5,
             },
@@ -155,6 +176,7 @@ impl Stage2Config {
                 actions: absolute(),
                 proprio_lags: Vec::new(),
                 action_width: Vec::new(),
+                video_norm: no_video_norm(),
             },
             loss: Stage2Loss {
                 video: 1.0,
@@ -177,6 +199,8 @@ impl Stage2Config {
                 threads: 0,
                 workers: 1,
                 precision: "auto".into(),
+                proprio_noise: 0.0,
+                motion_dropout: 0.0,
             },
             output_dir: "runs/stage2/{variant}".into(),
         }
@@ -194,6 +218,7 @@ impl Stage2Config {
             actions: absolute(),
             proprio_lags: Vec::new(),
             action_width: Vec::new(),
+            video_norm: no_video_norm(),
         };
         c.data.chunk_stride = 4;
         c.loss.decoded_steps = 4;
@@ -293,6 +318,7 @@ mod tests {
         assert_eq!(s2.data.dir, s1.data.dir);
         assert_eq!(s2.model.actions, "relative_gripper");
         assert_eq!(s2.model.proprio_lags, [3]);
+        assert_eq!(s2.model.video_norm, "none", "row 24 of docs/policies.md: channel scored 13/80 against 18/80");
         assert_eq!(s2.model.action_width, [128, 256]);
         assert!(Stage2Config::cpu().model.action_width.is_empty(), "the cpu preset keeps tiny's widths");
         assert_eq!(Stage2Config::cpu().model.actions, "absolute", "the cpu preset keeps the paper's targets");

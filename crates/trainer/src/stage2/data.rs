@@ -3,7 +3,8 @@
 use burn::tensor::{Bool, Device, Tensor, TensorData};
 use losses::contact::{N_CONTACT_LABELS, contact_targets};
 
-use policy::{ActionEncoding, ProprioEncoding};
+use policy::{ActionEncoding, ProprioEncoding, VideoNorm};
+use tactile_io::payload::N_JOINTS;
 use tactile_io::stats::{DatasetStats, Quantity};
 
 use super::cache::Shard;
@@ -103,6 +104,47 @@ pub struct Stage2Batch {
     pub prompts: Vec<String>,
 }
 
+/// Training-time corruption of the proprio token, so that the joints' history cannot stand in
+/// for what only the cameras show (the copycat shortcut of behaviour cloning from observation
+/// histories: Wen et al., 2020). Off by default; never applied to held-out evaluation.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ProprioAugment {
+    /// Standard deviation of Gaussian noise added to the normalized joints (the first
+    /// `N_JOINTS` values).
+    pub joint_noise: f32,
+    /// Probability that a sample's displacement terms are zeroed (the arm reads as at rest).
+    pub motion_dropout: f32,
+}
+
+impl ProprioAugment {
+    /// True when it changes nothing.
+    pub fn is_off(&self) -> bool {
+        self.joint_noise == 0.0 && self.motion_dropout == 0.0
+    }
+
+    /// `proprio` (`[B, P]`) corrupted with draws from `rng`: per sample, first the dropout
+    /// draw, then `N_JOINTS` noise draws.
+    pub fn apply(&self, proprio: Tensor<2>, rng: &mut impl rand::Rng) -> Tensor<2> {
+        if self.is_off() {
+            return proprio;
+        }
+        let [b, p] = proprio.dims();
+        let device = proprio.device();
+        let mut values = proprio.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default();
+        for row in values.chunks_mut(p) {
+            let drop = rng.random::<f32>() < self.motion_dropout;
+            let noise = losses::flow::standard_normals(rng, N_JOINTS.min(p));
+            for (v, n) in row.iter_mut().zip(noise) {
+                *v += self.joint_noise * n;
+            }
+            if drop {
+                row[N_JOINTS.min(p)..].iter_mut().for_each(|v| *v = 0.0);
+            }
+        }
+        Tensor::from_data(TensorData::new(values, [b, p]), &device)
+    }
+}
+
 impl Stage2Batch {
     /// Samples `rows` of the batch (a data-parallel shard).
     pub fn rows(&self, rows: std::ops::Range<usize>) -> Self {
@@ -157,6 +199,7 @@ pub struct Stage2Dataset {
     /// How the action targets are encoded.
     pub actions: ActionEncoding,
     proprio: ProprioEncoding,
+    video_norm: VideoNorm,
     physical: Option<Physical>,
 }
 
@@ -183,6 +226,7 @@ impl Stage2Dataset {
             decoded,
             actions: ActionEncoding::Absolute,
             proprio: ProprioEncoding::position(),
+            video_norm: VideoNorm::identity(),
             physical: None,
         }
     }
@@ -211,6 +255,27 @@ impl Stage2Dataset {
         }
         self.proprio = proprio;
         Ok(self)
+    }
+
+    /// Normalizes the video latents of every batch with `norm` (whose channels must be the
+    /// episodes').
+    pub fn with_video_norm(mut self, norm: VideoNorm) -> Result<Self, TrainError> {
+        let channels = self.episodes.first().map_or(0, |e| e.video_dims[0]);
+        if !norm.is_identity() && (norm.mean.len() != channels || norm.std.len() != channels) {
+            return Err(TrainError::Data {
+                what: "video normalization".into(),
+                detail: format!("{} means and {} stds for {channels} latent channels", norm.mean.len(), norm.std.len()),
+            });
+        }
+        self.video_norm = norm;
+        Ok(self)
+    }
+
+    /// The per-channel normalization fitted on every frame of the episodes `episodes`.
+    pub fn fit_video_norm(&self, episodes: &[usize]) -> Result<VideoNorm, TrainError> {
+        let [c, h, w] = self.episodes.first().map_or([0; 3], |e| e.video_dims);
+        VideoNorm::fit(episodes.iter().map(|&e| self.episodes[e].video.as_slice()), c, h * w)
+            .map_err(|e| TrainError::Data { what: "video normalization".into(), detail: e.to_string() })
     }
 
     /// The physical joints of the episodes `episodes`, `N_JOINTS` per frame: what
@@ -261,6 +326,19 @@ impl Stage2Dataset {
         Ok(out)
     }
 
+    /// Adds a chunk start at every frame of the first `frames` frames of each episode, besides
+    /// the every-`stride` starts: the episode's opening, where the arm still rests at its home
+    /// pose and only the cameras tell one condition from another, then weighs `stride` times
+    /// more in every epoch. The samples stay in episode and frame order.
+    pub fn with_dense_start(mut self, frames: usize) -> Self {
+        let mut samples: std::collections::BTreeSet<(usize, usize)> = self.samples.iter().copied().collect();
+        for (e, ep) in self.episodes.iter().enumerate() {
+            samples.extend((0..frames.min(ep.n)).map(|t| (e, t)));
+        }
+        self.samples = samples.into_iter().collect();
+        self
+    }
+
     /// Carries decoder targets for `n` evenly spaced future steps only.
     pub fn with_decoded(mut self, n: usize) -> Self {
         self.decoded = decoded_indices(self.geometry.tactile_horizon, n);
@@ -289,9 +367,13 @@ impl Stage2Dataset {
             let ep = &self.episodes[e];
             let Some(ix) = g.indices(t0, ep.n) else { continue };
             for ch in 0..c {
+                let (m, s) = match self.video_norm.is_identity() {
+                    true => (0.0, 1.0),
+                    false => (self.video_norm.mean[ch], self.video_norm.std[ch]),
+                };
                 for &f in &ix.video {
                     let base = f * frame_len + ch * plane;
-                    video.extend_from_slice(&ep.video[base..base + plane]);
+                    video.extend(ep.video[base..base + plane].iter().map(|v| (v - m) / s));
                 }
             }
             for &t in &ix.tactile {
@@ -421,5 +503,57 @@ mod tests {
         s.tensors.insert("actions".into(), (vec![9, 7], vec![0.0; 63]));
         let e = EpisodeLatents::from_shard(s, "ep").unwrap_err().to_string();
         assert!(e.contains("actions") && e.contains("ep"), "{e}");
+    }
+
+    #[test]
+    fn batches_carry_the_normalized_video_and_a_wrong_width_is_refused() {
+        let ep = EpisodeLatents::from_shard(shard(40), "e").unwrap();
+        let g = ChunkGeometry { video_frames: 3, video_stride: 4, tactile_horizon: 4, action_horizon: 4, history: 6 };
+        let norm = VideoNorm { mean: vec![1000.0, 2.0], std: vec![2.0, 4.0] };
+        let ds = Stage2Dataset::new(vec![ep.clone()], g, 1).with_video_norm(norm).unwrap();
+        let v = values(ds.batch(&[2], &backend::cpu()).video);
+        // Channel 0 of frame 2 held 2000 (-> (2000 - 1000) / 2), channel 1 held 2002.
+        assert_eq!((v[0], v[6]), (500.0, 500.0));
+        let fitted = ds.fit_video_norm(&[0]).unwrap();
+        assert_eq!(fitted.mean.len(), 2);
+        let wrong = VideoNorm { mean: vec![0.0; 3], std: vec![1.0; 3] };
+        let e = Stage2Dataset::new(vec![ep], g, 1).with_video_norm(wrong).unwrap_err().to_string();
+        assert!(e.contains("3 means") && e.contains("2 latent channels"), "{e}");
+    }
+
+    #[test]
+    fn proprio_augmentation_drops_motion_terms_and_adds_seeded_joint_noise() {
+        use rand::SeedableRng;
+        let device = backend::cpu();
+        let proprio = Tensor::<1>::from_floats([1.0f32; 14].as_slice(), &device).reshape([1, 14]);
+        let drop_all = ProprioAugment { joint_noise: 0.0, motion_dropout: 1.0 };
+        let out = values(drop_all.apply(proprio.clone(), &mut rand_chacha::ChaCha8Rng::seed_from_u64(1)));
+        assert_eq!(&out[..7], &[1.0; 7], "the joints are kept");
+        assert_eq!(&out[7..], &[0.0; 7], "the displacement terms read as at rest");
+        let noisy = ProprioAugment { joint_noise: 0.5, motion_dropout: 0.0 };
+        let a = values(noisy.apply(proprio.clone(), &mut rand_chacha::ChaCha8Rng::seed_from_u64(2)));
+        let b = values(noisy.apply(proprio.clone(), &mut rand_chacha::ChaCha8Rng::seed_from_u64(2)));
+        assert_eq!(a, b, "the same generator gives the same corruption");
+        assert!(a[..7].iter().all(|&x| x != 1.0) && a[7..] == [1.0; 7], "noise on the joints only: {a:?}");
+        assert!(ProprioAugment::default().is_off());
+        assert_eq!(
+            values(ProprioAugment::default().apply(proprio, &mut rand_chacha::ChaCha8Rng::seed_from_u64(3))),
+            [1.0; 14]
+        );
+    }
+
+    #[test]
+    fn a_dense_start_adds_every_opening_frame_once_and_keeps_the_order() {
+        let eps = vec![
+            EpisodeLatents::from_shard(shard(20), "a").unwrap(),
+            EpisodeLatents::from_shard(shard(6), "b").unwrap(),
+        ];
+        let g = ChunkGeometry { video_frames: 3, video_stride: 4, tactile_horizon: 4, action_horizon: 4, history: 6 };
+        let ds = Stage2Dataset::new(eps, g, 4).with_dense_start(9);
+        let a: Vec<usize> = ds.samples.iter().filter(|s| s.0 == 0).map(|s| s.1).collect();
+        assert_eq!(a, [0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16]);
+        let b: Vec<usize> = ds.samples.iter().filter(|s| s.0 == 1).map(|s| s.1).collect();
+        assert_eq!(b, [0, 1, 2, 3, 4, 5], "a short episode: its frames only");
+        assert!(ds.samples.windows(2).all(|w| w[0] < w[1]), "episode then frame order");
     }
 }

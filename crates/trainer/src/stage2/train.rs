@@ -21,18 +21,18 @@ use tactile_io::payload::ContactThreshold;
 use super::cache::{CacheStatus, LatentCache};
 use super::chunk::ChunkGeometry;
 use super::config::Stage2Config;
-use super::data::{EpisodeLatents, Stage2Batch, Stage2Dataset};
+use super::data::{EpisodeLatents, ProprioAugment, Stage2Batch, Stage2Dataset};
 use super::encode::encode_episode;
 use super::objective::{Noise, Stage2Model, draw_noise, stage2_loss};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
 use crate::precision::Precision;
-use crate::run::{prepare_run_dir, progress_bar, rayon_pool, resume, total_steps};
+use crate::run::{check_run_dir, claim_run_dir, progress_bar, rayon_pool, resume, total_steps};
 use crate::stage1::data::{episode_files, epoch_order, split_by_task};
 use crate::stage1::{RunOptions, Stage1Config, stage1_checkpoint};
 use crate::{TrainError, config, init};
-use policy::{ActionEncoding, PolicySpec, ProprioEncoding, SafWidths, Stage2Variant};
+use policy::{ActionEncoding, PolicySpec, ProprioEncoding, SafWidths, Stage2Variant, VideoNorm};
 
 /// The loss terms, by name (`video`, `action`, `tac_latent`, `tac_decoded`, `contact`, `total`).
 pub type Terms = BTreeMap<String, f64>;
@@ -106,6 +106,15 @@ pub fn held_out_terms(
     Ok(sum.into_iter().map(|(k, v)| (k, v / n)).collect())
 }
 
+/// The generator of step `counter`'s proprio corruption in a run seeded `seed` (apart from the
+/// flow-matching noise's streams, so turning the augmentation on leaves those draws as they were).
+fn augment_rng(seed: u64, counter: u64) -> rand_chacha::ChaCha8Rng {
+    use rand::SeedableRng;
+    rand_chacha::ChaCha8Rng::seed_from_u64(checkpoint::fnv64(
+        &[seed.to_le_bytes(), counter.to_le_bytes(), *b"proprio!"].concat(),
+    ))
+}
+
 /// The gradients of `scale` times the Stage 2 objective of `batch` (drawn `noise`), over the
 /// data-parallel shards of `workers` in `precision` (f32 gradients either way), and the batch's
 /// loss terms (sample-weighted over the shards). Every term is a batch mean, so shard `s` of `n_s`
@@ -156,11 +165,26 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         )
         .into());
     }
+    let (noise, dropout) = (cfg.train.proprio_noise, cfg.train.motion_dropout);
+    if !(noise.is_finite() && noise >= 0.0) || !(0.0..=1.0).contains(&dropout) {
+        return Err(config::ConfigError::Invalid(format!(
+            "train.proprio_noise {noise} and train.motion_dropout {dropout}: expected a noise of at least 0 and a probability in [0, 1]"
+        ))
+        .into());
+    }
+    let fit_video_norm = match cfg.model.video_norm.as_str() {
+        "none" => false,
+        "channel" => true,
+        other => {
+            return Err(
+                config::ConfigError::Invalid(format!("model.video_norm {other:?}: expected none or channel")).into()
+            );
+        }
+    };
     let run_dir = PathBuf::from(cfg.run_dir());
     let ckpts = CheckpointSet::new(run_dir.join("checkpoints"));
-    let resume_from = prepare_run_dir(&run_dir, &ckpts, opts)?;
+    let resume_from = check_run_dir(&run_dir, &ckpts, opts)?;
     let config_toml = config::to_toml(cfg)?;
-    std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(crate::io(&run_dir, "writing config.toml"))?;
 
     // Frozen Stage 1 modules.
     let s1_dir = stage1_checkpoint(Path::new(&cfg.data.stage1))?;
@@ -212,6 +236,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     };
     let split = crate::stage1::Split { train: names(&train_eps), held_out: names(&held_eps) };
     let data = Stage2Dataset::new(latents, ChunkGeometry::paper(), cfg.data.chunk_stride as usize)
+        .with_dense_start(cfg.data.dense_start_frames as usize)
         .with_decoded(cfg.loss.decoded_steps);
     let train_samples = data.samples_of(&train_eps);
     let actions = match cfg.model.actions.as_str() {
@@ -243,6 +268,11 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         .validate(data.geometry.history)
         .map_err(|e| config::ConfigError::Invalid(format!("model.proprio_lags: {e}")))?;
     let data = data.with_proprio(proprio.clone(), &stats)?;
+    let video_norm = match fit_video_norm {
+        true => data.fit_video_norm(&train_eps)?,
+        false => VideoNorm::identity(),
+    };
+    let data = data.with_video_norm(video_norm.clone())?;
     let mut mot_cfg = mot_cfg;
     mot_cfg.proprio_dim = proprio.dim();
     let action_width = match cfg.model.action_width[..] {
@@ -266,6 +296,11 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     if train_samples.is_empty() {
         return Err(TrainError::Data { what: cfg.data.dir.clone(), detail: "no training chunks".into() });
     }
+    let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
+    let precision = Precision::resolve(&cfg.train.precision, &ad)?;
+    // The inputs are read and valid: only now is an earlier run in the folder moved aside.
+    claim_run_dir(&run_dir, opts)?;
+    std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(crate::io(&run_dir, "writing config.toml"))?;
 
     // Model and optimizer.
     let mut model = init::seeded(Stage2Model::new(mot_cfg, variant, cfg.model.text_len, &ad), cfg.train.seed);
@@ -305,6 +340,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         actions,
         proprio,
         action_width,
+        video_norm,
         recorded_on: match episodes.first() {
             Some(p) => Some(
                 tactile_io::episode::EpisodeReader::open(p)
@@ -334,8 +370,6 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         Ok::<_, TrainError>(ckpts.save(&info, model, &config_toml, &stats, Some(&bytes), cfg.train.keep_checkpoints)?)
     };
 
-    let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
-    let precision = Precision::resolve(&cfg.train.precision, &ad)?;
     let w = cfg.weights();
     let stop = opts.stop_after.map_or(total, |s| s.min(total));
     let bar = progress_bar(opts.progress, total, variant.name());
@@ -343,6 +377,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let (mut order_epoch, mut order) = (u64::MAX, Vec::new());
     let (mut trained, mut train_time) = (0usize, 0f64);
     let mut last_ckpt = resume_from.clone();
+    let augment = ProprioAugment { joint_noise: cfg.train.proprio_noise, motion_dropout: cfg.train.motion_dropout };
     while step < stop {
         let epoch = step / steps_per_epoch;
         if epoch != order_epoch {
@@ -360,8 +395,13 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
                 break;
             }
             let idx: Vec<usize> = order[lo..(lo + bs).min(order.len())].iter().map(|&i| train_samples[i]).collect();
-            let batch = data.batch(&idx, &ad);
-            let noise = draw_noise(&batch, cfg.train.seed, step * accum as u64 + micro as u64, &ad);
+            let mut batch = data.batch(&idx, &ad);
+            let counter = step * accum as u64 + micro as u64;
+            if !augment.is_off() {
+                let mut rng = augment_rng(cfg.train.seed, counter);
+                batch.proprio = augment.apply(batch.proprio, &mut rng);
+            }
+            let noise = draw_noise(&batch, cfg.train.seed, counter, &ad);
             let n = batch.len();
             let (grads, named) = batch_gradients(
                 &workers,
