@@ -386,7 +386,7 @@ impl PolicyRuntime {
         // The encoder compresses by its factor in both directions; any other size would fail
         // inside its reshape.
         let f = self.appearance.factor();
-        if h % f != 0 || w % f != 0 {
+        if !h.is_multiple_of(f) || !w.is_multiple_of(f) {
             return Err(DeployError::Input {
                 what: "cameras".into(),
                 detail: format!(

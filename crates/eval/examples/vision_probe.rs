@@ -23,7 +23,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut observations = Vec::new();
     let mut experts = Vec::new();
     for seed in 0..k {
-        let mut env = Env::new(task, config.clone());
+        let mut env = Env::new(task, config);
         observations.push(env.reset(seed));
         let mut ctrl = Scripted::new(Policy::Expert, &env, seed);
         let mut targets = Vec::new();
@@ -89,14 +89,16 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     // Over the seeds, per joint: the spread of the expert's targets, the policy's, and the share
     // of the expert's variance the policy's targets explain (1 - MSE / variance: 1 follows every
     // placement, 0 or less ignores them).
-    let ends: Vec<([f32; 7], [f32; 7])> = chunks
+    // (policy, expert) target pairs at the chunk's end.
+    type Ends = ([f32; 7], [f32; 7]);
+    let ends: Vec<Ends> = chunks
         .iter()
         .zip(&experts)
         .filter_map(|(c, e)| Some((*c.last()?, *e.get(c.len() - 1).or(e.last())?)))
         .collect();
     let n = ends.len() as f32;
     for j in 0..3 {
-        let mean = |f: &dyn Fn(&([f32; 7], [f32; 7])) -> f32| ends.iter().map(f).sum::<f32>() / n;
+        let mean = |f: &dyn Fn(&Ends) -> f32| ends.iter().map(f).sum::<f32>() / n;
         let (mp, mx) = (mean(&|e| e.0[j]), mean(&|e| e.1[j]));
         let var_x = mean(&|e| (e.1[j] - mx).powi(2));
         let var_p = mean(&|e| (e.0[j] - mp).powi(2));

@@ -90,7 +90,7 @@ impl VideoNorm {
 
 fn check(len: usize, channels: usize, plane: usize) -> Result<(), VideoNormError> {
     let frame = channels * plane;
-    if frame == 0 || len % frame != 0 {
+    if frame == 0 || !len.is_multiple_of(frame) {
         return Err(VideoNormError { len, channels, plane, detail: "not a whole number of frames" });
     }
     Ok(())

@@ -166,7 +166,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         .into());
     }
     let (noise, dropout) = (cfg.train.proprio_noise, cfg.train.motion_dropout);
-    if !(noise.is_finite() && noise >= 0.0) || !(0.0..=1.0).contains(&dropout) {
+    if !(noise.is_finite() && noise >= 0.0 && (0.0..=1.0).contains(&dropout)) {
         return Err(config::ConfigError::Invalid(format!(
             "train.proprio_noise {noise} and train.motion_dropout {dropout}: expected a noise of at least 0 and a probability in [0, 1]"
         ))
