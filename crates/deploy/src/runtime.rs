@@ -119,11 +119,7 @@ pub struct PolicyRuntime {
     context: Option<Tensor<3>>,
 }
 
-fn host(t: Tensor<2>) -> Vec<f32> {
-    host_values(t)
-}
-
-fn host_values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
     t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
 }
 
@@ -411,7 +407,7 @@ impl PolicyRuntime {
         if self.spec.video_norm.is_identity() {
             return Ok(v0);
         }
-        let mut values = host_values(v0);
+        let mut values = host(v0);
         self.spec
             .video_norm
             .apply(&mut values, lh * lw)
@@ -460,7 +456,7 @@ impl PolicyRuntime {
         }
         let v0 = self.video_anchor(obs)?;
         let [_, c, h, w] = v0.dims();
-        let video = host_values(v0);
+        let video = host(v0);
         self.encode_history(0);
         let last = self.history.len() - 1;
         Ok(AnchorInputs {

@@ -154,22 +154,20 @@ fn unusable_checkpoints_and_inputs_are_named() {
     let e = rt.observe(&obs[0]).unwrap_err().to_string();
     assert!(e.contains("not later"), "{e}");
 
+    // The inference error for cameras of `px` pixels.
+    let camera_error = |px: u32| {
+        let mut robot = SimRobot::new(TaskKind::Chip, 5, EnvConfig { camera_px: px, ..EnvConfig::tiny() });
+        let obs = robot.observe().unwrap().obs;
+        let mut rt = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
+        rt.reset("x").unwrap();
+        rt.observe(&obs).unwrap();
+        rt.infer(&obs, 0).unwrap_err().to_string()
+    };
     // Cameras of another size than the training data's are refused, naming both sizes.
-    let mut robot = SimRobot::new(TaskKind::Chip, 5, EnvConfig { camera_px: 128, ..EnvConfig::tiny() });
-    let big = robot.observe().unwrap().obs;
-    let mut rt = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
-    rt.reset("x").unwrap();
-    rt.observe(&big).unwrap();
-    let e = rt.infer(&big, 0).unwrap_err().to_string();
+    let e = camera_error(128);
     assert!(e.contains("128 x 256 px") && e.contains("48 x 4 x 8") && e.contains("48 x 8 x 16"), "{e}");
-
     // A size the appearance encoder cannot compress is an error naming it, not a panic.
-    let mut robot = SimRobot::new(TaskKind::Chip, 5, EnvConfig { camera_px: 60, ..EnvConfig::tiny() });
-    let odd = robot.observe().unwrap().obs;
-    let mut rt = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
-    rt.reset("x").unwrap();
-    rt.observe(&odd).unwrap();
-    let e = rt.infer(&odd, 0).unwrap_err().to_string();
+    let e = camera_error(60);
     assert!(e.contains("60 x 120 px") && e.contains("16 px factor"), "{e}");
 }
 

@@ -75,21 +75,17 @@ pub(crate) fn check_run_dir(
 
 /// The second half, once the run's inputs have been read and validated: under `--fresh` an
 /// earlier run in `run_dir` is moved aside to `<run_dir>.previous-<n>` (the first free `n`),
-/// never deleted, so a run that then fails loses nothing; then the folder is created. Returns
-/// where the earlier run went.
-pub(crate) fn claim_run_dir(run_dir: &Path, opts: &RunOptions) -> Result<Option<PathBuf>, TrainError> {
-    let mut moved = None;
+/// never deleted, so a run that then fails loses nothing; then the folder is created.
+pub(crate) fn claim_run_dir(run_dir: &Path, opts: &RunOptions) -> Result<(), TrainError> {
     if opts.fresh && !opts.resume && run_dir.exists() {
         let name = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
         let aside = (1..)
             .map(|n| run_dir.with_file_name(format!("{name}.previous-{n}")))
             .find(|p| !p.exists())
-            .unwrap_or_else(|| run_dir.with_file_name(format!("{name}.previous")));
+            .expect("an unbounded range has a free name");
         std::fs::rename(run_dir, &aside).map_err(crate::io(run_dir, "moving the earlier run aside"))?;
-        moved = Some(aside);
     }
-    std::fs::create_dir_all(run_dir).map_err(crate::io(run_dir, "creating"))?;
-    Ok(moved)
+    std::fs::create_dir_all(run_dir).map_err(crate::io(run_dir, "creating"))
 }
 
 /// Restores `model` and `optim` from the checkpoint in `dir` and returns them with its step.

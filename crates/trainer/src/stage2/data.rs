@@ -130,7 +130,8 @@ impl ProprioAugment {
         }
         let [b, p] = proprio.dims();
         let device = proprio.device();
-        let mut values = proprio.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default();
+        let mut values =
+            proprio.into_data().convert::<f32>().try_into_vec::<f32>().expect("converted to f32 just before");
         for row in values.chunks_mut(p) {
             let drop = rng.random::<f32>() < self.motion_dropout;
             let noise = losses::flow::standard_normals(rng, N_JOINTS.min(p));
