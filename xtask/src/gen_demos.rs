@@ -40,6 +40,12 @@ pub(crate) struct Args {
     /// correlated over 20 frames; see `sim::trial::ActionNoise`.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) noise: f64,
+    /// Approach detour on J1..J3 of the grasping tasks, std in rad (0 = none; 0.06 is about
+    /// 15 mm at the gripper per joint): the arm heads off the plan in mid-approach and is
+    /// steered back before the grasp, while the recording keeps the plan; see
+    /// `sim::trial::ActionNoise::with_detour`.
+    #[arg(long, default_value_t = 0.0)]
+    pub(crate) detour: f64,
     /// Episodes recorded at once (0 = one per core). The files do not depend on it.
     #[arg(long, default_value_t = 0)]
     pub(crate) threads: usize,
@@ -51,6 +57,11 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         args.noise.is_finite() && args.noise >= 0.0,
         "--noise {}: expected a non-negative scale (0 = none, 1 = the reference perturbation)",
         args.noise
+    );
+    anyhow::ensure!(
+        args.detour.is_finite() && args.detour >= 0.0,
+        "--detour {}: expected a non-negative std in rad (0 = none)",
+        args.detour
     );
     let tasks = crate::sim_check::tasks(&args.task)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
@@ -69,7 +80,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         let task = tasks[t];
         let seed = args.seed + u64::from(i);
         let path = args.out.join(format!("{}_{seed:05}.mcap", task.name()));
-        let noise = sim::trial::ActionNoise::scaled(args.noise);
+        let noise = sim::trial::ActionNoise::scaled(args.noise).with_detour(args.detour);
         let r = sim::demos::record_demo_perturbed(task, Policy::Expert, seed, config, noise, &path)
             .with_context(|| format!("recording {} seed {seed}", task.name()))?;
         if r.outcome.is_err() {
@@ -150,6 +161,7 @@ mod tests {
             camera_px: None,
             framing: Some(sim::rig::Framing::Workspace),
             noise: 1.0,
+            detour: 0.0,
             threads,
         }
     }

@@ -248,6 +248,7 @@ fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
         camera_px: None,
         framing: Some(framing),
         noise,
+        detour: 0.0,
         threads: 0,
     })
 }

@@ -52,21 +52,54 @@ pub struct ActionNoise {
     pub gripper_mm: f64,
     /// Per-frame correlation of the offsets (0.95: a time constant of 20 frames, 0.67 s).
     pub rho: f64,
+    /// Std of the approach detour on J1..J3, rad (0: none): see [`ActionNoise::detour`].
+    pub detour_rad: f64,
 }
+
+/// Frames over which an approach detour rises and falls back to zero (the approach takes 48-75
+/// frames and the descent 32-50, so the arm is back on the plan before the gripper closes).
+pub const DETOUR_FRAMES: u32 = 70;
 
 impl ActionNoise {
     /// No perturbation.
-    pub const NONE: Self = Self { joint_rad: 0.0, gripper_mm: 0.0, rho: 0.0 };
+    pub const NONE: Self = Self { joint_rad: 0.0, gripper_mm: 0.0, rho: 0.0, detour_rad: 0.0 };
 
     /// `scale` times the reference perturbation: 0.01 rad (about 3 mm at the gripper) on the
     /// arm joints and 0.1 mm on the gripper, correlated over 20 frames.
     pub fn scaled(scale: f64) -> Self {
-        Self { joint_rad: 0.01 * scale, gripper_mm: 0.1 * scale, rho: 0.95 }
+        Self { joint_rad: 0.01 * scale, gripper_mm: 0.1 * scale, rho: 0.95, detour_rad: 0.0 }
+    }
+
+    /// This perturbation plus an **approach detour** of std `rad` on J1..J3. Each trial of a
+    /// grasping task (chip, cherry; the others have no object to find) draws one offset
+    /// `d ~ N(0, rad^2)` per joint and executes `plan + d sin(pi k / DETOUR_FRAMES)` for frames
+    /// `k < DETOUR_FRAMES`: the arm heads somewhere else in mid-approach and is steered back onto
+    /// the plan before the descent ends. The reference noise (3 mm) never shows a policy the
+    /// 20-30 mm misjudged approaches its first chunks make; 0.06 rad is about 15 mm at the
+    /// gripper per joint. The recording keeps the plan, so the data shows the way back from
+    /// where a learned policy actually ends up (recovery data in the sense of DART and DAgger).
+    pub fn with_detour(self, rad: f64) -> Self {
+        Self { detour_rad: rad, ..self }
     }
 
     /// Whether this perturbs nothing.
     pub fn is_none(&self) -> bool {
-        self.joint_rad == 0.0 && self.gripper_mm == 0.0
+        self.joint_rad == 0.0 && self.gripper_mm == 0.0 && self.detour_rad == 0.0
+    }
+
+    /// The share of `detour_rad` a task gets: the grasping tasks all, the others none (the
+    /// board and the pens are where the expert starts from).
+    pub fn detour_factor(task: TaskKind) -> f64 {
+        if matches!(task, TaskKind::Chip | TaskKind::Cherry) { 1.0 } else { 0.0 }
+    }
+
+    /// The detour's offset of J1..J3 at frame `k` for the per-trial draw `d`.
+    pub fn detour(d: [f64; 3], k: u32) -> [f64; 3] {
+        if k >= DETOUR_FRAMES {
+            return [0.0; 3];
+        }
+        let w = (std::f64::consts::PI * f64::from(k) / f64::from(DETOUR_FRAMES)).sin();
+        d.map(|x| x * w)
     }
 
     /// The share of `joint_rad` a task gets: wiping a quarter (0.01 rad of J2/J3 is about 3 mm
@@ -97,7 +130,7 @@ pub fn run_trial_perturbed(
     noise: ActionNoise,
     mut record: impl FnMut(&Observation, &Action),
 ) -> Result<TrialResult, EnvError> {
-    use rand::{Rng, SeedableRng};
+    use rand::SeedableRng;
     let mut env = Env::new(task, config);
     let mut obs = env.reset(seed);
     let mut ctrl = Scripted::new(policy, &env, seed);
@@ -111,6 +144,15 @@ pub fn run_trial_perturbed(
     });
     let mut offset = [0f64; 7];
     let innovation = (1.0 - noise.rho * noise.rho).max(0.0).sqrt();
+    // The detour has its own stream, so trials without one are the same as before it existed.
+    let detour_sigma = noise.detour_rad * ActionNoise::detour_factor(task);
+    let detour_draw: [f64; 3] = if detour_sigma > 0.0 {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xDE70_0000_0000_0002);
+        std::array::from_fn(|_| detour_sigma * gaussian(&mut rng))
+    } else {
+        [0.0; 3]
+    };
+    let mut k = 0u32;
     loop {
         let action = ctrl.act(&env);
         record(&obs, &action);
@@ -118,21 +160,29 @@ pub fn run_trial_perturbed(
             action
         } else {
             for (o, s) in offset.iter_mut().zip(sigma) {
-                // Box-Muller.
-                let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
-                let e = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
-                *o = noise.rho * *o + innovation * s * e;
+                *o = noise.rho * *o + innovation * s * gaussian(&mut rng);
             }
+            let detour = ActionNoise::detour(detour_draw, k);
             let t = action.target();
-            let v: [f32; 7] = std::array::from_fn(|i| (f64::from(t[i]) + offset[i]) as f32);
+            let v: [f32; 7] = std::array::from_fn(|i| {
+                let d = if i < 3 { detour[i] } else { 0.0 };
+                (f64::from(t[i]) + offset[i] + d) as f32
+            });
             Action::new(&v).map_err(EnvError::Action)?
         };
+        k += 1;
         let step = env.step(&executed)?;
         if let Some(outcome) = step.outcome {
             return Ok(TrialResult { task, seed, outcome, frames: env.frame() });
         }
         obs = step.obs;
     }
+}
+
+/// A standard normal draw (Box-Muller).
+fn gaussian(rng: &mut impl rand::Rng) -> f64 {
+    let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
+    (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
 }
 
 /// [`run_trial`] without rendering any observation (the controllers read privileged state, so
@@ -214,5 +264,31 @@ mod tests {
         // The recorded actions stay on the expert's plan while the arm is off it (the approach
         // is planned in time, not from the arm's state): they are the way back.
         assert_eq!(actions[..50], clean_actions[..50]);
+    }
+
+    fn max_dev(a: &[[f32; 7]], b: &[[f32; 7]], frames: std::ops::Range<usize>) -> f32 {
+        frames.flat_map(|k| (0..3).map(move |j| (a[k][j] - b[k][j]).abs())).fold(0f32, f32::max)
+    }
+
+    #[test]
+    fn an_approach_detour_takes_the_arm_off_the_plan_and_back_before_the_grasp() {
+        let (_, clean_joints, clean_actions) = run(ActionNoise::NONE);
+        let (outcome, joints, actions) = run(ActionNoise::NONE.with_detour(0.06));
+        assert_eq!(outcome, Ok(()), "the expert still grasps and places after the detour");
+        assert_eq!(actions[..50], clean_actions[..50], "the recording keeps the plan");
+        let mid = max_dev(&joints, &clean_joints, 25..45);
+        assert!(mid > 0.02, "mid-approach the arm is {mid} rad off the plan at most");
+        let back = max_dev(&joints, &clean_joints, 90..100);
+        assert!(back < 0.1 * mid, "at the grasp it is back on the plan: {back} rad against {mid} mid-approach");
+        // The other tasks have nothing to find: their trials are unchanged.
+        let twirl = |n: ActionNoise| {
+            let mut joints = Vec::new();
+            run_trial_perturbed(TaskKind::Twirling, Policy::Expert, 0, EnvConfig::tiny(), n, |o, _| {
+                joints.push(o.joints.position())
+            })
+            .unwrap();
+            joints
+        };
+        assert_eq!(twirl(ActionNoise::scaled(1.0)), twirl(ActionNoise::scaled(1.0).with_detour(0.06)));
     }
 }
