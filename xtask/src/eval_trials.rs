@@ -155,7 +155,8 @@ fn run_piper(
                 let d = done.clone();
                 let keys = std::thread::spawn(move || -> anyhow::Result<()> {
                     use crossterm::event::{self, Event, KeyCode};
-                    crossterm::terminal::enable_raw_mode()?;
+                    // Restored however the thread ends (an event error returns early).
+                    let _raw = crate::hardware::RawMode::on()?;
                     while !d.load(std::sync::atomic::Ordering::SeqCst) {
                         if event::poll(Duration::from_millis(50))?
                             && let Event::Key(k) = event::read()?
@@ -181,7 +182,6 @@ fn run_piper(
                             }
                         }
                     }
-                    crossterm::terminal::disable_raw_mode()?;
                     Ok(())
                 });
                 let meta = tactile_io::payload::EpisodeMeta {

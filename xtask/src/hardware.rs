@@ -34,12 +34,9 @@ impl HardwareArgs {
     pub(crate) fn sensor_hub(&self) -> anyhow::Result<SensorHub> {
         anyhow::ensure!(self.cameras.len() == 2, "--cameras: two devices (overhead, wrist)");
         anyhow::ensure!(self.xense.len() == 2, "--xense: two sockets (left, right)");
-        let (h, w) = self
-            .tactile_size
-            .split_once('x')
-            .and_then(|(h, w)| Some((h.parse::<u32>().ok()?, w.parse::<u32>().ok()?)))
-            .with_context(|| format!("--tactile-size {:?}: expected HxW, e.g. 112x64", self.tactile_size))?;
-        let px = self.camera_px.unwrap_or(64);
+        // Sizes are checked before any device opens: a bad flag must not half-start the rig.
+        let (h, w) = parse_tactile_size(&self.tactile_size)?;
+        let px = crate::sim_check::checked_camera_px(self.camera_px.unwrap_or(64))?;
         let cam = |d: &String| -> anyhow::Result<Box<dyn CameraSource>> {
             Ok(Box::new(V4l2Camera::open(d, (640, 480), (px, px))?))
         };
@@ -59,5 +56,78 @@ impl HardwareArgs {
     /// The CAN bus.
     pub(crate) fn bus(&self) -> anyhow::Result<tactile_io::piper::bus::SocketCanBus> {
         Ok(tactile_io::piper::bus::SocketCanBus::open(&self.can)?)
+    }
+}
+
+/// Largest tactile image side accepted, pixels (the Xense sensors stream at most 700 x 400).
+const MAX_TACTILE_SIDE: u32 = 4096;
+
+/// `--tactile-size HxW`: both sides positive and at most [`MAX_TACTILE_SIDE`].
+fn parse_tactile_size(arg: &str) -> anyhow::Result<(u32, u32)> {
+    let (h, w) = arg
+        .split_once('x')
+        .and_then(|(h, w)| Some((h.trim().parse::<u32>().ok()?, w.trim().parse::<u32>().ok()?)))
+        .with_context(|| format!("--tactile-size {arg:?}: expected HxW, e.g. 112x64"))?;
+    anyhow::ensure!(
+        (1..=MAX_TACTILE_SIDE).contains(&h) && (1..=MAX_TACTILE_SIDE).contains(&w),
+        "--tactile-size {arg:?}: each side must be 1 to {MAX_TACTILE_SIDE} px"
+    );
+    Ok((h, w))
+}
+
+/// The terminal in raw mode (keys without Enter) for as long as the guard lives: dropping it,
+/// on success, error or panic alike, gives the operator's shell its line mode back.
+pub(crate) struct RawMode;
+
+impl RawMode {
+    /// Switches the terminal to raw mode.
+    pub(crate) fn on() -> anyhow::Result<Self> {
+        crossterm::terminal::enable_raw_mode()?;
+        Ok(Self)
+    }
+}
+
+impl Drop for RawMode {
+    fn drop(&mut self) {
+        let _ = crossterm::terminal::disable_raw_mode();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn hardware(camera_px: Option<u32>, tactile: &str) -> HardwareArgs {
+        HardwareArgs {
+            can: "can-none".into(),
+            cameras: vec!["/dev/null-overhead".into(), "/dev/null-wrist".into()],
+            xense: vec!["/nonexistent/left.sock".into(), "/nonexistent/right.sock".into()],
+            camera_px,
+            tactile_size: tactile.into(),
+        }
+    }
+
+    fn error(args: &HardwareArgs) -> String {
+        match args.sensor_hub() {
+            Ok(_) => panic!("{args:?} started a sensor hub"),
+            Err(e) => format!("{e:#}"),
+        }
+    }
+
+    #[test]
+    fn bad_sensor_sizes_are_refused_by_flag_before_any_device_opens() {
+        // A camera size the appearance encoder cannot compress used to reach the runtime.
+        let e = error(&hardware(Some(100), "112x64"));
+        assert!(e.contains("--camera-px 100") && e.contains("multiple of 16"), "{e}");
+        let e = error(&hardware(Some(0), "112x64"));
+        assert!(e.contains("--camera-px 0"), "{e}");
+        for bad in ["0x64", "112x0", "112", "112xw", "9000x64"] {
+            let e = error(&hardware(None, bad));
+            assert!(e.contains("--tactile-size") && e.contains(bad), "{bad}: {e}");
+        }
+        // Valid sizes get past the checks and fail on the (absent) camera device instead.
+        let e = error(&hardware(Some(64), "112x64"));
+        assert!(!e.contains("--camera-px") && !e.contains("--tactile-size"), "{e}");
+        assert_eq!(parse_tactile_size("224x128").unwrap(), (224, 128));
     }
 }

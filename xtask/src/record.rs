@@ -84,21 +84,6 @@ fn key() -> anyhow::Result<Option<Key>> {
     Ok(None)
 }
 
-struct RawMode;
-
-impl RawMode {
-    fn on() -> anyhow::Result<Self> {
-        crossterm::terminal::enable_raw_mode()?;
-        Ok(Self)
-    }
-}
-
-impl Drop for RawMode {
-    fn drop(&mut self) {
-        let _ = crossterm::terminal::disable_raw_mode();
-    }
-}
-
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let mut rig: Box<dyn RecordingRig> = if args.sim {
@@ -136,7 +121,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     println!("recording {} from {} into {}", args.task, rig.name(), args.out.display());
     println!("keys: space start / stop (unjudged), s stop as success, f stop as failure, d discard, q quit\r");
-    let _raw = RawMode::on()?;
+    let _raw = crate::hardware::RawMode::on()?;
     let period = Duration::from_secs_f64(1.0 / 30.0);
     let mut next = Instant::now();
     let mut out = std::io::stdout();

@@ -38,10 +38,22 @@ pub(crate) fn env_config(
         c.framing = f;
     }
     if let Some(px) = camera_px {
-        anyhow::ensure!(px > 0 && px % 16 == 0, "--camera-px {px}: expected a positive multiple of 16");
-        c.camera_px = px;
+        c.camera_px = checked_camera_px(px)?;
     }
     Ok(c)
+}
+
+/// The appearance encoder's factor: camera sizes must be a multiple of it.
+pub(crate) const CAMERA_FACTOR: u32 = 16;
+
+/// `px` when it is a camera size the appearance encoder can compress (a positive multiple of
+/// [`CAMERA_FACTOR`]), else an error naming `--camera-px`.
+pub(crate) fn checked_camera_px(px: u32) -> anyhow::Result<u32> {
+    anyhow::ensure!(
+        px > 0 && px.is_multiple_of(CAMERA_FACTOR),
+        "--camera-px {px}: expected a positive multiple of {CAMERA_FACTOR} (the appearance encoder's factor)"
+    );
+    Ok(px)
 }
 
 /// Parses `all` or one task name.
