@@ -119,8 +119,12 @@ pub struct PolicyRuntime {
     context: Option<Tensor<3>>,
 }
 
-fn host<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
+/// The values of `t` on the host, or an error naming `what` (never an empty stand-in).
+fn host<const D: usize>(t: Tensor<D>, what: &str) -> Result<Vec<f32>, DeployError> {
+    t.into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .map_err(|e| DeployError::Model(format!("reading back {what}: {e:?}")))
 }
 
 impl PolicyRuntime {
@@ -246,17 +250,34 @@ impl PolicyRuntime {
     }
 
     /// Encodes the history entries `from..` that have no latent yet, in one batch.
-    fn encode_history(&mut self, from: usize) {
+    fn encode_history(&mut self, from: usize) -> Result<(), DeployError> {
         let missing: Vec<usize> = (from..self.history.len()).filter(|&i| self.history[i].z.is_none()).collect();
         if missing.is_empty() {
-            return;
+            return Ok(());
         }
         let feats: Vec<&TactileFeatures> = missing.iter().map(|&i| &self.history[i].features).collect();
-        let z = host(self.encoder.forward(&self.appearance, saf_input(&feats, &self.device)));
-        let d = z.len() / missing.len();
+        let z = host(self.encoder.forward(&self.appearance, saf_input(&feats, &self.device)), "the tactile latents")?;
+        let d = self.spec.saf.latent_dim;
+        if z.len() != missing.len() * d {
+            return Err(DeployError::Model(format!(
+                "E_SAF gave {} values for {} frames of {d}-wide latents",
+                z.len(),
+                missing.len()
+            )));
+        }
         for (k, &i) in missing.iter().enumerate() {
             self.history[i].z = Some(z[k * d..(k + 1) * d].to_vec());
         }
+        Ok(())
+    }
+
+    /// The encoded latent of history entry `i`; an entry not encoded yet is an error (it would
+    /// otherwise become an empty input).
+    fn latent(&self, i: usize) -> Result<&[f32], DeployError> {
+        let entry = &self.history[i];
+        entry.z.as_deref().ok_or_else(|| {
+            DeployError::Model(format!("the tactile frame at {:?} (history entry {i}) has no latent", entry.time))
+        })
     }
 
     /// The action chunk for `obs` (observed first if it is not the history's newest frame);
@@ -282,9 +303,9 @@ impl PolicyRuntime {
         let sampler = self.sampler();
         let needs_history = sampler == Sampler::Joint && self.variant.uses_history();
         let last = self.history.len() - 1;
-        self.encode_history(if needs_history { 0 } else { last });
+        self.encode_history(if needs_history { 0 } else { last })?;
         let z_dim = self.spec.saf.latent_dim;
-        let z0 = self.history[last].z.clone().unwrap_or_default();
+        let z0 = self.latent(last)?.to_vec();
         let tactile0 = Tensor::<1>::from_floats(z0.as_slice(), d).reshape([1, 1, z_dim]);
         let q = self.proprio(obs)?;
         let proprio = Tensor::<1>::from_floats(q.as_slice(), d).reshape([1, q.len()]);
@@ -332,10 +353,10 @@ impl PolicyRuntime {
                 });
                 let (c_tac, contact_prob) = match (&self.model.history, needs_history) {
                     (Some(enc), true) => {
-                        let window = self.history_window();
+                        let window = self.history_window()?;
                         let out =
                             enc.forward(Tensor::<1>::from_floats(window.as_slice(), d).reshape([1, g.history, z_dim]));
-                        let p = host(burn::tensor::activation::sigmoid(out.contact_logits));
+                        let p = host(burn::tensor::activation::sigmoid(out.contact_logits), "the contact probability")?;
                         (Some(out.c_tac), p.first().copied())
                     }
                     _ => (None, None),
@@ -359,7 +380,7 @@ impl PolicyRuntime {
                 (out.action, prediction)
             }
         };
-        let mut values = action.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default();
+        let mut values = host(action, "the action chunk")?;
         self.spec
             .actions
             .decode(&self.stats, &mut values, &obs.joints.position())
@@ -407,7 +428,7 @@ impl PolicyRuntime {
         if self.spec.video_norm.is_identity() {
             return Ok(v0);
         }
-        let mut values = host(v0);
+        let mut values = host(v0, "the video latent")?;
         self.spec
             .video_norm
             .apply(&mut values, lh * lw)
@@ -432,19 +453,19 @@ impl PolicyRuntime {
 
     /// The history window of encoded latents, oldest first; at the episode start the first
     /// frame repeats (SPEC 4.2). Entries must be encoded.
-    fn history_window(&self) -> Vec<f32> {
+    fn history_window(&self) -> Result<Vec<f32>, DeployError> {
         let g = self.geometry;
         let z_dim = self.spec.saf.latent_dim;
         let mut window: Vec<f32> = Vec::with_capacity(g.history * z_dim);
         let pad = g.history.saturating_sub(self.history.len());
-        let first = self.history.front().and_then(|h| h.z.clone()).unwrap_or_default();
+        let first = self.latent(0)?;
         for _ in 0..pad {
-            window.extend_from_slice(&first);
+            window.extend_from_slice(first);
         }
-        for e in &self.history {
-            window.extend_from_slice(e.z.as_deref().unwrap_or_default());
+        for i in 0..self.history.len() {
+            window.extend_from_slice(self.latent(i)?);
         }
-        window
+        Ok(window)
     }
 
     /// The inputs the runtime builds for `obs` (observed first if it is not the history's
@@ -456,15 +477,15 @@ impl PolicyRuntime {
         }
         let v0 = self.video_anchor(obs)?;
         let [_, c, h, w] = v0.dims();
-        let video = host(v0);
-        self.encode_history(0);
+        let video = host(v0, "the video latent")?;
+        self.encode_history(0)?;
         let last = self.history.len() - 1;
         Ok(AnchorInputs {
             video,
             video_dims: [c, h, w],
-            tactile: self.history[last].z.clone().unwrap_or_default(),
+            tactile: self.latent(last)?.to_vec(),
             proprio: self.proprio(obs)?,
-            history: self.history_window(),
+            history: self.history_window()?,
         })
     }
 
@@ -472,7 +493,7 @@ impl PolicyRuntime {
     fn decode_future(&self, tactile: Tensor<3>, contact_prob: Option<f32>) -> Result<TactilePrediction, DeployError> {
         let [_, n, dim] = tactile.dims();
         let futures = tactile.narrow(1, 1, n - 1).reshape([n - 1, dim]);
-        let mut wrench = host(self.decoder.forward(futures).wrench);
+        let mut wrench = host(self.decoder.forward(futures).wrench, "the decoded wrenches")?;
         self.stats
             .denormalize(Quantity::Wrench, &mut wrench)
             .map_err(|e| DeployError::Model(format!("denormalizing wrenches: {e}")))?;
