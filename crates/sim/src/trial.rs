@@ -87,8 +87,9 @@ impl ActionNoise {
         self.joint_rad == 0.0 && self.gripper_mm == 0.0 && self.detour_rad == 0.0
     }
 
-    /// The share of `detour_rad` a task gets: the grasping tasks all, the others none (the
-    /// board and the pens are where the expert starts from).
+    /// The share of `detour_rad` a task gets: the grasping tasks all, the others none (nothing
+    /// there moves between trials: the wiping board's region is fixed and the pens start in the
+    /// grip).
     pub fn detour_factor(task: TaskKind) -> f64 {
         if matches!(task, TaskKind::Chip | TaskKind::Cherry) { 1.0 } else { 0.0 }
     }
