@@ -2,7 +2,7 @@
 //! so the control loop, the safety layer and the trial recorder run unchanged on either.
 
 use tactile_io::payload::{Action, EpisodeOutcome, Observation};
-use tactile_io::robot::{Robot, RobotError, RobotObservation, StreamStamps};
+use tactile_io::robot::{JointLimits, Robot, RobotError, RobotObservation, StreamStamps};
 
 use crate::env::{Env, EnvConfig};
 use crate::piper::ControlReport;
@@ -14,6 +14,8 @@ pub struct SimRobot {
     env: Env,
     obs: Observation,
     outcome: Option<Result<(), FailureReason>>,
+    /// Set by [`Robot::emergency_stop`]: the arm holds where it is and takes no more commands.
+    stopped: bool,
     /// What the simulated controller had to clamp or cut, summed over the trial.
     pub control: ControlTotals,
 }
@@ -37,6 +39,7 @@ impl SimRobot {
             env,
             obs,
             outcome: None,
+            stopped: false,
             control: ControlTotals::default(),
         }
     }
@@ -66,7 +69,18 @@ impl Robot for SimRobot {
         Ok(RobotObservation { obs: self.obs.clone(), stamps: StreamStamps::all(self.obs.time) })
     }
 
+    fn limits(&self) -> JointLimits {
+        self.env.rig().arm.limits
+    }
+
+    fn max_speed(&self) -> [f64; 7] {
+        self.env.rig().arm.max_speed
+    }
+
     fn command(&mut self, action: &Action) -> Result<(), RobotError> {
+        if self.stopped {
+            return Err(RobotError::Fatal { robot: self.name.clone(), detail: "emergency-stopped".into() });
+        }
         if self.outcome.is_some() {
             return Err(RobotError::Ended { robot: self.name.clone() });
         }
@@ -83,5 +97,29 @@ impl Robot for SimRobot {
     fn outcome(&self) -> Option<EpisodeOutcome> {
         self.outcome
             .map(|o| EpisodeOutcome { success: Some(o.is_ok()), failure_reason: o.err().map(|r| r.name().to_string()) })
+    }
+
+    /// The simulated arm stops where it is: no further command moves it.
+    fn emergency_stop(&mut self) -> Result<(), RobotError> {
+        self.stopped = true;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_emergency_stop_refuses_every_later_command_and_the_limits_are_the_controllers() {
+        let mut robot = SimRobot::new(TaskKind::Chip, 0, EnvConfig::tiny());
+        let hold = Action::new(&robot.observe().unwrap().obs.joints.position()).unwrap();
+        robot.command(&hold).unwrap();
+        robot.emergency_stop().unwrap();
+        // The trait's old default e-stop did nothing, so this command went through.
+        let e = robot.command(&hold).unwrap_err();
+        assert!(matches!(e, RobotError::Fatal { .. }) && e.to_string().contains("emergency-stopped"), "{e}");
+        assert_eq!(robot.limits(), robot.env().rig().arm.limits);
+        assert_eq!(robot.max_speed(), robot.env().rig().arm.max_speed);
     }
 }

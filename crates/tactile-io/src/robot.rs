@@ -136,15 +136,13 @@ pub trait Robot {
     /// A human-readable identifier (`sim-piper/chip`, `piper@can0`, ...).
     fn name(&self) -> &str;
 
-    /// The joint limits commands must respect.
-    fn limits(&self) -> JointLimits {
-        JointLimits::default()
-    }
+    /// The joint limits commands must respect. Required: a robot that is not a Piper must
+    /// not inherit the Piper's ([`JointLimits::default`]) by omission.
+    fn limits(&self) -> JointLimits;
 
-    /// Maximum speed per joint (rad/s; gripper m/s).
-    fn max_speed(&self) -> [f64; N_JOINTS] {
-        PIPER_MAX_SPEED
-    }
+    /// Maximum speed per joint (rad/s; gripper m/s). Required for the same reason
+    /// ([`PIPER_MAX_SPEED`] is the Piper's).
+    fn max_speed(&self) -> [f64; N_JOINTS];
 
     /// The latest sample of every stream.
     fn observe(&mut self) -> Result<RobotObservation, RobotError>;
@@ -156,10 +154,9 @@ pub trait Robot {
     /// Set once the robot (or the simulator's success check) has ended the episode.
     fn outcome(&self) -> Option<EpisodeOutcome>;
 
-    /// Stops the arm at once (hardware: the e-stop frame). The default does nothing.
-    fn emergency_stop(&mut self) -> Result<(), RobotError> {
-        Ok(())
-    }
+    /// Stops the arm at once (hardware: the e-stop frame); later commands must fail. Required:
+    /// an e-stop that silently does nothing is the one default a robot trait must not have.
+    fn emergency_stop(&mut self) -> Result<(), RobotError>;
 }
 
 #[cfg(test)]

@@ -47,6 +47,14 @@ impl Robot for PiperRobot {
         &self.name
     }
 
+    fn limits(&self) -> crate::robot::JointLimits {
+        crate::robot::JointLimits::default()
+    }
+
+    fn max_speed(&self) -> [f64; crate::payload::N_JOINTS] {
+        crate::robot::PIPER_MAX_SPEED
+    }
+
     fn observe(&mut self) -> Result<RobotObservation, RobotError> {
         if let Some(f) = self.arm.fault() {
             return Err(RobotError::Fatal { robot: self.name.clone(), detail: f });
