@@ -274,7 +274,9 @@ impl PolicyRuntime {
     /// The encoded latent of history entry `i`; an entry not encoded yet is an error (it would
     /// otherwise become an empty input).
     fn latent(&self, i: usize) -> Result<&[f32], DeployError> {
-        let entry = &self.history[i];
+        let entry = self.history.get(i).ok_or_else(|| {
+            DeployError::Model(format!("no tactile frame at history entry {i} of {}", self.history.len()))
+        })?;
         entry.z.as_deref().ok_or_else(|| {
             DeployError::Model(format!("the tactile frame at {:?} (history entry {i}) has no latent", entry.time))
         })
