@@ -153,7 +153,6 @@ pub fn run_trial_perturbed(
     } else {
         [0.0; 3]
     };
-    let mut k = 0u32;
     loop {
         let action = ctrl.act(&env);
         record(&obs, &action);
@@ -163,7 +162,7 @@ pub fn run_trial_perturbed(
             for (o, s) in offset.iter_mut().zip(sigma) {
                 *o = noise.rho * *o + innovation * s * gaussian(&mut rng);
             }
-            let detour = ActionNoise::detour(detour_draw, k);
+            let detour = ActionNoise::detour(detour_draw, env.frame());
             let t = action.target();
             let v: [f32; 7] = std::array::from_fn(|i| {
                 let d = if i < 3 { detour[i] } else { 0.0 };
@@ -171,7 +170,6 @@ pub fn run_trial_perturbed(
             });
             Action::new(&v).map_err(EnvError::Action)?
         };
-        k += 1;
         let step = env.step(&executed)?;
         if let Some(outcome) = step.outcome {
             return Ok(TrialResult { task, seed, outcome, frames: env.frame() });
