@@ -6,15 +6,22 @@ use anyhow::{Context, bail};
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Skip `cargo fmt --check` and clippy (run the tests only).
+    /// Skip `cargo fmt --check`, clippy, the doc build and the fuzz smoke (run the tests only).
     #[arg(long)]
     tests_only: bool,
 }
 
 fn cargo(args: &[&str]) -> anyhow::Result<()> {
-    eprintln!("==> cargo {}", args.join(" "));
+    cargo_with(args, &[])
+}
+
+/// `cargo args` with the environment variables `envs` set.
+fn cargo_with(args: &[&str], envs: &[(&str, &str)]) -> anyhow::Result<()> {
+    let shown: Vec<String> = envs.iter().map(|(k, v)| format!("{k}={v} ")).collect();
+    eprintln!("==> {}cargo {}", shown.concat(), args.join(" "));
     let status = Command::new(env!("CARGO"))
         .args(args)
+        .envs(envs.iter().copied())
         .current_dir(crate::workspace_root())
         .status()
         .with_context(|| format!("starting cargo {}", args.join(" ")))?;
@@ -31,6 +38,28 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     // Release profile: the tests share their build with `cargo xtask` itself (one burn build).
     cargo(&["test", "--workspace", "--release"])?;
+    if !args.tests_only {
+        // The API docs build without warnings (broken links, malformed doc comments).
+        cargo_with(&["doc", "--workspace", "--no-deps", "--release"], &[("RUSTDOCFLAGS", "-D warnings")])?;
+        // Fuzz smoke: no nightly here for `cargo fuzz`, so the property tests that feed the
+        // parsers arbitrary bytes (Xense frames, CAN frames) run at 100 times their cases.
+        cargo_with(
+            &[
+                "test",
+                "--release",
+                "-p",
+                "tactile-io",
+                "--test",
+                "xense_bridge",
+                "--test",
+                "piper",
+                "--",
+                "arbitrary",
+                "frames_past",
+            ],
+            &[("TACWAM_FUZZ_CASES", "25600")],
+        )?;
+    }
     eprintln!("==> ci: all checks passed");
     Ok(())
 }

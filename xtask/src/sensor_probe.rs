@@ -43,9 +43,9 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     let params = PadParams::default();
     let optics = OpticsParams { noise_std: 0.0, ..Default::default() };
     let mut sensor = SyntheticSensor::new(Side::Left, params, optics, (64, 112), 0);
-    let mut frame = sensor.step(&[indenter], Slide::default());
+    let mut frame = sensor.step(&[indenter], Slide::default())?;
     if args.shear_mm != 0.0 {
-        frame = sensor.step(&[indenter], Slide { dx_mm: args.shear_mm, ..Default::default() });
+        frame = sensor.step(&[indenter], Slide { dx_mm: args.shear_mm, ..Default::default() })?;
     }
     let m = &frame.mechanics;
     let out = serde_json::json!({

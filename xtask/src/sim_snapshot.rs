@@ -29,7 +29,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     let overhead = Rig::overhead_camera_framed(args.framing, args.camera_px, args.camera_px).render(&grasp.scene);
     let wrist = grasp.rig.wrist_camera(args.camera_px, args.camera_px).render(&grasp.scene);
     let mut pad = SyntheticSensor::new(Side::Left, PadParams::default(), OpticsParams::default(), (128, 224), 0);
-    let tactile = pad.step(&grasp.indenters[..1], Slide::default());
+    let tactile = pad.step(&grasp.indenters[..1], Slide::default())?;
     for (name, img, scale) in
         [("overhead.png", &overhead, 1), ("wrist.png", &wrist, 1), ("tactile_left.png", &tactile.reading.image, 1)]
     {

@@ -180,7 +180,8 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             );
             for (k, v) in &r.last {
                 println!(
-                    "  held-out {k:<12} {:.4} -> {:.4} ({:.1}x lower)",
+                    "  {} {k:<12} {:.4} -> {:.4} ({:.1}x lower)",
+                    r.evaluated_on,
                     get(&r.initial, k),
                     v,
                     get(&r.initial, k) / v

@@ -145,11 +145,24 @@ mod tests {
     }
 
     #[test]
-    fn uncompiled_device_says_which_feature() {
-        if !DeviceChoice::Cuda.is_compiled() {
-            let err = DeviceChoice::Cuda.device().unwrap_err();
-            assert!(err.to_string().contains("--features cuda"), "{err}");
+    fn every_device_is_either_compiled_in_or_names_its_feature() {
+        // Whatever features this build has, each choice holds one of the two: compiled in (a
+        // device comes back; computing on a GPU is `cargo xtask gpu-check`'s job, not a unit
+        // test's) or refused with the feature to build with.
+        for (choice, feature) in [(DeviceChoice::Cpu, ""), (DeviceChoice::Wgpu, "gpu"), (DeviceChoice::Cuda, "cuda")] {
+            match (choice.is_compiled(), choice.device()) {
+                (true, Ok(_)) => {}
+                (true, Err(e)) => panic!("{choice} is compiled in but refused: {e}"),
+                (false, Ok(_)) => panic!("{choice} is not compiled in but a device came back"),
+                (false, Err(e)) => {
+                    let text = e.to_string();
+                    assert!(text.contains(&format!("--features {feature}")), "{choice}: {text}");
+                    assert!(matches!(e, DeviceError::NotCompiled { choice: c, .. } if c == choice), "{choice}: {e:?}");
+                }
+            }
         }
+        assert_eq!(DeviceChoice::Wgpu.is_compiled(), cfg!(feature = "gpu"));
+        assert_eq!(DeviceChoice::Cuda.is_compiled(), cfg!(feature = "cuda"));
     }
 
     #[test]

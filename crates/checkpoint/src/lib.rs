@@ -10,6 +10,7 @@
 //! | `stats.json` | the normalization statistics ([`tactile_io::stats::DatasetStats`]) |
 //! | `optimizer.bpk` | optimizer state (burnpack bytes), absent in inference-only exports |
 //! | `checkpoint.json` | [`CheckpointInfo`]: format version, kind, step, epoch, weights fingerprint |
+//! | `files/<name>` | files the writer attaches ([`save_with_files`]), e.g. a policy's frozen Stage 1 weights |
 //!
 //! Main design decision: a checkpoint is written whole into a sibling `*.partial` folder and
 //! then renamed into place, so a crash or Ctrl-C mid-write never leaves a folder that looks
@@ -59,6 +60,8 @@ pub const OPTIMIZER_FILE: &str = "optimizer.bpk";
 pub const INFO_FILE: &str = "checkpoint.json";
 /// Pointer file of a [`CheckpointSet`].
 pub const LATEST_FILE: &str = "latest";
+/// The folder inside a checkpoint that holds the files attached by [`save_with_files`].
+pub const FILES_DIR: &str = "files";
 
 /// Why a checkpoint could not be written or read.
 #[derive(Debug, thiserror::Error)]
@@ -81,13 +84,32 @@ pub enum CheckpointError {
         /// What is missing.
         detail: String,
     },
-    /// A metadata or statistics file does not parse.
+    /// A metadata file or name is unusable (a format version this build does not read, an
+    /// attached file name that is not a plain name).
     #[error("{path}: {detail}")]
     Invalid {
         /// The file.
         path: PathBuf,
         /// What is wrong.
         detail: String,
+    },
+    /// `checkpoint.json` does not parse or could not be written.
+    #[error("{path}: {source}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The JSON error.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// `stats.json` does not load or could not be written.
+    #[error("{path}: {source}")]
+    Stats {
+        /// The file.
+        path: PathBuf,
+        /// The statistics error.
+        #[source]
+        source: tactile_io::stats::StatsError,
     },
     /// The weights do not match the model they are loaded into.
     #[error("{path}: weights do not match the model: {detail}")]
@@ -98,12 +120,13 @@ pub enum CheckpointError {
         detail: String,
     },
     /// The safetensors store failed.
-    #[error("{path}: {detail}")]
+    #[error("{path}: {source}")]
     Store {
         /// The weights file.
         path: PathBuf,
-        /// The store's message.
-        detail: String,
+        /// The store's error.
+        #[source]
+        source: burn::store::SafetensorsStoreError,
     },
 }
 
@@ -166,6 +189,30 @@ pub fn save<M: Module>(
     stats: &DatasetStats,
     optimizer: Option<&[u8]>,
 ) -> Result<(), CheckpointError> {
+    save_with_files(dir, info, model, config_toml, stats, optimizer, &[])
+}
+
+/// [`save`], with `files` (name, bytes) written into the checkpoint's `files/` folder inside the
+/// same atomic write, so a checkpoint can carry what it needs to load on its own. A name must be
+/// a plain file name (no separators, not `.` or `..`).
+pub fn save_with_files<M: Module>(
+    dir: &Path,
+    info: &CheckpointInfo,
+    model: &M,
+    config_toml: &str,
+    stats: &DatasetStats,
+    optimizer: Option<&[u8]>,
+    files: &[(&str, &[u8])],
+) -> Result<(), CheckpointError> {
+    for (name, _) in files {
+        let plain = Path::new(name).file_name().is_some_and(|f| f == std::ffi::OsStr::new(name));
+        if !plain || *name == "." || *name == ".." {
+            return Err(CheckpointError::Invalid {
+                path: dir.join(FILES_DIR).join(name),
+                detail: format!("attached file name {name:?} is not a plain file name"),
+            });
+        }
+    }
     let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "checkpoint".into());
     let parent = dir.parent().filter(|p| !p.as_os_str().is_empty()).unwrap_or(Path::new("."));
     fs::create_dir_all(parent).map_err(io(parent, "creating folder"))?;
@@ -177,26 +224,28 @@ pub fn save<M: Module>(
 
     let weights_path = partial.join(WEIGHTS_FILE);
     let mut store = SafetensorsStore::from_bytes(None);
-    model
-        .save_into(&mut store)
-        .map_err(|e| CheckpointError::Store { path: weights_path.clone(), detail: e.to_string() })?;
-    let weights =
-        store.get_bytes().map_err(|e| CheckpointError::Store { path: weights_path.clone(), detail: e.to_string() })?;
+    model.save_into(&mut store).map_err(|source| CheckpointError::Store { path: weights_path.clone(), source })?;
+    let weights = store.get_bytes().map_err(|source| CheckpointError::Store { path: weights_path.clone(), source })?;
     write_file(&weights_path, &weights)?;
     write_file(&partial.join(CONFIG_FILE), config_toml.as_bytes())?;
     let stats_path = partial.join(STATS_FILE);
-    stats
-        .save(&stats_path)
-        .map_err(|e| CheckpointError::Invalid { path: stats_path.clone(), detail: e.to_string() })?;
+    stats.save(&stats_path).map_err(|source| CheckpointError::Stats { path: stats_path.clone(), source })?;
     if let Some(bytes) = optimizer {
         write_file(&partial.join(OPTIMIZER_FILE), bytes)?;
+    }
+    if !files.is_empty() {
+        let folder = partial.join(FILES_DIR);
+        fs::create_dir(&folder).map_err(io(&folder, "creating folder"))?;
+        for (name, bytes) in files {
+            write_file(&folder.join(name), bytes)?;
+        }
     }
     let mut info = info.clone();
     info.format_version = FORMAT_VERSION;
     info.weights_fnv64 = format!("{:016x}", fnv64(&weights));
     let info_path = partial.join(INFO_FILE);
-    let json = serde_json::to_vec_pretty(&info)
-        .map_err(|e| CheckpointError::Invalid { path: info_path.clone(), detail: e.to_string() })?;
+    let json =
+        serde_json::to_vec_pretty(&info).map_err(|source| CheckpointError::Json { path: info_path.clone(), source })?;
     write_file(&info_path, &json)?;
 
     if dir.exists() {
@@ -238,8 +287,8 @@ impl Checkpoint {
         }
         let info_path = dir.join(INFO_FILE);
         let text = fs::read_to_string(&info_path).map_err(io(&info_path, "reading"))?;
-        let info: CheckpointInfo = serde_json::from_str(&text)
-            .map_err(|e| CheckpointError::Invalid { path: info_path.clone(), detail: e.to_string() })?;
+        let info: CheckpointInfo =
+            serde_json::from_str(&text).map_err(|source| CheckpointError::Json { path: info_path.clone(), source })?;
         if info.format_version != FORMAT_VERSION {
             return Err(CheckpointError::Invalid {
                 path: info_path,
@@ -249,34 +298,21 @@ impl Checkpoint {
         let config_path = dir.join(CONFIG_FILE);
         let config_toml = fs::read_to_string(&config_path).map_err(io(&config_path, "reading"))?;
         let stats_path = dir.join(STATS_FILE);
-        let stats = DatasetStats::load(&stats_path)
-            .map_err(|e| CheckpointError::Invalid { path: stats_path, detail: e.to_string() })?;
+        let stats =
+            DatasetStats::load(&stats_path).map_err(|source| CheckpointError::Stats { path: stats_path, source })?;
         Ok(Self { dir, info, config_toml, stats })
     }
 
     /// Loads the weights into `model`, which must have exactly the checkpoint's keys and shapes:
     /// a missing, unexpected or mis-shaped key is a [`CheckpointError::Mismatch`] naming it.
-    pub fn load_weights<M: Module>(&self, mut model: M) -> Result<M, CheckpointError> {
-        let path = self.dir.join(WEIGHTS_FILE);
-        let mut store = SafetensorsStore::from_file(path.clone()).allow_partial(true).validate(true);
-        let result = model
-            .load_from(&mut store)
-            .map_err(|e| CheckpointError::Store { path: path.clone(), detail: e.to_string() })?;
-        let mut problems: Vec<String> = Vec::new();
-        problems.extend(result.missing.iter().map(|(k, _)| format!("missing {k}")));
-        problems.extend(result.unused.iter().map(|k| format!("unexpected {k}")));
-        problems.extend(result.errors.iter().map(|e| e.to_string()));
-        if !problems.is_empty() {
-            // Name the first few; a model of the wrong size would otherwise list hundreds.
-            const SHOWN: usize = 12;
-            let n = problems.len();
-            let mut detail = problems.into_iter().take(SHOWN).collect::<Vec<_>>().join("; ");
-            if n > SHOWN {
-                detail.push_str(&format!("; and {} more ({n} problems in all)", n - SHOWN));
-            }
-            return Err(CheckpointError::Mismatch { path, detail });
-        }
-        Ok(model)
+    pub fn load_weights<M: Module>(&self, model: M) -> Result<M, CheckpointError> {
+        load_weights_file(&self.dir.join(WEIGHTS_FILE), model)
+    }
+
+    /// The path of the attached file `name` ([`save_with_files`]), if the checkpoint has it.
+    pub fn file(&self, name: &str) -> Option<PathBuf> {
+        let p = self.dir.join(FILES_DIR).join(name);
+        p.is_file().then_some(p)
     }
 
     /// The optimizer state bytes, if the checkpoint has them.
@@ -287,6 +323,30 @@ impl Checkpoint {
         }
         fs::read(&path).map(Some).map_err(io(&path, "reading"))
     }
+}
+
+/// Loads the safetensors weights file at `path` (a checkpoint's `model.safetensors`, or a file
+/// attached to one) into `model`, which must have exactly its keys and shapes: a missing,
+/// unexpected or mis-shaped key is a [`CheckpointError::Mismatch`] naming it.
+pub fn load_weights_file<M: Module>(path: &Path, mut model: M) -> Result<M, CheckpointError> {
+    let path = path.to_path_buf();
+    let mut store = SafetensorsStore::from_file(path.clone()).allow_partial(true).validate(true);
+    let result = model.load_from(&mut store).map_err(|source| CheckpointError::Store { path: path.clone(), source })?;
+    let mut problems: Vec<String> = Vec::new();
+    problems.extend(result.missing.iter().map(|(k, _)| format!("missing {k}")));
+    problems.extend(result.unused.iter().map(|k| format!("unexpected {k}")));
+    problems.extend(result.errors.iter().map(|e| e.to_string()));
+    if !problems.is_empty() {
+        // Name the first few; a model of the wrong size would otherwise list hundreds.
+        const SHOWN: usize = 12;
+        let n = problems.len();
+        let mut detail = problems.into_iter().take(SHOWN).collect::<Vec<_>>().join("; ");
+        if n > SHOWN {
+            detail.push_str(&format!("; and {} more ({n} problems in all)", n - SHOWN));
+        }
+        return Err(CheckpointError::Mismatch { path, detail });
+    }
+    Ok(model)
 }
 
 /// The numbered checkpoints of one run (`<root>/step-00000100/`) and its `latest` pointer.
@@ -318,8 +378,23 @@ impl CheckpointSet {
         optimizer: Option<&[u8]>,
         keep: usize,
     ) -> Result<PathBuf, CheckpointError> {
+        self.save_with_files(info, model, config_toml, stats, optimizer, keep, &[])
+    }
+
+    /// [`CheckpointSet::save`] with files attached (see [`save_with_files`]).
+    #[allow(clippy::too_many_arguments)]
+    pub fn save_with_files<M: Module>(
+        &self,
+        info: &CheckpointInfo,
+        model: &M,
+        config_toml: &str,
+        stats: &DatasetStats,
+        optimizer: Option<&[u8]>,
+        keep: usize,
+        files: &[(&str, &[u8])],
+    ) -> Result<PathBuf, CheckpointError> {
         let dir = self.dir_for(info.step);
-        save(&dir, info, model, config_toml, stats, optimizer)?;
+        save_with_files(&dir, info, model, config_toml, stats, optimizer, files)?;
         let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
         let tmp = self.root.join(format!("{LATEST_FILE}.tmp"));
         write_file(&tmp, format!("{name}\n").as_bytes())?;
@@ -430,6 +505,36 @@ mod tests {
         let mut names: Vec<_> = st.names().into_iter().map(str::to_owned).collect();
         names.sort();
         assert_eq!(names, ["a.bias", "a.weight", "b.bias", "b.weight"]);
+    }
+
+    #[test]
+    fn attached_files_travel_with_the_checkpoint_and_names_must_be_plain() {
+        let device = Device::flex();
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("c");
+        let other = two(&device, 5);
+        let mut store = SafetensorsStore::from_bytes(None);
+        other.save_into(&mut store).unwrap();
+        let bytes = store.get_bytes().unwrap();
+        let files: [(&str, &[u8]); 2] = [("other.safetensors", &bytes), ("note.txt", b"hi")];
+        save_with_files(&path, &CheckpointInfo::new("t", 1, 0), &two(&device, 2), "", &doc_stats(), None, &files)
+            .unwrap();
+        // Moved elsewhere, the checkpoint still has them.
+        let moved = dir.path().join("elsewhere");
+        fs::rename(&path, &moved).unwrap();
+        let ckpt = Checkpoint::open(&moved).unwrap();
+        assert_eq!(fs::read(ckpt.file("note.txt").unwrap()).unwrap(), b"hi");
+        assert!(ckpt.file("absent").is_none());
+        let loaded = load_weights_file(&ckpt.file("other.safetensors").unwrap(), two(&device, 5)).unwrap();
+        assert_eq!(loaded.b.weight.val().into_data(), other.b.weight.val().into_data());
+        for bad in ["../x", "a/b", "", ".."] {
+            let e =
+                save_with_files(&path, &CheckpointInfo::new("t", 1, 0), &other, "", &doc_stats(), None, &[(bad, b"")])
+                    .unwrap_err()
+                    .to_string();
+            assert!(e.contains("plain file name"), "{bad:?}: {e}");
+        }
+        assert!(!path.exists(), "a refused save writes nothing");
     }
 
     #[test]

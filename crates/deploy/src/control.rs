@@ -172,10 +172,19 @@ struct Answer {
     latency_s: f64,
 }
 
+/// What the inference thread sends back.
+enum Reply {
+    /// A finished inference call.
+    Chunk(Answer),
+    /// An observation the policy could not take into its history: the loop stops, as it does
+    /// inline, rather than run on with a gap in the tactile history.
+    ObserveFailed(DeployError),
+}
+
 /// Where inference runs: inline with a modelled delay (virtual) or on a thread (real time).
 enum Worker<P: ChunkPolicy> {
     Inline { policy: P, ready: Option<(u64, Answer)> },
-    Threaded { tx: mpsc::Sender<Request>, rx: mpsc::Receiver<Answer>, handle: thread::JoinHandle<P> },
+    Threaded { tx: mpsc::Sender<Request>, rx: mpsc::Receiver<Reply>, handle: thread::JoinHandle<P> },
 }
 
 fn chunk_seed(seed: u64, k: u64) -> u64 {
@@ -205,22 +214,22 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
         Pacing::Virtual => Worker::Inline { policy, ready: None },
         Pacing::RealTime => {
             let (tx, req_rx) = mpsc::channel::<Request>();
-            let (ans_tx, rx) = mpsc::channel::<Answer>();
+            let (ans_tx, rx) = mpsc::channel::<Reply>();
             let handle = thread::spawn(move || {
                 for req in req_rx {
-                    match req {
-                        Request::Observe(obs) => {
-                            // An observe failure shows up in the next infer (the history lacks it).
-                            let _ = policy.observe(&obs);
-                        }
+                    let reply = match req {
+                        Request::Observe(obs) => match policy.observe(&obs) {
+                            Ok(()) => continue,
+                            Err(e) => Reply::ObserveFailed(e),
+                        },
                         Request::Infer { obs, seed, tick } => {
                             let t = Instant::now();
                             let result = policy.infer(&obs, seed);
-                            let answer = Answer { tick, result, latency_s: t.elapsed().as_secs_f64() };
-                            if ans_tx.send(answer).is_err() {
-                                break;
-                            }
+                            Reply::Chunk(Answer { tick, result, latency_s: t.elapsed().as_secs_f64() })
                         }
+                    };
+                    if ans_tx.send(reply).is_err() {
+                        break;
                     }
                 }
                 policy
@@ -243,6 +252,8 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
     };
     let started = Instant::now();
     let mut failure: Option<DeployError> = None;
+    // A chunk that came back while the thread's replies were checked for observe failures.
+    let mut arrived: Option<Answer> = None;
     for tick in 0..config.max_ticks {
         if config.pacing == Pacing::RealTime {
             let due = started + Duration::from_secs_f64(tick as f64 * period);
@@ -310,6 +321,26 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
                 }
             }
         }
+        // An observation the inference thread could not take stops the loop at once.
+        if let Worker::Threaded { rx, .. } = &worker {
+            while arrived.is_none() {
+                match rx.try_recv() {
+                    Ok(Reply::Chunk(a)) => arrived = Some(a),
+                    Ok(Reply::ObserveFailed(e)) => {
+                        failure = Some(e);
+                        break;
+                    }
+                    Err(mpsc::TryRecvError::Empty) => break,
+                    Err(mpsc::TryRecvError::Disconnected) => {
+                        failure = Some(DeployError::WorkerGone);
+                        break;
+                    }
+                }
+            }
+            if failure.is_some() {
+                break;
+            }
+        }
         // Collect a finished chunk.
         let mut adopted: Option<ChunkRecord> = None;
         let mut held: Option<Action> = None;
@@ -319,7 +350,7 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
                     Some((at, _)) if *at <= tick => ready.take().map(|(_, a)| a),
                     _ => None,
                 },
-                Worker::Threaded { rx, .. } => {
+                Worker::Threaded { rx, .. } if arrived.is_none() => {
                     let wait = if req_tick == tick {
                         let budget = deadline.unwrap_or(period);
                         let due = started + Duration::from_secs_f64(tick as f64 * period + budget);
@@ -328,7 +359,11 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
                         Duration::ZERO
                     };
                     match rx.recv_timeout(wait) {
-                        Ok(a) => Some(a),
+                        Ok(Reply::Chunk(a)) => Some(a),
+                        Ok(Reply::ObserveFailed(e)) => {
+                            failure = Some(e);
+                            break;
+                        }
                         Err(mpsc::RecvTimeoutError::Timeout) => None,
                         Err(mpsc::RecvTimeoutError::Disconnected) => {
                             failure = Some(DeployError::WorkerGone);
@@ -336,6 +371,7 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
                         }
                     }
                 }
+                Worker::Threaded { .. } => arrived.take(),
             };
             if let Some(answer) = answer {
                 pending = None;
@@ -387,13 +423,18 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
         report.commands.push(command);
         report.ticks = tick + 1;
         let tick_log = &safety.log()[first_log..];
-        sink.tick(&TickRecord {
+        let recorded = sink.tick(&TickRecord {
             tick,
             observation: &ro,
             command: &command,
             interventions: tick_log,
             chunk: adopted.as_ref(),
-        })?;
+        });
+        if let Err(e) = recorded {
+            // The command of this tick went out; the arm holds it (below), the thread is joined.
+            failure = Some(e);
+            break;
+        }
         if let Some(r) = adopted {
             report.chunks.push(r);
         }
@@ -402,17 +443,28 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
             break;
         }
     }
+    // Stopping on a failure that is not the robot's own (the policy, its thread, the sink):
+    // the arm is sent its last command once more, so it holds where it is, not where a chunk
+    // was heading. A robot failure was already answered by `fatal`.
+    if let Some(e) = &failure
+        && !matches!(e, DeployError::Robot(_))
+        && let Some(last) = report.commands.last()
+    {
+        // Best effort: the failure that stopped the loop is the one to report.
+        let _ = robot.command(last);
+    }
     let policy = match worker {
-        Worker::Inline { policy, .. } => policy,
+        Worker::Inline { policy, .. } => Ok(policy),
         Worker::Threaded { tx, rx, handle } => {
             drop(tx);
             drop(rx);
-            handle.join().map_err(|_| DeployError::WorkerGone)?
+            handle.join().map_err(|_| DeployError::WorkerGone)
         }
     };
     if let Some(e) = failure {
         return Err(e);
     }
+    let policy = policy?;
     report.counts = safety.counts();
     report.interventions = safety.log().to_vec();
     Ok((report, policy))

@@ -15,6 +15,7 @@ use mot_generator::model::{JointInput, Mixing};
 use mot_generator::sampler::{ActionQuery, sample_actions, sample_joint};
 use mot_generator::text::TextEncoder;
 use policy::features::{TactileFeatures, camera_pair, saf_input};
+use policy::spec::STAGE1_WEIGHTS_FILE;
 use policy::{ChunkGeometry, PolicySpec, Stage2Model, Stage2Variant};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -129,7 +130,8 @@ fn host<const D: usize>(t: Tensor<D>, what: &str) -> Result<Vec<f32>, DeployErro
 
 impl PolicyRuntime {
     /// Loads the Stage 2 checkpoint at `path` (a checkpoint folder, or a run folder: its latest)
-    /// with the frozen Stage 1 checkpoint it names, which must have the recorded weights hash.
+    /// with the frozen Stage 1 weights it carries (or, for checkpoints written before they
+    /// carried them, the Stage 1 checkpoint it names), which must have the recorded hash.
     pub fn load(path: &Path, device: &Device, options: RuntimeOptions) -> Result<Self, DeployError> {
         let bad = |what: &Path, detail: String| DeployError::Checkpoint { path: what.to_path_buf(), detail };
         let dir = checkpoint::resolve(path)?
@@ -147,19 +149,49 @@ impl PolicyRuntime {
                 format!("appearance encoder {:?}: only pixel_unshuffle is built in", spec.appearance),
             ));
         }
-        let s1_path = PathBuf::from(&spec.stage1_checkpoint);
-        let s1 = Checkpoint::open(&s1_path)
-            .map_err(|e| bad(&dir, format!("its frozen Stage 1 checkpoint {}: {e}", s1_path.display())))?;
-        if s1.info.weights_fnv64 != spec.stage1_weights_fnv64 {
-            return Err(bad(
-                &s1_path,
-                format!(
-                    "weights hash {} differs from {} that the policy was trained against",
-                    s1.info.weights_fnv64, spec.stage1_weights_fnv64
-                ),
-            ));
-        }
-        let geometry = ChunkGeometry::paper();
+        // The frozen Stage 1 weights: the copy the checkpoint carries, or (in checkpoints written
+        // before they carried it) the Stage 1 checkpoint it names. Either must hash to what the
+        // policy was trained against.
+        let s1_weights = match ck.file(STAGE1_WEIGHTS_FILE) {
+            Some(file) => {
+                let bytes = std::fs::read(&file).map_err(|e| bad(&file, format!("reading: {e}")))?;
+                let hash = format!("{:016x}", checkpoint::fnv64(&bytes));
+                if hash != spec.stage1_weights_fnv64 {
+                    return Err(bad(
+                        &file,
+                        format!(
+                            "weights hash {hash} differs from {} that the policy was trained against",
+                            spec.stage1_weights_fnv64
+                        ),
+                    ));
+                }
+                file
+            }
+            None => {
+                let s1_path = PathBuf::from(&spec.stage1_checkpoint);
+                let s1 = Checkpoint::open(&s1_path).map_err(|e| {
+                    bad(
+                        &dir,
+                        format!(
+                            "it carries no {STAGE1_WEIGHTS_FILE} (written before policies carried their Stage 1 weights), and its frozen Stage 1 checkpoint {}: {e}",
+                            s1_path.display()
+                        ),
+                    )
+                })?;
+                if s1.info.weights_fnv64 != spec.stage1_weights_fnv64 {
+                    return Err(bad(
+                        &s1_path,
+                        format!(
+                            "weights hash {} differs from {} that the policy was trained against",
+                            s1.info.weights_fnv64, spec.stage1_weights_fnv64
+                        ),
+                    ));
+                }
+                s1_path.join(checkpoint::WEIGHTS_FILE)
+            }
+        };
+        let geometry = spec.geometry;
+        geometry.validate().map_err(|e| bad(&dir.join(checkpoint::INFO_FILE), e.to_string()))?;
         spec.proprio.validate(geometry.history).map_err(|e| bad(&dir, e.to_string()))?;
         let norm = &spec.video_norm;
         let channels = spec.video_latent.map(|[c, _, _]| c);
@@ -175,7 +207,19 @@ impl PolicyRuntime {
                 ),
             ));
         }
-        let saf = s1.load_weights(spec.saf.config().init_autoencoder(device))?;
+        // Widths the spec records against the weights' shapes: a mismatch names both.
+        let saf = checkpoint::load_weights_file(&s1_weights, spec.saf.config().init_autoencoder(device)).map_err(
+            |e| match e {
+                checkpoint::CheckpointError::Mismatch { path, detail } => bad(
+                    &path,
+                    format!(
+                        "the frozen Stage 1 weights do not have the widths the policy records ({:?}): {detail}",
+                        spec.saf
+                    ),
+                ),
+                other => other.into(),
+            },
+        )?;
         let model = ck.load_weights(Stage2Model::new(mot, variant, spec.text_len, device))?;
         Ok(Self {
             variant,

@@ -1,6 +1,6 @@
 //! Random-weight policy checkpoints for tests, examples and benchmarks: a Stage 1 checkpoint
-//! and a Stage 2 checkpoint that names it, in the exact format training writes, so loading is
-//! tested without any pretrained weights.
+//! and a Stage 2 checkpoint that names it and carries its weights, in the exact format training
+//! writes, so loading is tested without any pretrained weights.
 
 use std::path::{Path, PathBuf};
 
@@ -44,11 +44,17 @@ pub fn write_untrained_policy(
         recorded_on: None,
         action_width: None,
         video_norm: policy::VideoNorm::identity(),
+        geometry: policy::ChunkGeometry::paper(),
     };
     let model = Stage2Model::new(mot, variant, spec.text_len, device);
     let mut info = CheckpointInfo::new("stage2", 0, 0);
     info.extra = serde_json::json!({ policy::spec::EXTRA_KEY: spec });
     let s2_dir = dir.join("stage2");
-    checkpoint::save(&s2_dir, &info, &model, "", stats, None)?;
+    // As training writes it: the frozen Stage 1 weights travel inside the policy.
+    let s1_weights_path = s1_dir.join(checkpoint::WEIGHTS_FILE);
+    let s1_weights = std::fs::read(&s1_weights_path)
+        .map_err(|e| DeployError::Checkpoint { path: s1_weights_path.clone(), detail: format!("reading: {e}") })?;
+    let files: [(&str, &[u8]); 1] = [(policy::spec::STAGE1_WEIGHTS_FILE, &s1_weights)];
+    checkpoint::save_with_files(&s2_dir, &info, &model, "", stats, None, &files)?;
     Ok(s2_dir)
 }

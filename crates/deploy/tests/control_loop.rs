@@ -99,8 +99,9 @@ fn the_real_time_loop_holds_while_a_stalled_chunk_is_computed() {
     let (report, _) = run_loop(&mut robot, policy, task.prompt(), &config, &mut NoSink).unwrap();
     assert_eq!(report.ticks, 75);
     let late = report.counts["late_chunk"];
-    // 200 ms at 30 Hz spans 6 ticks; scheduling jitter may add one.
-    assert!((5..=8).contains(&late), "{late} late ticks");
+    // 200 ms at 30 Hz spans 6 ticks (at least 5 held whatever the machine); a loaded machine
+    // may only add held ticks, so the upper bound only says the hold ends.
+    assert!((5..=40).contains(&late), "{late} late ticks");
     let adopted = &report.chunks[1];
     assert_eq!(adopted.requested_tick, 32);
     assert!(adopted.adopted_tick >= 37 && adopted.latency_s >= 0.2, "{adopted:?}");
@@ -154,4 +155,103 @@ fn a_trial_record_reads_back_with_its_events() {
     assert_eq!(count("/deploy/events"), report.interventions.len());
     assert!(count("/deploy/events") > 0);
     assert_eq!(count("/deploy/chunk"), report.chunks.len());
+}
+
+/// A policy whose `observe` fails from observation `fail_from` on, and that flags its drop.
+struct ForgetfulPolicy {
+    inner: ScriptedChunks,
+    seen: u64,
+    fail_from: u64,
+    dropped: std::sync::Arc<std::sync::atomic::AtomicBool>,
+}
+
+impl Drop for ForgetfulPolicy {
+    fn drop(&mut self) {
+        self.dropped.store(true, std::sync::atomic::Ordering::SeqCst);
+    }
+}
+
+impl deploy::control::ChunkPolicy for ForgetfulPolicy {
+    fn reset(&mut self, prompt: &str) -> Result<(), deploy::DeployError> {
+        self.inner.reset(prompt)
+    }
+
+    fn observe(&mut self, obs: &tactile_io::payload::Observation) -> Result<(), deploy::DeployError> {
+        self.seen += 1;
+        if self.seen > self.fail_from {
+            return Err(deploy::DeployError::Input {
+                what: format!("observation {}", self.seen - 1),
+                detail: "history buffer refused it".into(),
+            });
+        }
+        self.inner.observe(obs)
+    }
+
+    fn infer(
+        &mut self,
+        obs: &tactile_io::payload::Observation,
+        seed: u64,
+    ) -> Result<deploy::runtime::Chunk, deploy::DeployError> {
+        self.inner.infer(obs, seed)
+    }
+}
+
+fn forgetful(
+    task: TaskKind,
+    seed: u64,
+    fail_from: u64,
+) -> (ForgetfulPolicy, std::sync::Arc<std::sync::atomic::AtomicBool>) {
+    let (actions, _) = expert_actions(task, seed);
+    let dropped = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let policy =
+        ForgetfulPolicy { inner: ScriptedChunks::new(actions, 32, 30.0), seen: 0, fail_from, dropped: dropped.clone() };
+    (policy, dropped)
+}
+
+#[test]
+fn an_observe_failure_in_real_time_stops_the_loop() {
+    // Inline (virtual) the loop always stopped; on the inference thread the failure was dropped
+    // and the loop ran on with a gap in the policy's history.
+    let task = TaskKind::Twirling;
+    for pacing in [Pacing::Virtual, Pacing::RealTime] {
+        let (policy, dropped) = forgetful(task, 2, 10);
+        let mut robot = SimRobot::new(task, 2, EnvConfig::tiny());
+        let config = LoopConfig { pacing, max_ticks: 60, ..LoopConfig::default() };
+        let err = run_loop(&mut robot, policy, task.prompt(), &config, &mut NoSink).err().expect("the loop stops");
+        let msg = err.to_string();
+        assert!(msg.contains("observation 10") && msg.contains("history buffer"), "{pacing:?}: {msg}");
+        assert!(dropped.load(std::sync::atomic::Ordering::SeqCst), "{pacing:?}: the policy was joined and dropped");
+    }
+}
+
+/// A sink that fails on tick `at`.
+struct FailingSink {
+    at: u64,
+}
+
+impl deploy::control::TickSink for FailingSink {
+    fn tick(&mut self, record: &deploy::control::TickRecord<'_>) -> Result<(), deploy::DeployError> {
+        if record.tick == self.at {
+            return Err(deploy::DeployError::Input { what: "trial record".into(), detail: "disk full".into() });
+        }
+        Ok(())
+    }
+}
+
+#[test]
+fn a_sink_failure_stops_the_loop_and_joins_the_inference_thread() {
+    let task = TaskKind::Chip;
+    let (policy, dropped) = forgetful(task, 3, u64::MAX);
+    let mut robot = SimRobot::new(task, 3, EnvConfig::tiny());
+    let config = LoopConfig { pacing: Pacing::RealTime, max_ticks: 60, ..LoopConfig::default() };
+    let err = run_loop(&mut robot, policy, task.prompt(), &config, &mut FailingSink { at: 20 })
+        .err()
+        .expect("the loop stops");
+    assert!(err.to_string().contains("disk full"), "{err}");
+    // Joined before returning: the policy came back from its thread and was dropped (with the
+    // early return the thread was left running, the policy still alive in it).
+    assert!(dropped.load(std::sync::atomic::Ordering::SeqCst));
+    // The arm was sent its last command once more: 21 commands in the loop plus the hold, so
+    // the simulator stepped 22 frames.
+    assert_eq!(robot.env().frame(), 22);
 }

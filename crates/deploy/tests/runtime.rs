@@ -128,7 +128,12 @@ fn unusable_checkpoints_and_inputs_are_named() {
     assert!(e.contains("stage1") && e.contains("stage2 checkpoint"), "{e}");
     let e = load(dir.path()).to_string();
     assert!(e.contains("neither a checkpoint"), "{e}");
-    // A different Stage 1 checkpoint in the recorded place is refused by its hash.
+    // A policy written before policies carried their Stage 1 weights (no `files/`) reads the
+    // Stage 1 checkpoint it names: a different one in the recorded place is refused by its hash.
+    let copy = path.join(checkpoint::FILES_DIR).join(policy::spec::STAGE1_WEIGHTS_FILE);
+    let carried = std::fs::read(&copy).unwrap();
+    std::fs::remove_dir_all(path.join(checkpoint::FILES_DIR)).unwrap();
+    PolicyRuntime::load(&path, &device, RuntimeOptions::default()).expect("a legacy policy loads from the path");
     let other = saf::network::SafConfig::paper().init_autoencoder(&device);
     std::fs::remove_dir_all(dir.path().join("stage1")).unwrap();
     checkpoint::save(
@@ -142,6 +147,14 @@ fn unusable_checkpoints_and_inputs_are_named() {
     .unwrap();
     let e = load(&path);
     assert!(matches!(e, DeployError::Checkpoint { .. }) && e.to_string().contains("weights hash"), "{e}");
+    // A carried copy that is not the one trained against is refused by its hash too.
+    std::fs::create_dir(path.join(checkpoint::FILES_DIR)).unwrap();
+    let mut tampered = carried.clone();
+    let last = tampered.len() - 1;
+    tampered[last] ^= 1;
+    std::fs::write(&copy, &tampered).unwrap();
+    let e = load(&path).to_string();
+    assert!(e.contains("weights hash") && e.contains(policy::spec::STAGE1_WEIGHTS_FILE), "{e}");
 
     let dir = tempfile::tempdir().unwrap();
     let path = write_untrained_policy(dir.path(), Stage2Variant::WoHistory, tiny(), "tiny", &stats, &device).unwrap();
@@ -169,6 +182,57 @@ fn unusable_checkpoints_and_inputs_are_named() {
     // A size the appearance encoder cannot compress is an error naming it, not a panic.
     let e = camera_error(60);
     assert!(e.contains("60 x 120 px") && e.contains("16 px factor"), "{e}");
+}
+
+#[test]
+fn a_policy_copied_anywhere_loads_without_its_stage1_folder() {
+    // Trained policies named their Stage 1 checkpoint by a path relative to the working folder;
+    // copied to another folder or machine they did not load. They carry the weights now.
+    let device = backend::cpu();
+    let dir = tempfile::tempdir().unwrap();
+    let path = untrained_tacwam(dir.path(), &device);
+    let obs = observations(3);
+    let chunk = |p: &std::path::Path| {
+        let mut rt = PolicyRuntime::load(p, &device, RuntimeOptions::default()).unwrap();
+        rt.reset("grasp the chip").unwrap();
+        for o in &obs {
+            rt.observe(o).unwrap();
+        }
+        rt.infer(&obs[2], 7).unwrap().actions
+    };
+    let before = chunk(&path);
+    let robot_pc = tempfile::tempdir().unwrap();
+    let copied = robot_pc.path().join("policy");
+    std::fs::create_dir(&copied).unwrap();
+    for e in std::fs::read_dir(&path).unwrap() {
+        let e = e.unwrap();
+        if e.path().is_dir() {
+            std::fs::create_dir(copied.join(e.file_name())).unwrap();
+            for f in std::fs::read_dir(e.path()).unwrap() {
+                let f = f.unwrap();
+                std::fs::copy(f.path(), copied.join(e.file_name()).join(f.file_name())).unwrap();
+            }
+        } else {
+            std::fs::copy(e.path(), copied.join(e.file_name())).unwrap();
+        }
+    }
+    drop(dir); // the training machine's folders, Stage 1 included, are gone
+    assert_eq!(chunk(&copied), before, "the same policy, the same chunk");
+}
+
+#[test]
+fn the_chunk_geometry_comes_from_the_checkpoint_and_a_broken_one_is_named() {
+    let device = backend::cpu();
+    let dir = tempfile::tempdir().unwrap();
+    let path = untrained_tacwam(dir.path(), &device);
+    let rt = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
+    assert_eq!(rt.spec().geometry, policy::ChunkGeometry::paper());
+    let info = path.join(checkpoint::INFO_FILE);
+    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&info).unwrap()).unwrap();
+    json["extra"][policy::spec::EXTRA_KEY]["geometry"]["history"] = serde_json::json!(0);
+    std::fs::write(&info, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+    let e = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).err().unwrap().to_string();
+    assert!(e.contains("history is 0") && e.contains(checkpoint::INFO_FILE), "{e}");
 }
 
 /// Sets `extra.policy.video_norm` of the checkpoint at `path` to `mean` / `std` per channel.

@@ -37,7 +37,28 @@ pub enum EvalError {
     Deploy(#[from] deploy::DeployError),
     /// The simulator failed.
     #[error("simulator: {0}")]
-    Sim(String),
+    Sim(#[from] sim::env::EnvError),
+    /// A worker thread's compute pool could not be built.
+    #[error("building a trial worker's compute pool: {0}")]
+    Pool(#[from] rayon::ThreadPoolBuildError),
+    /// The results could not be serialized.
+    #[error("{path}: writing JSON: {source}")]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The results table could not be written.
+    #[error("{path}: writing CSV: {source}")]
+    Csv {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        #[source]
+        source: csv::Error,
+    },
     /// A recorded episode could not be read.
     #[error(transparent)]
     Episode(#[from] tactile_io::episode::EpisodeError),
@@ -45,11 +66,12 @@ pub enum EvalError {
     #[error(transparent)]
     Plot(#[from] plots::PlotError),
     /// A file operation failed.
-    #[error("{path}: {detail}")]
+    #[error("{path}: {source}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The OS error.
-        detail: String,
+        #[source]
+        source: std::io::Error,
     },
 }

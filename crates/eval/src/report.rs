@@ -155,43 +155,97 @@ pub fn tables_markdown(rows: &[TrialRow], tasks: &[TaskKind], header: &str) -> S
 pub fn write_results(dir: &Path, rows: &[TrialRow], tasks: &[TaskKind], header: &str) -> Result<(), EvalError> {
     let io = |path: &Path| {
         let path = path.to_path_buf();
-        move |e: std::io::Error| EvalError::Io { path, detail: e.to_string() }
+        move |source: std::io::Error| EvalError::Io { path, source }
     };
-    let json = serde_json::to_string_pretty(rows).map_err(|e| EvalError::Sim(e.to_string()))?;
     let p = dir.join("results.json");
+    let json = serde_json::to_string_pretty(rows).map_err(|source| EvalError::Json { path: p.clone(), source })?;
     std::fs::write(&p, json).map_err(io(&p))?;
-    let mut csv = String::from(
-        "method,task,trial,seed,success,failure_reason,ticks,interventions,late_chunk,sensor_stall,joint_limit,speed,policy_error,latency_p50_ms,latency_p99_ms,latency_max_ms,wall_s,record\n",
-    );
+    // Through the csv crate: a method name or record path with a comma or quote stays one cell.
+    let p = dir.join("results.csv");
+    let csv_err = |source| EvalError::Csv { path: p.clone(), source };
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    csv.write_record([
+        "method",
+        "task",
+        "trial",
+        "seed",
+        "success",
+        "failure_reason",
+        "ticks",
+        "interventions",
+        "late_chunk",
+        "sensor_stall",
+        "joint_limit",
+        "speed",
+        "policy_error",
+        "latency_p50_ms",
+        "latency_p99_ms",
+        "latency_max_ms",
+        "wall_s",
+        "record",
+    ])
+    .map_err(csv_err)?;
     for r in rows {
-        let n = |k: &str| r.interventions.get(k).copied().unwrap_or(0);
+        let n = |k: &str| r.interventions.get(k).copied().unwrap_or(0).to_string();
         let total: u64 = r.interventions.values().sum();
-        let _ = writeln!(
-            csv,
-            "{},{},{},{},{},{},{},{},{},{},{},{},{},{:.3},{:.3},{:.3},{:.3},{}",
-            r.method,
-            r.task,
-            r.trial,
-            r.seed,
-            r.success,
-            r.failure_reason.as_deref().unwrap_or(""),
-            r.ticks,
-            total,
+        csv.write_record([
+            r.method.clone(),
+            r.task.clone(),
+            r.trial.to_string(),
+            r.seed.to_string(),
+            r.success.to_string(),
+            r.failure_reason.clone().unwrap_or_default(),
+            r.ticks.to_string(),
+            total.to_string(),
             n("late_chunk"),
             n("sensor_stall"),
             n("joint_limit"),
             n("speed"),
             n("policy_error"),
-            r.latency.p50_ms,
-            r.latency.p99_ms,
-            r.latency.max_ms,
-            r.wall_s,
-            r.record.as_deref().unwrap_or(""),
-        );
+            format!("{:.3}", r.latency.p50_ms),
+            format!("{:.3}", r.latency.p99_ms),
+            format!("{:.3}", r.latency.max_ms),
+            format!("{:.3}", r.wall_s),
+            r.record.clone().unwrap_or_default(),
+        ])
+        .map_err(csv_err)?;
     }
-    let p = dir.join("results.csv");
-    std::fs::write(&p, csv).map_err(io(&p))?;
+    let bytes = csv.into_inner().map_err(|e| csv_err(e.into_error().into()))?;
+    std::fs::write(&p, bytes).map_err(io(&p))?;
     let p = dir.join("tables.md");
     std::fs::write(&p, tables_markdown(rows, tasks, header)).map_err(io(&p))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_results_cell_with_a_comma_or_a_quote_stays_one_cell() {
+        let dir = tempfile::tempdir().unwrap();
+        let row = TrialRow {
+            method: "tacwam, lr=1e-3".into(),
+            task: "chip".into(),
+            trial: 0,
+            seed: 7,
+            success: false,
+            failure_reason: Some("broken \"hard\"".into()),
+            ticks: 12,
+            interventions: BTreeMap::from([("speed".to_string(), 2)]),
+            latency: Default::default(),
+            wall_s: 0.5,
+            record: Some("records/a,b.mcap".into()),
+        };
+        write_results(dir.path(), &[row], &[TaskKind::Chip], "test").unwrap();
+        let mut reader = csv::Reader::from_path(dir.path().join("results.csv")).unwrap();
+        let header = reader.headers().unwrap().clone();
+        let rec = reader.records().next().unwrap().unwrap();
+        assert_eq!(rec.len(), header.len());
+        let get = |name: &str| rec.get(header.iter().position(|h| h == name).unwrap()).unwrap().to_string();
+        assert_eq!(get("method"), "tacwam, lr=1e-3");
+        assert_eq!(get("failure_reason"), "broken \"hard\"");
+        assert_eq!(get("record"), "records/a,b.mcap");
+        assert_eq!(get("speed"), "2");
+    }
 }

@@ -58,8 +58,7 @@ pub fn force_rollout(
     device: &Device,
 ) -> Result<Rollout, EvalError> {
     let mut observations: Vec<Observation> = Vec::new();
-    sim::trial::run_trial(task, Scripted::Expert, seed, env, |o, _| observations.push(o.clone()))
-        .map_err(|e| EvalError::Sim(e.to_string()))?;
+    sim::trial::run_trial(task, Scripted::Expert, seed, env, |o, _| observations.push(o.clone()))?;
     let measured_n: Vec<f64> = observations.iter().map(|o| grip_force_n(&o.tactile)).collect();
     let time_s: Vec<f64> = observations.iter().map(|o| o.time.secs()).collect();
     let mut curves = Vec::new();

@@ -149,7 +149,7 @@ fn outcome_fields(o: Option<EpisodeOutcome>) -> (bool, Option<String>) {
 
 fn scripted_trial(method: &Method, policy: Scripted, c: Condition, env: EnvConfig) -> Result<TrialRow, EvalError> {
     let t = Instant::now();
-    let r = sim::trial::run_trial_headless(c.task, policy, c.seed, env).map_err(|e| EvalError::Sim(e.to_string()))?;
+    let r = sim::trial::run_trial_headless(c.task, policy, c.seed, env)?;
     Ok(TrialRow {
         method: method.name.clone(),
         task: c.task.name().into(),
@@ -207,7 +207,7 @@ pub fn robot_trial(
     if let Some(r) = recorder {
         r.finish(&outcome.unwrap_or_default())?;
         if cfg.record == RecordMode::Failures && success {
-            std::fs::remove_file(&path).map_err(|e| EvalError::Io { path: path.clone(), detail: e.to_string() })?;
+            std::fs::remove_file(&path).map_err(|source| EvalError::Io { path: path.clone(), source })?;
         } else {
             record = Some(rel);
         }
@@ -251,7 +251,7 @@ pub fn run_trials(
                 let pool = match rayon::ThreadPoolBuilder::new().num_threads(1).build() {
                     Ok(p) => p,
                     Err(e) => {
-                        *first_error.lock().unwrap_or_else(|p| p.into_inner()) = Some(EvalError::Sim(e.to_string()));
+                        *first_error.lock().unwrap_or_else(|p| p.into_inner()) = Some(EvalError::Pool(e));
                         return;
                     }
                 };

@@ -47,6 +47,15 @@ pub enum ParityError {
     /// The model refused the inputs.
     #[error(transparent)]
     Model(#[from] crate::model::MotError),
+    /// A result could not be read back from the device.
+    #[error("reading back {what}: {source}")]
+    ReadBack {
+        /// The tensor.
+        what: &'static str,
+        /// Why burn could not hand over its values.
+        #[source]
+        source: burn::tensor::DataError,
+    },
 }
 
 struct Case {
@@ -85,8 +94,8 @@ impl Case {
     }
 }
 
-fn values<const D: usize>(t: Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
+fn values<const D: usize>(t: Tensor<D>, what: &'static str) -> Result<Vec<f32>, ParityError> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().map_err(|source| ParityError::ReadBack { what, source })
 }
 
 fn compare(name: &str, ours: &[f32], reference: &[f32], tolerance: f64) -> Comparison {
@@ -138,11 +147,11 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
         x0_v.clone()
     };
     let x_t_a = add_noise(x0_a.clone(), eps_a.clone(), Tensor::<1>::from_floats([t_a / scale], device));
-    push("x_t_video", values(x_t_v.clone()), EXACT_TOLERANCE)?;
-    push("x_t_action", values(x_t_a.clone()), EXACT_TOLERANCE)?;
+    push("x_t_video", values(x_t_v.clone(), "x_t_video")?, EXACT_TOLERANCE)?;
+    push("x_t_action", values(x_t_a.clone(), "x_t_action")?, EXACT_TOLERANCE)?;
     push(
         "context_with_proprio",
-        values(model.context_with_proprio(context.clone(), proprio.clone())),
+        values(model.context_with_proprio(context.clone(), proprio.clone()), "context_with_proprio")?,
         EXACT_TOLERANCE,
     )?;
 
@@ -154,16 +163,16 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
     let layout = Variant::FastWam.layout(g).map_err(|e| ParityError::Case(e.to_string()))?;
     let vis = Variant::FastWam.visibility_with(&layout, VideoMode::FirstFrameCausal);
     push("attn_mask", vis.as_slice().iter().map(|&m| f32::from(u8::from(m))).collect(), 0.0)?;
-    let half = |t: &RopeTables, cos: bool| -> Vec<f32> {
-        let v = values(if cos { t.cos.clone() } else { t.sin.clone() });
-        v.chunks(2).map(|p| if cos { p[0] } else { p[1] }).collect()
+    let half = |t: &RopeTables, cos: bool| -> Result<Vec<f32>, ParityError> {
+        let v = values(if cos { t.cos.clone() } else { t.sin.clone() }, "a RoPE table")?;
+        Ok(v.chunks(2).map(|p| if cos { p[0] } else { p[1] }).collect())
     };
     let rv = RopeTables::video_3d([f, gh, gw], model.config().video_rope_split(), device);
     let ra = model.action_rope(ha);
-    push("rope_video_cos", half(&rv, true), EXACT_TOLERANCE)?;
-    push("rope_video_sin", half(&rv, false), EXACT_TOLERANCE)?;
-    push("rope_action_cos", half(&ra, true), EXACT_TOLERANCE)?;
-    push("rope_action_sin", half(&ra, false), EXACT_TOLERANCE)?;
+    push("rope_video_cos", half(&rv, true)?, EXACT_TOLERANCE)?;
+    push("rope_video_sin", half(&rv, false)?, EXACT_TOLERANCE)?;
+    push("rope_action_cos", half(&ra, true)?, EXACT_TOLERANCE)?;
+    push("rope_action_sin", half(&ra, false)?, EXACT_TOLERANCE)?;
 
     // Joint forward.
     let mixing = Mixing { variant: Variant::FastWam, video_mode: VideoMode::FirstFrameCausal };
@@ -179,8 +188,8 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
         history: None,
     };
     let joint = model.forward(input, mixing)?;
-    push("pred_video", values(joint.video.clone()), OUTPUT_TOLERANCE)?;
-    push("pred_action", values(joint.action.clone()), OUTPUT_TOLERANCE)?;
+    push("pred_video", values(joint.video.clone(), "pred_video")?, OUTPUT_TOLERANCE)?;
+    push("pred_action", values(joint.action.clone(), "pred_action")?, OUTPUT_TOLERANCE)?;
 
     // Cached action path (video prefill of the clean frame 0).
     let video0 = x0_v.clone().narrow(2, 0, 1);
@@ -188,13 +197,19 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
     let cached = model.action_step(&cache, x_t_a, model.action_t_mod(&vec![t_a; b]), &ra);
     let joint_vs_cached = compare(
         "joint vs cached action velocity (ours)",
-        &values(cached.clone()),
-        &values(joint.action.clone()),
+        &values(cached.clone(), "pred_action_cached")?,
+        &values(joint.action.clone(), "pred_action")?,
         EXACT_TOLERANCE,
     );
-    push("pred_action_cached", values(cached), OUTPUT_TOLERANCE)?;
-    let k0 = values(cache.k[0].clone().swap_dims(1, 2).reshape([b, gh * gw, model.config().attention_width()]));
-    let v0 = values(cache.v[0].clone().swap_dims(1, 2).reshape([b, gh * gw, model.config().attention_width()]));
+    push("pred_action_cached", values(cached, "pred_action_cached")?, OUTPUT_TOLERANCE)?;
+    let k0 = values(
+        cache.k[0].clone().swap_dims(1, 2).reshape([b, gh * gw, model.config().attention_width()]),
+        "dbg_cache_k_layer0",
+    )?;
+    let v0 = values(
+        cache.v[0].clone().swap_dims(1, 2).reshape([b, gh * gw, model.config().attention_width()]),
+        "dbg_cache_v_layer0",
+    )?;
     push("dbg_cache_k_layer0", k0, OUTPUT_TOLERANCE)?;
     push("dbg_cache_v_layer0", v0, OUTPUT_TOLERANCE)?;
 
@@ -204,18 +219,29 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
     push("sample_timesteps", schedule.timesteps.clone(), EXACT_TOLERANCE)?;
     push("sample_deltas", schedule.deltas.clone(), EXACT_TOLERANCE)?;
     let noise: Tensor<3> = c.tensor("sample_noise", device)?;
-    let (mut states, mut vels) = (values(noise.clone()), Vec::new());
+    let (mut states, mut vels) = (values(noise.clone(), "sample_noise")?, Vec::new());
     let query = ActionQuery { video0, tactile0: None, noise, context, proprio };
+    // The callback cannot return an error: the first read-back failure is kept and reported.
+    let mut failed = None;
     let sample = sample_actions_with(&model, query, &schedule, mixing, |k, x, v| {
+        let mut read = |t: &Tensor<3>, what, into: &mut Vec<f32>| match values(t.clone(), what) {
+            Ok(v) => into.extend(v),
+            Err(e) => {
+                failed.get_or_insert(e);
+            }
+        };
         if k > 0 {
-            states.extend(values(x.clone()));
+            read(x, "a sampler state", &mut states);
         }
-        vels.extend(values(v.clone()));
+        read(v, "a sampler velocity", &mut vels);
     })?;
-    states.extend(values(sample.clone()));
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    states.extend(values(sample.clone(), "sample_out")?);
     push("sample_states", states, OUTPUT_TOLERANCE)?;
     push("sample_velocities", vels, OUTPUT_TOLERANCE)?;
-    push("sample_out", values(sample), OUTPUT_TOLERANCE)?;
+    push("sample_out", values(sample, "sample_out")?, OUTPUT_TOLERANCE)?;
 
     // Schedules and weights.
     let s20 = fm.inference_schedule(20);
@@ -233,11 +259,11 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
     push("loss_weight_action", wa.clone(), EXACT_TOLERANCE)?;
     let target_v = velocity_target(x0_v, eps_v);
     let target_a = velocity_target(x0_a, eps_a);
-    push("target_video", values(target_v.clone()), EXACT_TOLERANCE)?;
-    push("target_action", values(target_a.clone()), EXACT_TOLERANCE)?;
+    push("target_video", values(target_v.clone(), "target_video")?, EXACT_TOLERANCE)?;
+    push("target_action", values(target_a.clone(), "target_action")?, EXACT_TOLERANCE)?;
     let lv = video_flow_loss(joint.video, target_v, Tensor::from_floats(wv.as_slice(), device));
     let la = action_flow_loss(joint.action, target_a, Tensor::from_floats(wa.as_slice(), device), None);
-    let (lv, la) = (values(lv), values(la));
+    let (lv, la) = (values(lv, "loss_video")?, values(la, "loss_action")?);
     let total: Vec<f32> = vec![lv[0] + la[0]];
     push("loss_video", lv, OUTPUT_TOLERANCE)?;
     push("loss_action", la, OUTPUT_TOLERANCE)?;

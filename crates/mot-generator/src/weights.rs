@@ -23,7 +23,7 @@ use crate::config::{ExpertConfig, MotConfig};
 use crate::model::MotModel;
 
 /// Why weights could not be loaded or saved.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, PartialEq, thiserror::Error)]
 pub enum WeightsError {
     /// The file is not valid safetensors.
     #[error("{0}: not a safetensors file: {1}")]
@@ -42,6 +42,15 @@ pub enum WeightsError {
     /// Writing failed.
     #[error("{0}: {1}")]
     Io(String, String),
+    /// A parameter's values could not be read back from the device.
+    #[error("reading back {key}: {source}")]
+    ReadBack {
+        /// The parameter's reference key.
+        key: String,
+        /// Why burn could not hand over its values.
+        #[source]
+        source: burn::tensor::DataError,
+    },
 }
 
 /// The reference key of a parameter path of [`MotModel`].
@@ -166,7 +175,9 @@ pub fn load_reference(model: MotModel, bytes: &[u8], source: &str) -> Result<Mot
 struct Collector {
     path: Vec<String>,
     containers: Vec<String>,
-    out: BTreeMap<String, (Vec<usize>, Vec<f32>)>,
+    out: ReferenceTensors,
+    /// The first parameter that could not be read back.
+    failed: Option<WeightsError>,
 }
 
 impl ModuleVisitor for Collector {
@@ -184,7 +195,13 @@ impl ModuleVisitor for Collector {
         let key = reference_key(&self.path.join("."));
         let t = param.val();
         let dims = t.dims().to_vec();
-        let data: Vec<f32> = t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default();
+        let data: Vec<f32> = match t.into_data().convert::<f32>().try_into_vec::<f32>() {
+            Ok(v) => v,
+            Err(source) => {
+                self.failed.get_or_insert(WeightsError::ReadBack { key, source });
+                return;
+            }
+        };
         let linear = self.path.last().is_some_and(|n| n == "weight")
             && self.containers.last().is_some_and(|c| c == "Struct:Linear");
         if linear {
@@ -195,16 +212,25 @@ impl ModuleVisitor for Collector {
     }
 }
 
+/// Tensors by reference key: `(shape, values)`, sorted by key.
+pub type ReferenceTensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
+
 /// Every parameter of `model` under its reference key, sorted, with reference shapes.
-pub fn reference_tensors(model: &MotModel) -> BTreeMap<String, (Vec<usize>, Vec<f32>)> {
-    let mut c = Collector { path: Vec::new(), containers: Vec::new(), out: BTreeMap::new() };
+///
+/// # Errors
+/// [`WeightsError::ReadBack`] naming the first parameter burn could not hand back.
+pub fn reference_tensors(model: &MotModel) -> Result<ReferenceTensors, WeightsError> {
+    let mut c = Collector { path: Vec::new(), containers: Vec::new(), out: BTreeMap::new(), failed: None };
     model.visit(&mut c);
-    c.out
+    match c.failed {
+        None => Ok(c.out),
+        Some(e) => Err(e),
+    }
 }
 
 /// Writes `model` as reference-named safetensors.
 pub fn save_reference(model: &MotModel, path: &Path) -> Result<(), WeightsError> {
-    let tensors = reference_tensors(model);
+    let tensors = reference_tensors(model)?;
     let bytes: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
         .into_iter()
         .map(|(k, (shape, data))| (k, shape, data.iter().flat_map(|v| v.to_le_bytes()).collect()))

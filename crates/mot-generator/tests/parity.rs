@@ -39,7 +39,7 @@ fn the_fixture_config_and_a_save_load_round_trip() {
     assert!(cfg.tactile.is_none());
     let device = Device::flex();
     let model = load_reference(MotModel::new(cfg, &device), &bytes, "weights").unwrap();
-    let tensors = reference_tensors(&model);
+    let tensors = reference_tensors(&model).unwrap();
     assert_eq!(tensors.len(), 139);
     assert_eq!(tensors.values().map(|t| t.1.len()).sum::<usize>(), 239_591);
     assert_eq!(cfg.param_counts().total(), 239_591, "the formula agrees with the fixture");
@@ -52,7 +52,7 @@ fn the_fixture_config_and_a_save_load_round_trip() {
     let path = dir.path().join("w.safetensors");
     save_reference(&model, &path).unwrap();
     let again = load_reference(MotModel::new(cfg, &device), &std::fs::read(&path).unwrap(), "w").unwrap();
-    assert_eq!(reference_tensors(&again), tensors, "save then load is exact");
+    assert_eq!(reference_tensors(&again).unwrap(), tensors, "save then load is exact");
 }
 
 #[test]

@@ -16,6 +16,13 @@
 //!   [`ActionEncoding::Relative`]): arm targets that cannot drift over re-plans, and a
 //!   gripper whose "close a little more from here" does not need the absolute opening to a
 //!   hundredth of a millimetre.
+//! - [`ActionEncoding::RelativeGripperLog`]: as [`ActionEncoding::RelativeGripper`] with the
+//!   gripper's offset `d = a - q_t0` companded, `sign(d) ln(1 + |d| / knee) / scale` (the
+//!   mu-law shape of audio codecs): resolution is finest where a held grip lives (tenths of a
+//!   millimetre, where the twirling and wiping grips are decided) and coarsest for the tens
+//!   of millimetres of a grasp's closing, whose RMS otherwise sets the linear scale (5.9 mm on
+//!   the simulator's four tasks). Decoding inverts it exactly; an error `e` in the encoded value
+//!   becomes `scale (knee + |d|) e` in the opening, i.e. proportional to the offset itself.
 
 use serde::{Deserialize, Serialize};
 use tactile_io::payload::N_JOINTS;
@@ -66,6 +73,14 @@ pub enum ActionEncoding {
         /// The gripper's scale, m.
         scale: f32,
     },
+    /// J1..J6 normalized with the dataset's action statistics; the gripper's offset
+    /// `d = a - q_t0` as `sign(d) ln(1 + |d| / knee) / scale`.
+    RelativeGripperLog {
+        /// Offset below which the encoding is nearly linear, m.
+        knee: f32,
+        /// RMS of `ln(1 + |d| / knee)` over the training offsets.
+        scale: f32,
+    },
 }
 
 impl ActionEncoding {
@@ -75,7 +90,21 @@ impl ActionEncoding {
             ActionEncoding::Absolute => "absolute",
             ActionEncoding::Relative { .. } => "relative",
             ActionEncoding::RelativeGripper { .. } => "relative_gripper",
+            ActionEncoding::RelativeGripperLog { .. } => "relative_gripper_log",
         }
+    }
+
+    /// A [`ActionEncoding::RelativeGripperLog`] encoding with knee `knee` (m) and the RMS of the
+    /// companded gripper offsets (each `a - q_t0`, `N_JOINTS` values) as its scale.
+    pub fn fit_relative_gripper_log<'a>(offsets: impl IntoIterator<Item = &'a [f32]>, knee: f32) -> Self {
+        let (mut sum, mut n) = (0f64, 0u64);
+        for d in offsets {
+            let c = f64::from(compand(d[N_JOINTS - 1], knee));
+            sum += c * c;
+            n += 1;
+        }
+        let scale = if n == 0 { 1.0 } else { ((sum / n as f64).sqrt() as f32).max(RELATIVE_SCALE_FLOOR) };
+        ActionEncoding::RelativeGripperLog { knee, scale }
     }
 
     /// A relative encoding with the root mean square of `offsets` (each `a - q_t0`, `N_JOINTS`
@@ -129,7 +158,32 @@ impl ActionEncoding {
         {
             return Err(ActionError::Scale { index: N_JOINTS - 1, value: *scale });
         }
+        if let ActionEncoding::RelativeGripperLog { knee, scale } = self {
+            for v in [*knee, *scale] {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(ActionError::Scale { index: N_JOINTS - 1, value: v });
+                }
+            }
+        }
         Ok(())
+    }
+
+    /// The gripper's encoded value for offset `d` (m) under the relative gripper encodings.
+    fn gripper_encode(&self, d: f32) -> f32 {
+        match self {
+            ActionEncoding::RelativeGripperLog { knee, scale } => compand(d, *knee) / scale,
+            ActionEncoding::RelativeGripper { scale } => d / scale,
+            _ => d,
+        }
+    }
+
+    /// The inverse of `gripper_encode`.
+    fn gripper_decode(&self, y: f32) -> f32 {
+        match self {
+            ActionEncoding::RelativeGripperLog { knee, scale } => expand(y * scale, *knee),
+            ActionEncoding::RelativeGripper { scale } => y * scale,
+            _ => y,
+        }
     }
 
     /// Encodes `values` (joint targets in physical units, `[H * 7]`) in place, given the joint
@@ -146,9 +200,9 @@ impl ActionEncoding {
                 }
                 Ok(())
             }
-            ActionEncoding::RelativeGripper { scale } => {
+            ActionEncoding::RelativeGripper { .. } | ActionEncoding::RelativeGripperLog { .. } => {
                 let grips: Vec<f32> =
-                    values.chunks(N_JOINTS).map(|a| (a[N_JOINTS - 1] - q0[N_JOINTS - 1]) / scale).collect();
+                    values.chunks(N_JOINTS).map(|a| self.gripper_encode(a[N_JOINTS - 1] - q0[N_JOINTS - 1])).collect();
                 stats.normalize(Quantity::Actions, values).map_err(ActionError::Stats)?;
                 for (a, g) in values.chunks_mut(N_JOINTS).zip(grips) {
                     a[N_JOINTS - 1] = g;
@@ -171,9 +225,9 @@ impl ActionEncoding {
                 }
                 Ok(())
             }
-            ActionEncoding::RelativeGripper { scale } => {
+            ActionEncoding::RelativeGripper { .. } | ActionEncoding::RelativeGripperLog { .. } => {
                 let grips: Vec<f32> =
-                    values.chunks(N_JOINTS).map(|a| a[N_JOINTS - 1] * scale + q0[N_JOINTS - 1]).collect();
+                    values.chunks(N_JOINTS).map(|a| self.gripper_decode(a[N_JOINTS - 1]) + q0[N_JOINTS - 1]).collect();
                 stats.denormalize(Quantity::Actions, values).map_err(ActionError::Stats)?;
                 for (a, g) in values.chunks_mut(N_JOINTS).zip(grips) {
                     a[N_JOINTS - 1] = g;
@@ -182,6 +236,16 @@ impl ActionEncoding {
             }
         }
     }
+}
+
+/// `sign(d) ln(1 + |d| / knee)`.
+fn compand(d: f32, knee: f32) -> f32 {
+    d.signum() * (d.abs() / knee).ln_1p()
+}
+
+/// The inverse of [`compand`]: `sign(c) knee (exp(|c|) - 1)`.
+fn expand(c: f32, knee: f32) -> f32 {
+    c.signum() * knee * c.abs().exp_m1()
 }
 
 #[cfg(test)]
@@ -249,6 +313,45 @@ mod tests {
         }
         let e = ActionEncoding::RelativeGripper { scale: 0.0 }.decode(&stats, &mut v, &q0).unwrap_err();
         assert!(e.to_string().contains("scale 6"), "{e}");
+    }
+
+    #[test]
+    fn companded_gripper_chunks_round_trip_and_resolve_a_held_grip_finer() {
+        let stats = stats();
+        let q0 = [0.1, 0.5, -0.4, 0.0, 0.3, -0.2, 0.03];
+        // Offsets as the simulator's: mostly held grips (0.1 mm), some grasp closings (40 mm).
+        let mut offsets: Vec<[f32; 7]> = vec![[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0001]; 9];
+        offsets.push([0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -0.04]);
+        let log = ActionEncoding::fit_relative_gripper_log(offsets.iter().map(|o| o.as_slice()), 5e-4);
+        let lin = ActionEncoding::fit_relative_gripper(offsets.iter().map(|o| o.as_slice()));
+        let ActionEncoding::RelativeGripperLog { knee, scale } = log else { panic!("{log:?}") };
+        assert_eq!(knee, 5e-4);
+        let want = ((9.0 * (0.2f64).ln_1p().powi(2) + (80.0f64).ln_1p().powi(2)) / 10.0).sqrt();
+        assert!((f64::from(scale) - want).abs() < 1e-5, "{scale} vs {want}");
+        assert_eq!(log.name(), "relative_gripper_log");
+        for d in [-0.04f32, -0.003, -1e-4, 0.0, 2e-5, 1e-4, 0.002, 0.035] {
+            let mut truth = q0.to_vec();
+            truth[6] = q0[6] + d;
+            let mut v = truth.clone();
+            log.encode(&stats, &mut v, &q0).unwrap();
+            let mut arm = truth.clone();
+            stats.normalize(Quantity::Actions, &mut arm).unwrap();
+            assert_eq!(&v[..6], &arm[..6], "the arm is encoded as absolute");
+            assert_eq!(v[6].signum(), d.signum(), "{d}: the sign of the offset is kept");
+            log.decode(&stats, &mut v, &q0).unwrap();
+            assert!((v[6] - truth[6]).abs() < 1e-7 + 1e-5 * d.abs(), "{d}: {} vs {}", v[6], truth[6]);
+        }
+        // The same error in the encoded value moves a held grip far less than under the
+        // linear scale (set by the closings' RMS), and a closing proportionally to its size.
+        let opening = |enc: &ActionEncoding, y: f32| {
+            let mut v = [0.0, 0.0, 0.0, 0.0, 0.0, 0.0, y];
+            enc.decode(&stats, &mut v, &q0).unwrap();
+            v[6] - q0[6]
+        };
+        let (held_log, held_lin) = (opening(&log, 0.02), opening(&lin, 0.02));
+        assert!(held_log < held_lin / 3.0, "0.02 encoded: {held_log} m (log) vs {held_lin} m (linear)");
+        let e = ActionEncoding::RelativeGripperLog { knee: 0.0, scale: 1.0 }.decode(&stats, &mut [0.0; 7], &q0);
+        assert!(e.unwrap_err().to_string().contains("scale 6"));
     }
 
     #[test]

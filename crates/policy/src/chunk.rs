@@ -13,8 +13,19 @@
 //! repeat the last action and are masked out of the loss (FastWAM's `action_is_pad`). At the
 //! episode start the history repeats frame 0 (SPEC 4.2).
 
+/// Why a chunk geometry cannot be used.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum GeometryError {
+    /// A length is zero.
+    #[error("chunk geometry: {name} is 0 (every length must be at least 1)")]
+    ZeroLength {
+        /// The field.
+        name: &'static str,
+    },
+}
+
 /// Chunk lengths (paper: 9 video frames at stride 4, 32 tactile futures, 32 actions, 32 history).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ChunkGeometry {
     /// Video frames including the anchor.
     pub video_frames: usize,
@@ -32,6 +43,21 @@ impl ChunkGeometry {
     /// The paper's (and both presets') chunk.
     pub fn paper() -> Self {
         Self { video_frames: 9, video_stride: 4, tactile_horizon: 32, action_horizon: 32, history: 32 }
+    }
+
+    /// Checks that every length is at least 1, naming the first that is not.
+    pub fn validate(&self) -> Result<(), GeometryError> {
+        let lengths = [
+            ("video_frames", self.video_frames),
+            ("video_stride", self.video_stride),
+            ("tactile_horizon", self.tactile_horizon),
+            ("action_horizon", self.action_horizon),
+            ("history", self.history),
+        ];
+        match lengths.iter().find(|(_, v)| *v == 0) {
+            Some((name, _)) => Err(GeometryError::ZeroLength { name }),
+            None => Ok(()),
+        }
     }
 }
 

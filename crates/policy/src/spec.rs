@@ -7,6 +7,11 @@ use serde::{Deserialize, Serialize};
 /// Key of the spec inside a checkpoint's `extra` object.
 pub const EXTRA_KEY: &str = "policy";
 
+/// The frozen Stage 1 weights (E_SAF and R_tac) a policy checkpoint carries among its attached
+/// files (`checkpoint::save_with_files`), so it loads wherever it is copied; their FNV-1a 64 is
+/// [`PolicySpec::stage1_weights_fnv64`].
+pub const STAGE1_WEIGHTS_FILE: &str = "stage1.safetensors";
+
 /// Widths of the frozen SAF encoder and reconstructor (mirrors `saf::network::SafConfig`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -93,6 +98,10 @@ pub struct PolicySpec {
     /// identity in checkpoints written before it was recorded (and in runs without it).
     #[serde(default)]
     pub video_norm: crate::VideoNorm,
+    /// The chunk the generator was trained on (video frames and stride, tactile and action
+    /// horizons, history window); the paper's in checkpoints written before it was recorded.
+    #[serde(default = "crate::ChunkGeometry::paper")]
+    pub geometry: crate::ChunkGeometry,
 }
 
 impl PolicySpec {
@@ -139,6 +148,7 @@ mod tests {
             recorded_on: Some("sim-piper; cameras 64 px; overhead workspace".into()),
             action_width: Some([128, 256]),
             video_norm: crate::VideoNorm { mean: vec![0.4; 48], std: vec![0.2; 48] },
+            geometry: crate::ChunkGeometry { action_horizon: 16, ..crate::ChunkGeometry::paper() },
         };
         let extra = serde_json::json!({ "variant": "tacwam", EXTRA_KEY: spec });
         assert_eq!(PolicySpec::from_extra(&extra).unwrap(), spec);
@@ -149,9 +159,11 @@ mod tests {
         old.as_object_mut().unwrap().remove("proprio");
         old.as_object_mut().unwrap().remove("action_width");
         old.as_object_mut().unwrap().remove("video_norm");
+        old.as_object_mut().unwrap().remove("geometry");
         let old = PolicySpec::from_extra(&serde_json::json!({ EXTRA_KEY: old })).unwrap();
         assert_eq!(old.video_latent, None);
         assert!(old.video_norm.is_identity(), "no recorded normalization: the latents as encoded");
+        assert_eq!(old.geometry, crate::ChunkGeometry::paper(), "no recorded chunk: the paper's");
         assert_eq!(old.actions, crate::ActionEncoding::Absolute);
         assert_eq!(old.proprio, crate::ProprioEncoding::position());
         assert_eq!(old.mot_config().unwrap().action.hidden, 64, "no recorded widths: the preset's");

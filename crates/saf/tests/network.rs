@@ -64,10 +64,33 @@ fn a_frozen_decoder_passes_gradients_to_its_input_only() {
 
 #[test]
 fn the_encoder_trains_end_to_end() {
+    // Gradients of the reconstruction reach the encoder, and Adam steps on them fit one batch:
+    // the reconstruction error of force, flow and wrench falls by more than half.
+    use burn::optim::AdamConfig;
     let device = Device::flex().autodiff();
+    device.seed(3);
     let cfg = SafConfig::paper();
-    let (enc, dec) = (cfg.init_encoder(&device), cfg.init_decoder(&device));
-    let r = dec.forward(enc.forward(&PixelUnshuffleEncoder, input(1, 112, 64, &device)));
-    let mut grads = r.wrench.square().mean().backward();
-    assert!(!GradientsParams::from_module(&mut grads, &enc).is_empty());
+    let (mut enc, mut dec) = (cfg.init_encoder(&device), cfg.init_decoder(&device));
+    let x = input(2, 112, 64, &device);
+    let wrench = Tensor::<2>::random([2, 12], Distribution::Normal(0.0, 1.0), &device);
+    let loss = |enc: &saf::network::SafEncoder, dec: &saf::network::SafDecoder| {
+        let r = dec.forward(enc.forward(&PixelUnshuffleEncoder, x.clone()));
+        (r.force - x.force.clone()).square().mean()
+            + (r.flow - x.flow.clone()).square().mean()
+            + (r.wrench - wrench.clone()).square().mean()
+    };
+    let (mut opt_e, mut opt_d) = (AdamConfig::new().init(), AdamConfig::new().init());
+    let first = loss(&enc, &dec).into_scalar::<f32>();
+    for step in 0..40 {
+        let mut grads = loss(&enc, &dec).backward();
+        let ge = GradientsParams::from_module(&mut grads, &enc);
+        if step == 0 {
+            assert!(!ge.is_empty(), "the encoder gets gradients through the decoder");
+        }
+        let gd = GradientsParams::from_module(&mut grads, &dec);
+        enc = opt_e.step(3e-3, enc, ge);
+        dec = opt_d.step(3e-3, dec, gd);
+    }
+    let last = loss(&enc, &dec).into_scalar::<f32>();
+    assert!(last < 0.5 * first, "reconstruction loss {first} -> {last} after 40 Adam steps");
 }

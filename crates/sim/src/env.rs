@@ -6,6 +6,7 @@ use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use tactile_io::payload::{
     Action, CameraFrame, ContactThreshold, JointState, Observation, PayloadError, Side, TactileFrame, Timestamp,
 };
+use tactile_io::source::TactileSourceError;
 use tactile_io::synthetic::{OpticsParams, PadParams, Slide, SyntheticSensor};
 
 use crate::piper::{ControlReport, IkSolver, tcp_pose};
@@ -70,6 +71,9 @@ pub enum EnvError {
     /// The episode already ended.
     #[error("the episode has ended; call reset")]
     Ended,
+    /// A simulated sensor refused its reading (non-finite mechanics from a non-finite state).
+    #[error(transparent)]
+    Sensor(#[from] TactileSourceError),
 }
 
 /// The result of one step.
@@ -106,7 +110,11 @@ pub fn tool_down(yaw: f64) -> nalgebra::UnitQuaternion<f64> {
 }
 
 /// The home joint state of a task (IK for a top-down pose above the workspace) with `opening_m`.
-pub fn home(task: TaskKind) -> [f64; 7] {
+///
+/// # Errors
+/// The IK's error if the home pose cannot be reached (never for the built-in tasks: tested);
+/// there is no fallback pose, so an unreachable home is never silently replaced.
+pub fn home(task: TaskKind) -> Result<[f64; 7], crate::piper::IkError> {
     let (p, opening_m) = match task {
         TaskKind::Chip | TaskKind::Cherry => (Point3::new(250.0, 0.0, 100.0), 0.06),
         TaskKind::Wiping => {
@@ -115,10 +123,8 @@ pub fn home(task: TaskKind) -> [f64; 7] {
         TaskKind::Twirling => (Point3::new(250.0, 0.0, 100.0), (crate::tasks::nominal::PEN_DIAMETER_MM - 0.8) / 1000.0),
     };
     let target = Isometry3::from_parts(Translation3::from(p.coords), tool_down(0.0));
-    let q = IkSolver::default()
-        .solve(&target, &[0.0, 1.2, -1.0, 0.0, 0.9, 0.0], tcp_pose)
-        .unwrap_or([0.0, 1.2, -1.0, 0.0, 0.9, 0.0]);
-    [q[0], q[1], q[2], q[3], q[4], q[5], opening_m]
+    let q = IkSolver::default().solve(&target, &[0.0, 1.2, -1.0, 0.0, 0.9, 0.0], tcp_pose)?;
+    Ok([q[0], q[1], q[2], q[3], q[4], q[5], opening_m])
 }
 
 impl Env {
@@ -130,7 +136,9 @@ impl Env {
     /// Trial `seed` of `task` at its start, before any physics or rendering.
     fn fresh(task: TaskKind, config: EnvConfig, seed: u64) -> Self {
         let pads = Side::BOTH.map(|s| SyntheticSensor::new(s, config.pad, config.optics, config.tactile_wh, seed));
-        let rig = Rig::new(home(task));
+        // The four home poses are fixed targets inside the workspace; the test
+        // `every_task_home_pose_is_reached_by_the_ik` checks that each one solves.
+        let rig = Rig::new(home(task).unwrap_or_else(|e| panic!("the {} home pose: {e}", task.name())));
         let p = Point3::from(tcp_pose(&rig.arm.arm()).translation.vector);
         Self {
             config,
@@ -148,7 +156,8 @@ impl Env {
     pub fn reset(&mut self, seed: u64) -> Observation {
         *self = Self::fresh(self.trial.task, self.config, seed);
         self.update_physics(0.0);
-        self.observe()
+        // At home the fingers are open and touch nothing: the pads read finite zeros.
+        self.observe().unwrap_or_else(|e| unreachable!("the home pose's observation: {e}"))
     }
 
     /// The trial (privileged state: hidden parameters, true forces), for experts and checks.
@@ -173,7 +182,7 @@ impl Env {
     /// Applies `action` (7 joint targets: `a_t = q_{t+1}^target`) for one frame.
     pub fn step(&mut self, action: &Action) -> Result<StepResult, EnvError> {
         let (outcome, control) = self.advance(action)?;
-        Ok(StepResult { obs: self.observe(), done: self.done, outcome, control })
+        Ok(StepResult { obs: self.observe()?, done: self.done, outcome, control })
     }
 
     /// [`Env::step`] without rendering the observation (for success-rate runs and tests, where
@@ -221,7 +230,10 @@ impl Env {
     }
 
     /// Renders the observation of the current state.
-    pub fn observe(&mut self) -> Observation {
+    ///
+    /// # Errors
+    /// [`EnvError::Sensor`] when a simulated pad's reading is not finite.
+    pub fn observe(&mut self) -> Result<Observation, EnvError> {
         let time = Timestamp((f64::from(self.frame) * 1e9 / 30.0).round() as u64);
         let (_, contact, _) = self.trial.grasp_geometry();
         let depth = self.trial.state.grip.pad_depth_mm;
@@ -243,7 +255,7 @@ impl Env {
         }
         // The grasp is symmetric: both pads see the same contact in their own frames.
         let (l, r) = self.pads.split_at_mut(1);
-        let [left, right] = l[0].step_symmetric(&mut r[0], &indenters, slide).map(|f| f.reading);
+        let [left, right] = l[0].step_symmetric(&mut r[0], &indenters, slide)?.map(|f| f.reading);
         let tactile = TactileFrame::new(left, right).unwrap_or_else(|e| unreachable!("pads share one geometry: {e}"));
         let scene = self.scene();
         let px = self.config.camera_px;
@@ -254,7 +266,7 @@ impl Env {
         let q = self.rig.arm.q.map(|v| v as f32);
         let joints = JointState::new(&q).unwrap_or_else(|e| unreachable!("joint state is clamped and finite: {e}"));
         let contact = tactile.contact(ContactThreshold::default());
-        Observation { time, cameras, tactile, joints, contact }
+        Ok(Observation { time, cameras, tactile, joints, contact })
     }
 
     /// The scene the cameras see.

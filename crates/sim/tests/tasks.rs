@@ -150,3 +150,19 @@ fn demonstrations_are_reproducible_and_readable() {
     let frames = reader.frames(SyncConfig::default()).unwrap().count();
     assert_eq!(frames as u32, ra.frames);
 }
+
+#[test]
+fn every_task_home_pose_is_reached_by_the_ik() {
+    // There is no fallback pose any more: each home target must solve, and the solved joints
+    // must put the tool where the target says (an unverified seed pose used to stand in).
+    for task in TaskKind::ALL {
+        let q = sim::env::home(task).unwrap_or_else(|e| panic!("{task:?}: {e}"));
+        let tcp = sim::piper::tcp_pose(&[q[0], q[1], q[2], q[3], q[4], q[5]]);
+        let down = (tcp.rotation * nalgebra::Vector3::z()).z;
+        assert!(down < -0.999, "{task:?}: the tool points down ({down})");
+        let env = Env::new(task, EnvConfig::tiny());
+        let p = tcp.translation.vector;
+        let rig = sim::piper::tcp_pose(&env.rig().arm.arm()).translation.vector;
+        assert!((p - rig).norm() < 1e-6, "{task:?}: the environment starts at the solved home");
+    }
+}

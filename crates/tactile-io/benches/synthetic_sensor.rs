@@ -20,16 +20,16 @@ fn bench(c: &mut Criterion) {
         ];
         group.bench_function(BenchmarkId::new("contact", name), |b| {
             b.iter(|| {
-                let l = pads[0].step(&[ball], slide);
-                let r = pads[1].step(&[ball.mirrored_x()], slide);
+                let l = pads[0].step(&[ball], slide).unwrap();
+                let r = pads[1].step(&[ball.mirrored_x()], slide).unwrap();
                 (l.mechanics.wrench[2], r.mechanics.wrench[2])
             })
         });
         group.bench_function(BenchmarkId::new("no_contact", name), |b| {
             b.iter(|| {
                 (
-                    pads[0].step(&[], Slide::default()).mechanics.wrench[2],
-                    pads[1].step(&[], Slide::default()).mechanics.wrench[2],
+                    pads[0].step(&[], Slide::default()).unwrap().mechanics.wrench[2],
+                    pads[1].step(&[], Slide::default()).unwrap().mechanics.wrench[2],
                 )
             })
         });

@@ -58,9 +58,54 @@ pub struct FrameHeader {
 /// Why a frame's bytes are not a frame.
 #[derive(Debug, thiserror::Error)]
 pub enum FrameError {
-    /// Header or sizes wrong.
-    #[error("{0}")]
-    Layout(String),
+    /// The header does not start with the frame magic.
+    #[error("bad magic {found:02X?} (expected XBF1)")]
+    Magic {
+        /// The first four bytes.
+        found: [u8; 4],
+    },
+    /// The header length field is not this protocol's.
+    #[error("header length {got} (expected {HEADER_LEN})")]
+    HeaderLen {
+        /// The length field.
+        got: u16,
+    },
+    /// The payload length does not fit the image size (or is beyond any sane frame).
+    #[error("frame {seq}: payload {got} bytes, expected {expected} for a {h} x {w} image")]
+    PayloadLen {
+        /// Sequence number.
+        seq: u64,
+        /// The header's payload length.
+        got: usize,
+        /// What the image size implies.
+        expected: usize,
+        /// Image height.
+        h: u32,
+        /// Image width.
+        w: u32,
+    },
+    /// The image size is not the stream's.
+    #[error("frame {seq}: image {h} x {w}, expected {expected:?}")]
+    ImageSize {
+        /// Sequence number.
+        seq: u64,
+        /// Image height.
+        h: u32,
+        /// Image width.
+        w: u32,
+        /// The stream's (height, width).
+        expected: (u32, u32),
+    },
+    /// The payload handed in is not as long as the header says.
+    #[error("frame {seq}: {got} payload bytes, header says {header}")]
+    PayloadBytes {
+        /// Sequence number.
+        seq: u64,
+        /// Bytes handed in.
+        got: usize,
+        /// The header's payload length.
+        header: usize,
+    },
     /// A value fails validation (NaN, ...).
     #[error(transparent)]
     Invalid(#[from] crate::payload::PayloadError),
@@ -68,9 +113,9 @@ pub enum FrameError {
 
 impl FrameHeader {
     /// Parses and checks the 32 header bytes.
-    pub fn parse(header: &[u8; HEADER_LEN]) -> Result<Self, String> {
+    pub fn parse(header: &[u8; HEADER_LEN]) -> Result<Self, FrameError> {
         if &header[0..4] != MAGIC {
-            return Err(format!("bad magic {:02X?} (expected XBF1)", &header[0..4]));
+            return Err(FrameError::Magic { found: [header[0], header[1], header[2], header[3]] });
         }
         let u16_at = |o: usize| u16::from_le_bytes([header[o], header[o + 1]]);
         let u64_at = |o: usize| {
@@ -79,14 +124,14 @@ impl FrameHeader {
             u64::from_le_bytes(b)
         };
         if usize::from(u16_at(4)) != HEADER_LEN {
-            return Err(format!("header length {} (expected {HEADER_LEN})", u16_at(4)));
+            return Err(FrameError::HeaderLen { got: u16_at(4) });
         }
         let (seq, t_ns) = (u64_at(8), u64_at(16));
         let (h, w) = (u32::from(u16_at(24)), u32::from(u16_at(26)));
         let len = u32::from_le_bytes([header[28], header[29], header[30], header[31]]) as usize;
         let expected = (h as usize) * (w as usize) * 3 + FLOATS * 4;
         if len != expected || len > MAX_PAYLOAD {
-            return Err(format!("frame {seq}: payload {len} bytes, expected {expected} for a {h} x {w} image"));
+            return Err(FrameError::PayloadLen { seq, got: len, expected, h, w });
         }
         Ok(Self { seq, t_ns, image_hw: (h, w), payload_len: len })
     }
@@ -96,15 +141,10 @@ impl FrameHeader {
     pub fn reading(&self, payload: &[u8], image_hw: (u32, u32)) -> Result<SensorReading, FrameError> {
         let (h, w) = self.image_hw;
         if (h, w) != image_hw {
-            return Err(FrameError::Layout(format!("frame {}: image {h} x {w}, expected {image_hw:?}", self.seq)));
+            return Err(FrameError::ImageSize { seq: self.seq, h, w, expected: image_hw });
         }
         if payload.len() != self.payload_len {
-            return Err(FrameError::Layout(format!(
-                "frame {}: {} payload bytes, header says {}",
-                self.seq,
-                payload.len(),
-                self.payload_len
-            )));
+            return Err(FrameError::PayloadBytes { seq: self.seq, got: payload.len(), header: self.payload_len });
         }
         let n_img = (h as usize) * (w as usize) * 3;
         let floats: Vec<f32> =
@@ -212,13 +252,13 @@ impl XenseBridge {
         };
         let mut header = [0u8; HEADER_LEN];
         reader.read_exact(&mut header).map_err(|e| io("frame header", e))?;
-        let head = FrameHeader::parse(&header).map_err(|d| self.err(d))?;
+        let head = FrameHeader::parse(&header).map_err(|e| self.err(e.to_string()))?;
         let mut payload = vec![0u8; head.payload_len];
         let Some(reader) = self.reader.as_mut() else { return Err(self.err("not connected")) };
         reader.read_exact(&mut payload).map_err(|e| io("frame payload", e))?;
         let reading = head.reading(&payload, self.config.image_hw).map_err(|e| match e {
             FrameError::Invalid(source) => TactileSourceError::InvalidFrame { sensor: self.name.clone(), source },
-            FrameError::Layout(d) => self.err(d),
+            layout => self.err(layout.to_string()),
         })?;
         Ok((head.seq, head.t_ns, reading))
     }

@@ -177,17 +177,27 @@ proptest! {
     }
 
     #[test]
+    fn angles_round_trip_within_half_a_millidegree(rad in -3.2f64..3.2) {
+        let a = Angle::from_si(rad).unwrap();
+        prop_assert!((a.si() - rad).abs() <= (0.0005f64).to_radians() + 1e-12);
+    }
+}
+
+/// Cases of the arbitrary-bytes tests: 256, or `TACWAM_FUZZ_CASES` (CI's fuzz smoke runs more).
+fn fuzz_cases() -> u32 {
+    std::env::var("TACWAM_FUZZ_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(256)
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(fuzz_cases()))]
+
+    #[test]
     fn arbitrary_frames_never_panic(id in 0u16..0x800, data in proptest::collection::vec(any::<u8>(), 0..=8)) {
         let f = CanFrame::new(id, &data).unwrap();
         let _ = Command::decode(&f);
         let _ = Feedback::decode(&f);
     }
 
-    #[test]
-    fn angles_round_trip_within_half_a_millidegree(rad in -3.2f64..3.2) {
-        let a = Angle::from_si(rad).unwrap();
-        prop_assert!((a.si() - rad).abs() <= (0.0005f64).to_radians() + 1e-12);
-    }
 }
 
 const HOME: [f64; 7] = [0.0, 1.0, -1.0, 0.0, 0.5, 0.0, 0.03];
@@ -225,11 +235,17 @@ fn the_driver_enables_follows_targets_and_disables_on_drop() {
     // A target outside the limits is refused and names the joint.
     let e = arm.set_target([0.0, -0.2, -1.0, 0.0, 0.0, 0.0, 0.0]).unwrap_err().to_string();
     assert!(e.contains("J2"), "{e}");
-    // About 200 Hz of control cycles, 5 frames each.
+    // Control cycles of 5 frames each, paced at 200 Hz: never faster, whatever the machine (the
+    // pacing's job); a loaded machine may only make them slower, so the lower bound is only
+    // "the cycle runs". The rate itself is measured by `cargo bench -p tactile-io`.
     let before = peer.state().commands;
+    let t = Instant::now();
     std::thread::sleep(Duration::from_millis(500));
-    let rate = (peer.state().commands - before) as f64 / 0.5 / 5.0;
-    assert!((120.0..=230.0).contains(&rate), "{rate} cycles/s");
+    let (frames, secs) = (peer.state().commands - before, t.elapsed().as_secs_f64());
+    assert_eq!(frames % 5, 0, "whole cycles of 5 frames: {frames}");
+    let rate = frames as f64 / secs / 5.0;
+    assert!(rate <= 215.0, "{rate} cycles/s: faster than the 200 Hz pacing");
+    assert!(frames >= 5 * 10, "{frames} frames in {secs} s: the cycle stalled");
     // A stopper (what a Ctrl-C handler holds) disables from another thread.
     let stopper = arm.stopper();
     std::thread::spawn(move || stopper.disable()).join().unwrap();

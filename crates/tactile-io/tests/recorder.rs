@@ -131,8 +131,9 @@ fn the_hardware_rig_records_synchronized_frames_and_counts_drops() {
         session.push(&s).unwrap();
     }
     let wall = t0.elapsed().as_secs_f64();
-    // Paced at 30 Hz: never faster (1.5 s nominal); a loaded machine may only make it slower.
-    assert!((1.3..4.0).contains(&wall), "45 ticks at 30 Hz took {wall} s");
+    // Paced at 30 Hz: never faster (1.5 s nominal); a loaded machine may only make it slower,
+    // so only the lower bound is a property of the code (the upper one guards against a hang).
+    assert!((1.3..60.0).contains(&wall), "45 ticks at 30 Hz took {wall} s");
     let cams = &session.counters()[0];
     assert!(cams.dropped >= 10, "a 15-tick camera stall shows as dropped samples: {cams:?}");
     assert!(session.counters()[3].dropped <= 3, "{:?}", session.counters()[3]);

@@ -42,7 +42,7 @@ fn bench(c: &mut Criterion) {
     for (workers, threads) in [(1usize, 1usize), (1, 2), (2, 1)] {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
         let workers_ = Workers::new(workers, threads).expect("workers");
-        let mut model = Some(trainer::init::seeded(cfg.saf().init_autoencoder(&device), 42));
+        let mut model = Some(trainer::init::seeded(cfg.saf().init_autoencoder(&device), 42).unwrap());
         let mut optim = cfg.optim.adamw();
         group.bench_function(format!("batch{batch_size}_workers{workers}_threads{threads}"), |b| {
             b.iter(|| {

@@ -56,7 +56,8 @@ fn bench(c: &mut Criterion) {
         for (n_workers, precision) in [(1, Precision::F32), (2, Precision::F32), (2, Precision::Bf16)] {
             let workers = Workers::new(n_workers, 1).expect("workers");
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
-            let mut model = Some(trainer::init::seeded(Stage2Model::new(MotConfig::tiny(), variant, 16, &ad), 42));
+            let mut model =
+                Some(trainer::init::seeded(Stage2Model::new(MotConfig::tiny(), variant, 16, &ad), 42).unwrap());
             let mut optim = cfg.optim.adamw();
             let mut step = 0u64;
             let mut run = |cold: bool| {

@@ -9,6 +9,8 @@
 
 use burn::module::{Module, ModuleMapper, Param, ParamId};
 use burn::tensor::{Tensor, TensorData};
+
+use crate::TrainError;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -32,6 +34,14 @@ struct Reinit {
     containers: Vec<String>,
     /// fan-in of the last weight seen, per owning module path (bias uses its weight's fan-in).
     last_fan_in: Option<(String, usize)>,
+    /// The first parameter whose values could not be read back, and why.
+    failed: Option<(String, burn::tensor::DataError)>,
+}
+
+impl Reinit {
+    fn new(mode: Mode) -> Self {
+        Self { mode, path: Vec::new(), containers: Vec::new(), last_fan_in: None, failed: None }
+    }
 }
 
 impl Reinit {
@@ -79,7 +89,14 @@ impl ModuleMapper for Reinit {
         let fan_in = self.fan_in(&owner, &name, &dims);
         let device = tensor.device();
         let grad = tensor.is_require_grad();
-        let old: Vec<f32> = tensor.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default();
+        let old: Vec<f32> = match tensor.clone().into_data().convert::<f32>().try_into_vec::<f32>() {
+            Ok(v) => v,
+            Err(e) => {
+                // Kept as it is; `seeded` reports the parameter instead of returning the model.
+                self.failed.get_or_insert((path.clone(), e));
+                return Param::from_mapped_value(path_id(&path), tensor, mapper);
+            }
+        };
         // Constant tensors (norm gains and biases, zero-initialized heads) keep their value.
         let constant = old.windows(2).all(|w| w[0] == w[1]);
         let values = if constant {
@@ -104,14 +121,23 @@ impl ModuleMapper for Reinit {
 /// weight `[d_in, d_out]` being `d_in`, of a conv weight `[c_out, c_in/g, k..]` being
 /// `c_in/g * prod(k)`, and of a bias its layer's. Constant tensors (LayerNorm gamma = 1,
 /// beta = 0) are kept.
-pub fn seeded<M: Module>(module: M, seed: u64) -> M {
-    module.map(&mut Reinit { mode: Mode::Draw(seed), path: Vec::new(), containers: Vec::new(), last_fan_in: None })
+///
+/// # Errors
+/// [`TrainError::ReadBack`] naming the first parameter whose values burn could not hand back
+/// (a model is never returned half re-drawn).
+pub fn seeded<M: Module>(module: M, seed: u64) -> Result<M, TrainError> {
+    let mut reinit = Reinit::new(Mode::Draw(seed));
+    let module = module.map(&mut reinit);
+    match reinit.failed {
+        None => Ok(module),
+        Some((path, source)) => Err(TrainError::ReadBackParam { path, source }),
+    }
 }
 
 /// Sets every parameter's id from its path, keeping values (use after loading weights, so an
 /// optimizer state saved with them applies).
 pub fn with_path_ids<M: Module>(module: M) -> M {
-    module.map(&mut Reinit { mode: Mode::IdsOnly, path: Vec::new(), containers: Vec::new(), last_fan_in: None })
+    module.map(&mut Reinit::new(Mode::IdsOnly))
 }
 
 #[cfg(test)]
@@ -144,10 +170,10 @@ mod tests {
     #[test]
     fn same_seed_same_weights_regardless_of_global_rng() {
         let device = Device::flex();
-        let a = seeded(net(&device), 42);
+        let a = seeded(net(&device), 42).unwrap();
         let _noise = Tensor::<2>::random([64, 64], burn::tensor::Distribution::Default, &device);
-        let b = seeded(net(&device), 42);
-        let c = seeded(net(&device), 43);
+        let b = seeded(net(&device), 42).unwrap();
+        let c = seeded(net(&device), 43).unwrap();
         assert_eq!(values(&a.fc.weight), values(&b.fc.weight));
         assert_eq!(values(&a.conv.weight), values(&b.conv.weight));
         assert_ne!(values(&a.fc.weight), values(&c.fc.weight));
@@ -158,7 +184,7 @@ mod tests {
     #[test]
     fn distributions_follow_the_fan_in() {
         let device = Device::flex();
-        let m = seeded(net(&device), 7);
+        let m = seeded(net(&device), 7).unwrap();
         let max_abs = |v: Vec<f32>| v.iter().fold(0f32, |m, x| m.max(x.abs()));
         let fc = max_abs(values(&m.fc.weight));
         assert!(fc <= 0.25 && fc > 0.2, "fc bound 1/sqrt(16): {fc}");
@@ -183,7 +209,7 @@ mod tests {
     #[test]
     fn require_grad_survives_on_autodiff() {
         let device = Device::flex().autodiff();
-        let m = seeded(net(&device), 1);
+        let m = seeded(net(&device), 1).unwrap();
         assert!(m.fc.weight.val().is_require_grad());
     }
 }

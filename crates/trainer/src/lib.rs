@@ -88,6 +88,24 @@ pub enum TrainError {
         /// Why.
         detail: String,
     },
+    /// A tensor could not be read back to the host.
+    #[error("reading back {what}: {source}")]
+    ReadBack {
+        /// The tensor.
+        what: &'static str,
+        /// Why burn could not hand over its values.
+        #[source]
+        source: burn::tensor::DataError,
+    },
+    /// A parameter's values could not be read back while initializing.
+    #[error("initializing parameter {path}: reading back its values: {source}")]
+    ReadBackParam {
+        /// The parameter's path in the module.
+        path: String,
+        /// Why burn could not hand over its values.
+        #[source]
+        source: burn::tensor::DataError,
+    },
     /// The loss became NaN or infinite.
     #[error("training diverged at step {step}: loss {loss}")]
     Diverged {
@@ -98,9 +116,12 @@ pub enum TrainError {
     },
 }
 
-/// A tensor's values on the host as f32 (any float dtype).
-pub(crate) fn host_values<const D: usize>(t: burn::tensor::Tensor<D>) -> Vec<f32> {
-    t.into_data().convert::<f32>().try_into_vec::<f32>().unwrap_or_default()
+/// A tensor's values on the host as f32 (any float dtype); `what` names it in the error.
+pub(crate) fn host_values<const D: usize>(
+    t: burn::tensor::Tensor<D>,
+    what: &'static str,
+) -> Result<Vec<f32>, TrainError> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().map_err(|source| TrainError::ReadBack { what, source })
 }
 
 /// Maps an OS error on `path` during `op` to [`TrainError::Io`] (for `map_err`).

@@ -14,9 +14,10 @@ pub type Row = Vec<(String, f64)>;
 #[derive(Debug)]
 pub struct MetricsLog {
     jsonl: BufWriter<File>,
-    csv: BufWriter<File>,
+    csv: csv::Writer<File>,
     columns: Vec<String>,
     jsonl_path: PathBuf,
+    csv_path: PathBuf,
 }
 
 impl MetricsLog {
@@ -37,11 +38,12 @@ impl MetricsLog {
             |p: &Path| OpenOptions::new().create(true).write(true).truncate(true).open(p).map_err(io(p, "creating"));
         let mut log = Self {
             jsonl: BufWriter::new(open(&jsonl_path)?),
-            csv: BufWriter::new(open(&csv_path)?),
+            csv: csv::Writer::from_writer(open(&csv_path)?),
             columns: columns.iter().map(|c| c.to_string()).collect(),
             jsonl_path,
+            csv_path,
         };
-        writeln!(log.csv, "{}", columns.join(",")).map_err(io(&csv_path, "writing"))?;
+        log.csv.write_record(columns).map_err(|e| csv_error(&log.csv_path, e))?;
         for row in kept {
             log.write(&row)?;
         }
@@ -59,15 +61,22 @@ impl MetricsLog {
             .iter()
             .map(|c| row.iter().find(|(k, _)| k == c).map(|(_, v)| format!("{v}")).unwrap_or_default())
             .collect();
-        writeln!(self.csv, "{}", cells.join(",")).map_err(io(&path, "writing"))?;
-        Ok(())
+        self.csv.write_record(&cells).map_err(|e| csv_error(&self.csv_path, e))
     }
 
     /// Flushes both files.
     pub fn flush(&mut self) -> Result<(), TrainError> {
         let path = self.jsonl_path.clone();
         self.jsonl.flush().map_err(io(&path, "flushing"))?;
-        self.csv.flush().map_err(io(&path, "flushing"))
+        self.csv.flush().map_err(io(&self.csv_path, "flushing"))
+    }
+}
+
+/// A CSV write failure: the csv crate's errors here are I/O errors underneath.
+fn csv_error(path: &Path, e: csv::Error) -> TrainError {
+    match e.into_kind() {
+        csv::ErrorKind::Io(source) => TrainError::Io { path: path.to_path_buf(), op: "writing", source },
+        other => TrainError::Data { what: path.display().to_string(), detail: format!("{other:?}") },
     }
 }
 

@@ -207,7 +207,7 @@ mod tests {
         let device = Device::flex().autodiff();
         // Seeded: burn's own initialization draws from a process-wide generator, so the weights
         // (and how much the bf16 rounding of the gradient's terms cancels) changed from run to run.
-        let model = crate::init::seeded(LinearConfig::new(4, 2).init(&device), 7);
+        let model = crate::init::seeded(LinearConfig::new(4, 2).init(&device), 7).unwrap();
         let rep = replica(&model, Precision::Bf16);
         assert_eq!(rep.weight.id, model.weight.id);
         assert_eq!(rep.weight.val().dtype(), DType::BF16);

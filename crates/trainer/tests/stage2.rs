@@ -70,6 +70,16 @@ fn stage2_is_deterministic_resumable_and_cached() {
     for term in ["video", "action", "tac_latent", "tac_decoded", "contact", "total"] {
         assert!(ra.last.contains_key(term), "{term} evaluated");
     }
+    assert!(ra.samples[1] > 0 && ra.evaluated_on == "held-out", "{:?} {}", ra.samples, ra.evaluated_on);
+
+    // Nothing held out: the evaluation runs on training chunks and the report says so (it
+    // reported the training chunks as held out before).
+    let mut z = config(&data, &s1, &a_root, "tacwam");
+    z.data.held_out_fraction = 0.0;
+    z.train.max_steps = 1;
+    z.output_dir = tmp.path().join("z/{variant}").display().to_string();
+    let rz = train(&z, &RunOptions::quiet_cpu()).unwrap();
+    assert_eq!((rz.samples[1], rz.evaluated_on.as_str()), (0, "training"));
 
     // Same seed, shared cache: the same curve, every episode read from the cache.
     let mut b = config(&data, &s1, &a_root, "tacwam");
@@ -111,7 +121,10 @@ fn stage2_is_deterministic_resumable_and_cached() {
     let half = totals(&rh.run_dir);
     assert!(half.iter().all(|x| x.is_finite()));
     assert!((half[0] - two[0]).abs() <= 0.03 * two[0], "step 1: bf16 {} vs f32 {}", half[0], two[0]);
-    assert_ne!(half, two, "bf16 really computes in bf16");
+    // Really in bf16: the first loss differs from f32's by far more than f32 reorderings do (one
+    // against two workers agree to 1e-5 there), the size of bf16's 8-bit mantissa.
+    let rel0 = (half[0] - two[0]).abs() / two[0].abs();
+    assert!(rel0 > 1e-4, "step 1: bf16 {} vs f32 {}: relative {rel0:e}, f32-sized", half[0], two[0]);
     let bytes = std::fs::read(rh.checkpoint.join("model.safetensors")).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     assert!(st.tensors().iter().all(|(_, t)| t.dtype() == safetensors::Dtype::F32), "f32 master weights");

@@ -214,12 +214,10 @@ impl PiperArm {
             }
         }
         let q = self.state().q;
-        let gripper = |code| Command::Gripper {
-            stroke: Stroke::from_si(q[6]).unwrap_or_default(),
-            effort: EffortCommand::from_si(self.config.gripper_effort_nm).unwrap_or_default(),
-            code,
-            set_zero: false,
-        };
+        // A stroke or effort the wire cannot carry is an error naming it, never a zero command.
+        let stroke = Stroke::from_si(q[6])?;
+        let effort = EffortCommand::from_si(self.config.gripper_effort_nm)?;
+        let gripper = |code| Command::Gripper { stroke, effort, code, set_zero: false };
         self.send(gripper(GripperCode::DisableClear))?;
         self.send(gripper(GripperCode::Enable))?;
         *lock(&self.shared.target) = Some(q);

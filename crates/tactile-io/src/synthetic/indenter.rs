@@ -49,6 +49,19 @@ pub enum Indenter {
 }
 
 impl Indenter {
+    /// Every number that defines the object (centre, extents, angles, heights).
+    pub fn numbers(&self) -> Vec<f64> {
+        match *self {
+            Indenter::Sphere { center, radius } => vec![center[0], center[1], center[2], radius],
+            Indenter::Prism { center, half, yaw, bottom_z } => {
+                vec![center[0], center[1], half[0], half[1], yaw, bottom_z]
+            }
+            Indenter::Disc { center, radius, bottom_z } => vec![center[0], center[1], radius, bottom_z],
+            Indenter::Cylinder { point, axis_angle, radius } => vec![point[0], point[1], point[2], axis_angle, radius],
+            Indenter::FlatFace { bottom_z } => vec![bottom_z],
+        }
+    }
+
     /// The lowest point of the object on the surface normal line through `(x, y)`, or `None` if
     /// the line misses it.
     pub fn z_low(&self, x: f64, y: f64) -> Option<f64> {

@@ -13,7 +13,7 @@
 //! use tactile_io::payload::Side;
 //! let mut sensor = SyntheticSensor::new(Side::Left, PadParams::default(), Default::default(), (64, 112), 7);
 //! let ball = Indenter::Sphere { center: [0.0, 0.0, 10.0 - 0.5], radius: 10.0 }; // 0.5 mm deep
-//! let out = sensor.step(&[ball], Slide::default());
+//! let out = sensor.step(&[ball], Slide::default()).unwrap();
 //! let k = PadParams::default().normal_stiffness();
 //! let closed_form = std::f64::consts::PI * k * 10.0 * 0.5 * 0.5; // F = pi k R d^2
 //! assert!((out.mechanics.wrench[2] - closed_form).abs() / closed_form < 0.05);
@@ -152,7 +152,13 @@ impl SyntheticSensor {
     }
 
     /// Advances the pad and renders one reading.
-    pub fn step(&mut self, indenters: &[Indenter], slide: Slide) -> SyntheticFrame {
+    ///
+    /// # Errors
+    /// [`TactileSourceError::InvalidFrame`] naming this sensor when the mechanics produced a
+    /// non-finite force, flow or wrench (from a non-finite indenter or slide): the frame is
+    /// refused, never replaced by zeros.
+    pub fn step(&mut self, indenters: &[Indenter], slide: Slide) -> Result<SyntheticFrame, TactileSourceError> {
+        self.check_contact(indenters, slide)?;
         let mechanics = self.pad.step(indenters, slide);
         let (w, h) = self.image_wh;
         let clean = optics::render_clean(self.pad.params(), &self.optics, indenters, w, h);
@@ -169,21 +175,41 @@ impl SyntheticSensor {
         other: &mut SyntheticSensor,
         indenters: &[Indenter],
         slide: Slide,
-    ) -> [SyntheticFrame; 2] {
+    ) -> Result<[SyntheticFrame; 2], TactileSourceError> {
         let same =
             self.pad.params() == other.pad.params() && self.optics == other.optics && self.image_wh == other.image_wh;
         if !same {
-            return [self.step(indenters, slide), other.step(indenters, slide)];
+            return Ok([self.step(indenters, slide)?, other.step(indenters, slide)?]);
         }
+        self.check_contact(indenters, slide)?;
         let mechanics = self.pad.step(indenters, slide);
         other.pad.clone_from(&self.pad);
         let (w, h) = self.image_wh;
         let clean = optics::render_clean(self.pad.params(), &self.optics, indenters, w, h);
-        [self.frame_from(mechanics.clone(), &clean), other.frame_from(mechanics, &clean)]
+        Ok([self.frame_from(mechanics.clone(), &clean)?, other.frame_from(mechanics, &clean)?])
+    }
+
+    /// Refuses a non-finite contact before it reaches the pad state: the mechanics' comparisons
+    /// would read a NaN object as "no contact" and return zeros, silently.
+    fn check_contact(&self, indenters: &[Indenter], slide: Slide) -> Result<(), TactileSourceError> {
+        let invalid = |what, index, value: f64| TactileSourceError::InvalidFrame {
+            sensor: self.name.clone(),
+            source: PayloadError::NonFinite { what, index, value: value as f32 },
+        };
+        for ind in indenters {
+            if let Some((i, v)) = ind.numbers().into_iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(invalid("synthetic contact: indenter", i, v));
+            }
+        }
+        let s = [slide.dx_mm, slide.dy_mm, slide.dtheta_rad, slide.about_mm[0], slide.about_mm[1]];
+        match s.iter().position(|v| !v.is_finite()) {
+            Some(i) => Err(invalid("synthetic contact: slide (dx, dy, dtheta, about x, about y)", i, s[i])),
+            None => Ok(()),
+        }
     }
 
     /// The reading for `mechanics` and a noiseless image, with this sensor's noise.
-    fn frame_from(&mut self, mechanics: PadMechanics, clean: &[f32]) -> SyntheticFrame {
+    fn frame_from(&mut self, mechanics: PadMechanics, clean: &[f32]) -> Result<SyntheticFrame, TactileSourceError> {
         let (w, h) = self.image_wh;
         // Pixel noise: consecutive entries of the seeded normal table from a random offset (and a
         // random odd stride), so frames get different, reproducible noise at table-lookup cost.
@@ -195,14 +221,16 @@ impl SyntheticSensor {
         };
         let pixels = optics::quantize(clean, self.optics.noise_std, &mut normal);
         let w6 = mechanics.wrench.map(|v| v as f32);
-        // The model only produces finite values from finite inputs; a NaN pose would surface here.
+        // The model only produces finite values from finite inputs; a NaN pose surfaces here, as
+        // an error naming the sensor and the field.
+        let invalid = |source| TactileSourceError::InvalidFrame { sensor: self.name.clone(), source };
         let reading = SensorReading {
-            image: RgbImage::new(w as u32, h as u32, pixels).unwrap_or_else(|e| unreachable!("{e}")),
-            force: NodeField::new("synthetic force", mechanics.force.clone()).unwrap_or_else(|_| NodeField::zeros()),
-            flow: NodeField::new("synthetic flow", mechanics.flow.clone()).unwrap_or_else(|_| NodeField::zeros()),
-            wrench: Wrench::new(w6).unwrap_or_default(),
+            image: RgbImage::new(w as u32, h as u32, pixels).map_err(invalid)?,
+            force: NodeField::new("synthetic force", mechanics.force.clone()).map_err(invalid)?,
+            flow: NodeField::new("synthetic flow", mechanics.flow.clone()).map_err(invalid)?,
+            wrench: Wrench::new(w6).map_err(invalid)?,
         };
-        SyntheticFrame { reading, mechanics }
+        Ok(SyntheticFrame { reading, mechanics })
     }
 }
 
@@ -235,6 +263,6 @@ impl TactileSource for SyntheticSensor {
         let frame = self.step(&indenters, slide);
         // The objects stay where they are until the simulator moves them; the slide was consumed.
         self.contact = (indenters, Slide::default());
-        Ok((now, frame.reading))
+        Ok((now, frame?.reading))
     }
 }

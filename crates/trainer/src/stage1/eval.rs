@@ -291,8 +291,12 @@ pub fn evaluate(checkpoint_dir: &Path, data_dir: Option<&Path>, device: &Device)
     for chunk in all.chunks(64) {
         let batch = held.batch(chunk, device);
         let (z, recon) = model.forward(&PixelUnshuffleEncoder, batch.input);
-        let z = host_values(z);
-        let (pf, pm, pw) = (host_values(recon.force), host_values(recon.flow), host_values(recon.wrench));
+        let z = host_values(z, "the held-out latents")?;
+        let (pf, pm, pw) = (
+            host_values(recon.force, "the reconstructed force")?,
+            host_values(recon.flow, "the reconstructed flow")?,
+            host_values(recon.wrench, "the reconstructed wrench")?,
+        );
         let latent = z.len() / chunk.len();
         for (k, &i) in chunk.iter().enumerate() {
             let contact = held.samples[i].contact;
@@ -322,7 +326,7 @@ pub fn evaluate(checkpoint_dir: &Path, data_dir: Option<&Path>, device: &Device)
     let mut train_latents = Vec::new();
     for chunk in train_idx.chunks(64) {
         let batch = train.batch(chunk, device);
-        let z = host_values(model.encoder.forward(&PixelUnshuffleEncoder, batch.input));
+        let z = host_values(model.encoder.forward(&PixelUnshuffleEncoder, batch.input), "the training latents")?;
         let latent = z.len() / chunk.len();
         for (k, &i) in chunk.iter().enumerate() {
             train_latents.push((z[k * latent..(k + 1) * latent].to_vec(), train.samples[i].contact));

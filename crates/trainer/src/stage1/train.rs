@@ -250,7 +250,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
 
     // Model and optimizer.
     let ad = opts.device.clone().autodiff();
-    let mut model = init::seeded(cfg.saf().init_autoencoder(&ad), cfg.train.seed);
+    let mut model = init::seeded(cfg.saf().init_autoencoder(&ad), cfg.train.seed)?;
     let mut optim = cfg.optim.adamw();
     let mut step = 0u64;
     if let Some(dir) = &resume_from {

@@ -38,10 +38,14 @@ pub struct Stage2Model {
     pub text_len: usize,
     /// Action targets: `absolute` (normalized with the dataset statistics, the paper) or
     /// `relative` (to the joints at the chunk's start, scaled per component by the training
-    /// chunks' RMS offset; see `policy::actions`), or `relative_gripper` (the arm absolute,
-    /// the gripper relative).
+    /// chunks' RMS offset; see `policy::actions`), `relative_gripper` (the arm absolute,
+    /// the gripper relative) or `relative_gripper_log` (as `relative_gripper`, the gripper's
+    /// offset companded with a knee of `gripper_knee_mm`).
     #[serde(default = "absolute")]
     pub actions: String,
+    /// The knee of `relative_gripper_log`, mm: offsets well below it are encoded linearly.
+    #[serde(default = "default_gripper_knee_mm")]
+    pub gripper_knee_mm: f32,
     /// Frames back of the joint displacements the proprio token reads besides the joints
     /// (`policy::ProprioEncoding`); empty: the joints only (the paper).
     #[serde(default)]
@@ -54,6 +58,10 @@ pub struct Stage2Model {
     /// (per-channel z-score over the training frames, `policy::VideoNorm`).
     #[serde(default = "no_video_norm")]
     pub video_norm: String,
+}
+
+fn default_gripper_knee_mm() -> f32 {
+    0.5
 }
 
 fn no_video_norm() -> String {
@@ -174,6 +182,7 @@ impl Stage2Config {
                 preset: "paper".into(),
                 text_len: 128,
                 actions: absolute(),
+                gripper_knee_mm: default_gripper_knee_mm(),
                 proprio_lags: Vec::new(),
                 action_width: Vec::new(),
                 video_norm: no_video_norm(),
@@ -216,6 +225,7 @@ impl Stage2Config {
             preset: "tiny".into(),
             text_len: 16,
             actions: absolute(),
+            gripper_knee_mm: default_gripper_knee_mm(),
             proprio_lags: Vec::new(),
             action_width: Vec::new(),
             video_norm: no_video_norm(),

@@ -38,16 +38,17 @@ pub fn encode_episode(
     let mut n = 0usize;
     let mut latent_dims = [0usize; 3];
     let mut pending: Vec<f32> = Vec::new();
-    let mut flush = |pending: &mut Vec<f32>, size: [usize; 2], video: &mut Vec<f32>| {
+    let mut flush = |pending: &mut Vec<f32>, size: [usize; 2], video: &mut Vec<f32>| -> Result<(), TrainError> {
         let k = pending.len() / (3 * size[0] * size[1]);
         if k == 0 {
-            return;
+            return Ok(());
         }
         let x = Tensor::<4>::from_data(TensorData::new(std::mem::take(pending), [k, 3, size[0], size[1]]), device);
         let z = appearance.encode(x);
         let [_, c, h, w] = z.dims();
         latent_dims = [c, h, w];
-        video.extend(host_values(z));
+        video.extend(host_values(z, "the video latents")?);
+        Ok(())
     };
     for frame in reader.frames(SyncConfig::default())? {
         let frame = frame?;
@@ -72,13 +73,13 @@ pub fn encode_episode(
         actions.extend(a);
         n += 1;
         if n.is_multiple_of(CHUNK) {
-            flush(&mut pending, size, &mut video);
+            flush(&mut pending, size, &mut video)?;
         }
     }
     let Some(size) = image_size else {
         return Err(TrainError::Data { what: path.display().to_string(), detail: "no frames".into() });
     };
-    flush(&mut pending, size, &mut video);
+    flush(&mut pending, size, &mut video)?;
 
     let tactile = TactileDataset::load(&[path.to_path_buf()], stats, LoadOptions { contact, stride: 1 }, |_, _| {})?;
     if tactile.len() != n {
@@ -91,7 +92,7 @@ pub fn encode_episode(
     let all: Vec<usize> = (0..n).collect();
     for chunk in all.chunks(CHUNK) {
         let batch = tactile.batch(chunk, device);
-        z_tac.extend(host_values(encoder.forward(appearance, batch.input)));
+        z_tac.extend(host_values(encoder.forward(appearance, batch.input), "the tactile latents")?);
     }
     let latent = z_tac.len() / n.max(1);
     let mut shard = Shard::default();
@@ -153,7 +154,8 @@ mod tests {
             |_, _| {},
         )
         .unwrap();
-        let alone = host_values(enc.forward(&PixelUnshuffleEncoder, tactile.batch(&[66], &device).input));
+        let alone =
+            host_values(enc.forward(&PixelUnshuffleEncoder, tactile.batch(&[66], &device).input), "z_tac").unwrap();
         let z = &s.get("z_tac").unwrap().1[66 * 128..67 * 128];
         let diff = alone.iter().zip(z).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
         assert!(diff < 1e-5, "{diff}");

@@ -248,6 +248,41 @@ mod tests {
             assert_eq!(model.mot.tactile.is_some(), v.has_tactile(), "{v}");
             assert!(t.total.into_scalar::<f32>().is_finite());
         }
+        // And optimizes it: AdamW steps on one batch and its noise lower each variant's total,
+        // and every expert the variant has gets a gradient from it.
+        let ad = device.autodiff();
+        let decoder = saf::network::SafConfig::paper().init_decoder(&ad).freeze();
+        for v in Stage2Variant::ALL {
+            let mut model = crate::init::seeded(Stage2Model::new(tiny(), v, 16, &ad), 5).unwrap();
+            let mut optim = crate::optim::OptimConfig::paper().adamw();
+            let batch = ds.batch(&[0, 30], &ad);
+            let noise = draw_noise(&batch, 42, 0, &ad);
+            let total = |model: &Stage2Model| {
+                stage2_loss(model, &decoder, batch.clone(), noise.clone(), v, Stage2Weights::paper()).unwrap().total
+            };
+            let first = total(&model).into_scalar::<f32>();
+            for step in 0..8 {
+                let mut grads = total(&model).backward();
+                if step == 0 {
+                    assert!(
+                        !GradientsParams::from_module(&mut grads, &model.mot.action).is_empty(),
+                        "{v}: action expert"
+                    );
+                    assert!(
+                        !GradientsParams::from_module(&mut grads, &model.mot.video).is_empty(),
+                        "{v}: video expert"
+                    );
+                    if let Some(tactile) = &model.mot.tactile {
+                        assert!(!GradientsParams::from_module(&mut grads, tactile).is_empty(), "{v}: tactile expert");
+                    }
+                    grads = total(&model).backward();
+                }
+                let grads = GradientsParams::from_grads(grads, &model);
+                model = optim.step(1e-3, model, grads);
+            }
+            let last = total(&model).into_scalar::<f32>();
+            assert!(last < 0.9 * first, "{v}: total {first} -> {last} after 8 steps");
+        }
     }
 
     #[test]

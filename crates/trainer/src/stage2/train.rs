@@ -50,6 +50,9 @@ pub struct Stage2Report {
     pub steps: u64,
     /// Training and held-out chunks.
     pub samples: [usize; 2],
+    /// Which chunks the evaluation terms are over: `held-out`, or `training` when the data has
+    /// no held-out episodes (one episode per task, or `data.held_out_fraction = 0`).
+    pub evaluated_on: String,
     /// Episodes read from / written to the latent cache in this invocation.
     pub cache: [usize; 2],
     /// Held-out terms at step 0.
@@ -249,9 +252,20 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             let offsets = data.action_offsets(&train_samples, &stats)?;
             ActionEncoding::fit_relative_gripper(offsets.iter().map(|o| o.as_slice()))
         }
+        "relative_gripper_log" => {
+            let knee = cfg.model.gripper_knee_mm;
+            if !(knee.is_finite() && knee > 0.0) {
+                return Err(config::ConfigError::Invalid(format!(
+                    "model.gripper_knee_mm {knee}: expected a positive number of millimetres"
+                ))
+                .into());
+            }
+            let offsets = data.action_offsets(&train_samples, &stats)?;
+            ActionEncoding::fit_relative_gripper_log(offsets.iter().map(|o| o.as_slice()), knee * 1e-3)
+        }
         other => {
             return Err(config::ConfigError::Invalid(format!(
-                "model.actions {other:?}: expected absolute, relative or relative_gripper"
+                "model.actions {other:?}: expected absolute, relative, relative_gripper or relative_gripper_log"
             ))
             .into());
         }
@@ -289,8 +303,10 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         mot_cfg.action.hidden = hidden;
         mot_cfg.action.ffn = ffn;
     }
-    let held_all = data.samples_of(&held_eps);
-    let held_all = if held_all.is_empty() { train_samples.clone() } else { held_all };
+    let held_out = data.samples_of(&held_eps);
+    // With nothing held out the evaluation runs on training chunks, and says so.
+    let (held_all, evaluated_on) =
+        if held_out.is_empty() { (train_samples.clone(), "training") } else { (held_out.clone(), "held-out") };
     let k = (cfg.data.eval_samples as usize).clamp(1, held_all.len().max(1));
     let eval_samples: Vec<usize> = (0..k).map(|i| held_all[i * held_all.len() / k]).collect();
     if train_samples.is_empty() {
@@ -303,7 +319,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(crate::io(&run_dir, "writing config.toml"))?;
 
     // Model and optimizer.
-    let mut model = init::seeded(Stage2Model::new(mot_cfg, variant, cfg.model.text_len, &ad), cfg.train.seed);
+    let mut model = init::seeded(Stage2Model::new(mot_cfg, variant, cfg.model.text_len, &ad), cfg.train.seed)?;
     let mut optim = cfg.optim.adamw();
     let mut step = 0u64;
     if let Some(dir) = &resume_from {
@@ -341,6 +357,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         proprio,
         action_width,
         video_norm,
+        geometry: data.geometry,
         recorded_on: match episodes.first() {
             Some(p) => Some(
                 tactile_io::episode::EpisodeReader::open(p)
@@ -353,6 +370,16 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             None => None,
         },
     };
+    // Every policy checkpoint carries the frozen Stage 1 weights it was trained against, so it
+    // loads wherever it is copied (the recorded Stage 1 path is provenance only).
+    let s1_weights_path = s1_dir.join(checkpoint::WEIGHTS_FILE);
+    let s1_weights = std::fs::read(&s1_weights_path).map_err(crate::io(&s1_weights_path, "reading"))?;
+    if format!("{:016x}", checkpoint::fnv64(&s1_weights)) != s1.info.weights_fnv64 {
+        return Err(TrainError::Data {
+            what: s1_weights_path.display().to_string(),
+            detail: format!("changed while training started: its hash is not {}", s1.info.weights_fnv64),
+        });
+    }
     let save = |model: &Stage2Model, optim: &ModuleOptimizer, step: u64| {
         let mut info = CheckpointInfo::new("stage2", step, step / steps_per_epoch);
         info.extra = serde_json::json!({
@@ -367,7 +394,16 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         let bytes = optim
             .into_bytes()
             .map_err(|e| TrainError::Data { what: "optimizer state".into(), detail: e.to_string() })?;
-        Ok::<_, TrainError>(ckpts.save(&info, model, &config_toml, &stats, Some(&bytes), cfg.train.keep_checkpoints)?)
+        let files: [(&str, &[u8]); 1] = [(policy::spec::STAGE1_WEIGHTS_FILE, &s1_weights)];
+        Ok::<_, TrainError>(ckpts.save_with_files(
+            &info,
+            model,
+            &config_toml,
+            &stats,
+            Some(&bytes),
+            cfg.train.keep_checkpoints,
+            &files,
+        )?)
     };
 
     let w = cfg.weights();
@@ -467,7 +503,8 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         run_dir: run_dir.clone(),
         checkpoint: last_ckpt,
         steps: step,
-        samples: [train_samples.len(), held_all.len()],
+        samples: [train_samples.len(), held_out.len()],
+        evaluated_on: evaluated_on.into(),
         cache: [hits, misses],
         initial: eval_rows.first().map(to_terms).unwrap_or_default(),
         last: eval_rows.last().map(to_terms).unwrap_or_default(),
