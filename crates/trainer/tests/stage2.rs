@@ -121,10 +121,12 @@ fn stage2_is_deterministic_resumable_and_cached() {
     let half = totals(&rh.run_dir);
     assert!(half.iter().all(|x| x.is_finite()));
     assert!((half[0] - two[0]).abs() <= 0.03 * two[0], "step 1: bf16 {} vs f32 {}", half[0], two[0]);
-    // Really in bf16: the first loss differs from f32's by far more than f32 reorderings do (one
-    // against two workers agree to 1e-5 there), the size of bf16's 8-bit mantissa.
-    let rel0 = (half[0] - two[0]).abs() / two[0].abs();
-    assert!(rel0 > 1e-4, "step 1: bf16 {} vs f32 {}: relative {rel0:e}, f32-sized", half[0], two[0]);
+    // Really in bf16: over the run its losses leave f32's by far more than f32's own reordering
+    // does (one worker against two), which any difference at all would not show (measured:
+    // 2.8e-4 against 2.2e-7).
+    let max_rel = |a: &[f64], b: &[f64]| a.iter().zip(b).map(|(x, y)| (x - y).abs() / y.abs()).fold(0.0, f64::max);
+    let (d_bf16, d_f32) = (max_rel(&half, &two), max_rel(&one, &two));
+    assert!(d_bf16 > 10.0 * d_f32.max(1e-7), "bf16 {d_bf16:e} vs f32 reordering {d_f32:e}: f32-sized");
     let bytes = std::fs::read(rh.checkpoint.join("model.safetensors")).unwrap();
     let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
     assert!(st.tensors().iter().all(|(_, t)| t.dtype() == safetensors::Dtype::F32), "f32 master weights");

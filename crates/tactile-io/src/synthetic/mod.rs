@@ -1,5 +1,5 @@
 //! A synthetic Xense-like visuotactile sensor: the simulator's stand-in for the hardware,
-//! behind the same [`TactileSource`](crate::source::TactileSource) trait.
+//! behind the same [`TactileSource`] trait.
 //!
 //! The pad is a thin elastomer layer (33 x 19 mm, 35 x 20 nodes) on a rigid backing. Given the
 //! contacting objects in the pad frame ([`Indenter`]) and their sliding since the last frame
