@@ -322,23 +322,15 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
             }
         }
         // An observation the inference thread could not take stops the loop at once.
-        if let Worker::Threaded { rx, .. } = &worker {
-            while arrived.is_none() {
-                match rx.try_recv() {
-                    Ok(Reply::Chunk(a)) => arrived = Some(a),
-                    Ok(Reply::ObserveFailed(e)) => {
-                        failure = Some(e);
-                        break;
-                    }
-                    Err(mpsc::TryRecvError::Empty) => break,
-                    Err(mpsc::TryRecvError::Disconnected) => {
-                        failure = Some(DeployError::WorkerGone);
-                        break;
-                    }
+        if let Worker::Threaded { rx, .. } = &worker
+            && arrived.is_none()
+        {
+            match receive(rx, None) {
+                Ok(a) => arrived = a,
+                Err(e) => {
+                    failure = Some(e);
+                    break;
                 }
-            }
-            if failure.is_some() {
-                break;
             }
         }
         // Collect a finished chunk.
@@ -358,15 +350,10 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
                     } else {
                         Duration::ZERO
                     };
-                    match rx.recv_timeout(wait) {
-                        Ok(Reply::Chunk(a)) => Some(a),
-                        Ok(Reply::ObserveFailed(e)) => {
+                    match receive(rx, Some(wait)) {
+                        Ok(a) => a,
+                        Err(e) => {
                             failure = Some(e);
-                            break;
-                        }
-                        Err(mpsc::RecvTimeoutError::Timeout) => None,
-                        Err(mpsc::RecvTimeoutError::Disconnected) => {
-                            failure = Some(DeployError::WorkerGone);
                             break;
                         }
                     }
@@ -468,6 +455,21 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
     report.counts = safety.counts();
     report.interventions = safety.log().to_vec();
     Ok((report, policy))
+}
+
+/// The inference thread's next reply: waiting up to `wait` (`None`: not at all). A chunk, or
+/// nothing yet; an observe failure it reports, or a thread that is gone, is the error.
+fn receive(rx: &mpsc::Receiver<Reply>, wait: Option<Duration>) -> Result<Option<Answer>, DeployError> {
+    let reply = match wait {
+        None => rx.try_recv().map_err(|e| matches!(e, mpsc::TryRecvError::Disconnected)),
+        Some(w) => rx.recv_timeout(w).map_err(|e| matches!(e, mpsc::RecvTimeoutError::Disconnected)),
+    };
+    match reply {
+        Ok(Reply::Chunk(a)) => Ok(Some(a)),
+        Ok(Reply::ObserveFailed(e)) => Err(e),
+        Err(false) => Ok(None),
+        Err(true) => Err(DeployError::WorkerGone),
+    }
 }
 
 fn fatal(robot: &mut dyn Robot, e: RobotError) -> DeployError {

@@ -227,19 +227,21 @@ fn the_chunk_geometry_comes_from_the_checkpoint_and_a_broken_one_is_named() {
     let path = untrained_tacwam(dir.path(), &device);
     let rt = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
     assert_eq!(rt.spec().geometry, policy::ChunkGeometry::paper());
-    let info = path.join(checkpoint::INFO_FILE);
-    let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&info).unwrap()).unwrap();
-    json["extra"][policy::spec::EXTRA_KEY]["geometry"]["history"] = serde_json::json!(0);
-    std::fs::write(&info, serde_json::to_string_pretty(&json).unwrap()).unwrap();
+    edit_spec(&path, |spec| spec["geometry"]["history"] = serde_json::json!(0));
     let e = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).err().unwrap().to_string();
     assert!(e.contains("history is 0") && e.contains(checkpoint::INFO_FILE), "{e}");
 }
 
 /// Sets `extra.policy.video_norm` of the checkpoint at `path` to `mean` / `std` per channel.
 fn set_video_norm(path: &std::path::Path, mean: Vec<f32>, std: Vec<f32>) {
+    edit_spec(path, |spec| spec["video_norm"] = serde_json::json!({ "mean": mean, "std": std }));
+}
+
+/// Rewrites the `PolicySpec` in the checkpoint at `path` with `edit`.
+fn edit_spec(path: &std::path::Path, edit: impl FnOnce(&mut serde_json::Value)) {
     let info = path.join(checkpoint::INFO_FILE);
     let mut json: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&info).unwrap()).unwrap();
-    json["extra"][policy::spec::EXTRA_KEY]["video_norm"] = serde_json::json!({ "mean": mean, "std": std });
+    edit(&mut json["extra"][policy::spec::EXTRA_KEY]);
     std::fs::write(&info, serde_json::to_string_pretty(&json).unwrap()).unwrap();
 }
 
