@@ -153,23 +153,10 @@ impl PolicyRuntime {
         // before they carried it) the Stage 1 checkpoint it names. Either must hash to what the
         // policy was trained against.
         let s1_weights = match ck.file(STAGE1_WEIGHTS_FILE) {
-            Some(file) => {
-                let bytes = std::fs::read(&file).map_err(|e| bad(&file, format!("reading: {e}")))?;
-                let hash = format!("{:016x}", checkpoint::fnv64(&bytes));
-                if hash != spec.stage1_weights_fnv64 {
-                    return Err(bad(
-                        &file,
-                        format!(
-                            "weights hash {hash} differs from {} that the policy was trained against",
-                            spec.stage1_weights_fnv64
-                        ),
-                    ));
-                }
-                file
-            }
+            Some(file) => file,
             None => {
                 let s1_path = PathBuf::from(&spec.stage1_checkpoint);
-                let s1 = Checkpoint::open(&s1_path).map_err(|e| {
+                Checkpoint::open(&s1_path).map_err(|e| {
                     bad(
                         &dir,
                         format!(
@@ -178,18 +165,21 @@ impl PolicyRuntime {
                         ),
                     )
                 })?;
-                if s1.info.weights_fnv64 != spec.stage1_weights_fnv64 {
-                    return Err(bad(
-                        &s1_path,
-                        format!(
-                            "weights hash {} differs from {} that the policy was trained against",
-                            s1.info.weights_fnv64, spec.stage1_weights_fnv64
-                        ),
-                    ));
-                }
                 s1_path.join(checkpoint::WEIGHTS_FILE)
             }
         };
+        // One check for either source: the weights file's own hash.
+        let bytes = std::fs::read(&s1_weights).map_err(|e| bad(&s1_weights, format!("reading: {e}")))?;
+        let hash = format!("{:016x}", checkpoint::fnv64(&bytes));
+        if hash != spec.stage1_weights_fnv64 {
+            return Err(bad(
+                &s1_weights,
+                format!(
+                    "weights hash {hash} differs from {} that the policy was trained against",
+                    spec.stage1_weights_fnv64
+                ),
+            ));
+        }
         let geometry = spec.geometry;
         geometry.validate().map_err(|e| bad(&dir.join(checkpoint::INFO_FILE), e.to_string()))?;
         spec.proprio.validate(geometry.history).map_err(|e| bad(&dir, e.to_string()))?;
