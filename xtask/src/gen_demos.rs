@@ -46,6 +46,11 @@ pub(crate) struct Args {
     /// `sim::trial::ActionNoise::with_detour`.
     #[arg(long, default_value_t = 0.0)]
     pub(crate) detour: f64,
+    /// The demonstrator: `expert` (privileged: it switches its closing on the hidden chip
+    /// thickness and aims at the hidden twirling band's centre) or `observable` (the same
+    /// motions with every switch on what the sensors show: see `sim::expert::Policy::Observable`).
+    #[arg(long, default_value = "expert")]
+    pub(crate) demonstrator: Policy,
     /// Episodes recorded at once (0 = one per core). The files do not depend on it.
     #[arg(long, default_value_t = 0)]
     pub(crate) threads: usize,
@@ -62,6 +67,10 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         args.detour.is_finite() && args.detour >= 0.0,
         "--detour {}: expected a non-negative std in rad (0 = none)",
         args.detour
+    );
+    anyhow::ensure!(
+        args.demonstrator != Policy::OpenLoop,
+        "--demonstrator open-loop: the open-loop baseline fails too often to demonstrate; expected expert or observable"
     );
     let tasks = crate::sim_check::tasks(&args.task)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
@@ -81,7 +90,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         let seed = args.seed + u64::from(i);
         let path = args.out.join(format!("{}_{seed:05}.mcap", task.name()));
         let noise = sim::trial::ActionNoise::scaled(args.noise).with_detour(args.detour);
-        let r = sim::demos::record_demo_perturbed(task, Policy::Expert, seed, config, noise, &path)
+        let r = sim::demos::record_demo_perturbed(task, args.demonstrator, seed, config, noise, &path)
             .with_context(|| format!("recording {} seed {seed}", task.name()))?;
         if r.outcome.is_err() {
             // A failed trial is not a demonstration: keep it aside, out of training's *.mcap.
@@ -162,6 +171,7 @@ mod tests {
             framing: Some(sim::rig::Framing::Workspace),
             noise: 1.0,
             detour: 0.0,
+            demonstrator: Policy::Expert,
             threads,
         }
     }

@@ -45,7 +45,7 @@ enum Command {
     GenBrokenCorpus(gen_broken_corpus::Args),
     /// Press one synthetic tactile pad at its centre and print the contact result as JSON.
     SensorProbe(sensor_probe::Args),
-    /// Run a scripted controller (expert or open-loop) on seeded trials; one JSON line per task.
+    /// Run a scripted controller (expert, observable or open-loop) on seeded trials; one JSON line per task.
     SimCheck(sim_check::Args),
     /// Render the overhead, wrist and tactile views of a cherry grasp to PNG (docs/images).
     SimSnapshot(sim_snapshot::Args),

@@ -15,7 +15,7 @@ pub(crate) struct Args {
     /// Trials per task.
     #[arg(long, default_value_t = 20)]
     trials: u32,
-    /// Controller: expert or open-loop.
+    /// Controller: expert, observable (the expert switching only on what the sensors show) or open-loop.
     #[arg(long, default_value = "expert")]
     policy: Policy,
     /// Seed of the first trial (trial i uses seed + i).

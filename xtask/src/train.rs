@@ -250,6 +250,7 @@ fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
         framing: Some(framing),
         noise,
         detour: 0.0,
+        demonstrator: sim::expert::Policy::Expert,
         threads: 0,
     })
 }

@@ -57,18 +57,59 @@ pub enum DeployError {
         /// Why.
         detail: String,
     },
+    /// A checkpoint's policy spec does not describe a network this build can rebuild.
+    #[error("{}: {source}", path.display())]
+    Spec {
+        /// The checkpoint's info file.
+        path: PathBuf,
+        /// What is wrong with the spec.
+        #[source]
+        source: policy::SpecError,
+    },
+    /// A file of a checkpoint could not be read.
+    #[error("{}: {source}", path.display())]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
     /// Reading a checkpoint failed.
     #[error(transparent)]
     Store(#[from] checkpoint::CheckpointError),
     /// An observation or prompt cannot become network input.
-    #[error("{what}: {detail}")]
+    #[error("{what}: {source}")]
     Input {
         /// The input.
         what: String,
-        /// Why.
-        detail: String,
+        /// Why (the validating type's error, or what is wrong).
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
-    /// The network failed or produced an invalid chunk.
+    /// The network refused its inputs.
+    #[error("policy: {0}")]
+    Network(#[from] mot_generator::model::MotError),
+    /// A network output could not be read back from the device.
+    #[error("policy: reading back {what}: {source}")]
+    ReadBack {
+        /// The output.
+        what: &'static str,
+        /// Why burn could not hand over its values.
+        #[source]
+        source: burn::tensor::DataError,
+    },
+    /// A network output could not be turned into robot units.
+    #[error("policy: {what}: {source}")]
+    Output {
+        /// The step that failed.
+        what: String,
+        /// Why.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
+    /// The runtime's own state is inconsistent (a tactile history entry without its latent, an
+    /// encoder output of the wrong length).
     #[error("policy: {0}")]
     Model(String),
     /// The robot failed.

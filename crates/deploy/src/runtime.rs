@@ -121,11 +121,14 @@ pub struct PolicyRuntime {
 }
 
 /// The values of `t` on the host, or an error naming `what` (never an empty stand-in).
-fn host<const D: usize>(t: Tensor<D>, what: &str) -> Result<Vec<f32>, DeployError> {
-    t.into_data()
-        .convert::<f32>()
-        .try_into_vec::<f32>()
-        .map_err(|e| DeployError::Model(format!("reading back {what}: {e:?}")))
+fn host<const D: usize>(t: Tensor<D>, what: &'static str) -> Result<Vec<f32>, DeployError> {
+    t.into_data().convert::<f32>().try_into_vec::<f32>().map_err(|source| DeployError::ReadBack { what, source })
+}
+
+/// A failure turning a network output into robot units, with its cause.
+fn output(what: impl Into<String>) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> DeployError {
+    let what = what.into();
+    move |source| DeployError::Output { what, source }
 }
 
 impl PolicyRuntime {
@@ -140,9 +143,12 @@ impl PolicyRuntime {
         if ck.info.kind != "stage2" {
             return Err(bad(&dir, format!("a {:?} checkpoint; a policy is a stage2 checkpoint", ck.info.kind)));
         }
-        let spec = PolicySpec::from_extra(&ck.info.extra).map_err(|d| bad(&dir.join(checkpoint::INFO_FILE), d))?;
-        let variant: Stage2Variant = spec.variant.parse().map_err(|d| bad(&dir, d))?;
-        let mot = spec.mot_config().ok_or_else(|| bad(&dir, format!("unknown generator preset {:?}", spec.preset)))?;
+        let info = dir.join(checkpoint::INFO_FILE);
+        let spec_err = |source| DeployError::Spec { path: info.clone(), source };
+        let spec = PolicySpec::from_extra(&ck.info.extra).map_err(spec_err)?;
+        let variant: Stage2Variant =
+            spec.variant.parse().map_err(|e: policy::UnknownVariant| bad(&info, e.to_string()))?;
+        let mot = spec.mot_config().map_err(spec_err)?;
         if spec.appearance != "pixel_unshuffle" {
             return Err(bad(
                 &dir,
@@ -169,7 +175,8 @@ impl PolicyRuntime {
             }
         };
         // One check for either source: the weights file's own hash.
-        let bytes = std::fs::read(&s1_weights).map_err(|e| bad(&s1_weights, format!("reading: {e}")))?;
+        let bytes =
+            std::fs::read(&s1_weights).map_err(|source| DeployError::Read { path: s1_weights.clone(), source })?;
         let hash = format!("{:016x}", checkpoint::fnv64(&bytes));
         if hash != spec.stage1_weights_fnv64 {
             return Err(bad(
@@ -181,8 +188,7 @@ impl PolicyRuntime {
             ));
         }
         let geometry = spec.geometry;
-        geometry.validate().map_err(|e| bad(&dir.join(checkpoint::INFO_FILE), e.to_string()))?;
-        spec.proprio.validate(geometry.history).map_err(|e| bad(&dir, e.to_string()))?;
+        spec.validate().map_err(spec_err)?;
         let norm = &spec.video_norm;
         let channels = spec.video_latent.map(|[c, _, _]| c);
         if !norm.is_identity() && (norm.std.len() != norm.mean.len() || channels.is_some_and(|c| c != norm.mean.len()))
@@ -261,7 +267,7 @@ impl PolicyRuntime {
             .model
             .text
             .encode(&[prompt], &self.device)
-            .map_err(|e| DeployError::Input { what: "prompt".into(), detail: e.to_string() })?;
+            .map_err(|e| DeployError::Input { what: "prompt".into(), source: e.into() })?;
         self.context = Some(ctx);
         Ok(())
     }
@@ -271,11 +277,11 @@ impl PolicyRuntime {
         if self.history.back().is_some_and(|h| h.time >= obs.time) {
             return Err(DeployError::Input {
                 what: format!("observation at {} s", obs.time.secs()),
-                detail: "not later than the last one observed".into(),
+                source: "not later than the last one observed".into(),
             });
         }
         let features = TactileFeatures::from_frame(&obs.tactile, &self.stats)
-            .map_err(|e| DeployError::Input { what: "tactile frame".into(), detail: e.to_string() })?;
+            .map_err(|e| DeployError::Input { what: "tactile frame".into(), source: e.into() })?;
         self.history.push_back(HistoryEntry { time: obs.time, joints: obs.joints.position(), features, z: None });
         while self.history.len() > self.geometry.history {
             self.history.pop_front();
@@ -326,7 +332,7 @@ impl PolicyRuntime {
         let context = match &self.context {
             Some(c) => c.clone(),
             None => {
-                return Err(DeployError::Input { what: "policy".into(), detail: "call reset(prompt) first".into() });
+                return Err(DeployError::Input { what: "policy".into(), source: "call reset(prompt) first".into() });
             }
         };
         let g = self.geometry;
@@ -352,7 +358,6 @@ impl PolicyRuntime {
         let extra = self.options.samples.max(1) - 1;
         let mixing = Mixing::new(self.variant.mask());
         let has_tactile = self.variant.has_tactile();
-        let model_err = |e: mot_generator::model::MotError| DeployError::Model(e.to_string());
 
         let (action, prediction) = match sampler {
             Sampler::Fast => {
@@ -374,7 +379,7 @@ impl PolicyRuntime {
                     context: repeat_batch(context, k),
                     proprio: repeat_batch(proprio, k),
                 };
-                let a = sample_actions(&self.model.mot, query, &self.schedule, mixing).map_err(model_err)?;
+                let a = sample_actions(&self.model.mot, query, &self.schedule, mixing)?;
                 (a.mean_dim(0), None)
             }
             Sampler::Joint => {
@@ -408,7 +413,7 @@ impl PolicyRuntime {
                     proprio,
                     history: c_tac,
                 };
-                let out = sample_joint(&self.model.mot, start, &self.schedule, mixing).map_err(model_err)?;
+                let out = sample_joint(&self.model.mot, start, &self.schedule, mixing)?;
                 let prediction = match (&out.tactile, self.options.predict_tactile) {
                     (Some(t), true) => Some(self.decode_future(t.clone(), contact_prob)?),
                     _ => None,
@@ -420,11 +425,11 @@ impl PolicyRuntime {
         self.spec
             .actions
             .decode(&self.stats, &mut values, &obs.joints.position())
-            .map_err(|e| DeployError::Model(format!("decoding the action chunk: {e}")))?;
+            .map_err(|e| output("decoding the action chunk")(e.into()))?;
         let actions = values
             .chunks(N_JOINTS)
             .enumerate()
-            .map(|(i, a)| Action::new(a).map_err(|e| DeployError::Model(format!("action {i} of the chunk: {e}"))))
+            .map(|(i, a)| Action::new(a).map_err(|e| output(format!("action {i} of the chunk"))(e.into())))
             .collect::<Result<Vec<_>, _>>()?;
         Ok(Chunk { actions, prediction, sampler, compute_s: started.elapsed().as_secs_f64() })
     }
@@ -435,17 +440,18 @@ impl PolicyRuntime {
     fn video_anchor(&self, obs: &Observation) -> Result<Tensor<4>, DeployError> {
         let mut pixels = Vec::new();
         let [h, w] = camera_pair(&obs.cameras.overhead, &obs.cameras.wrist, &mut pixels)
-            .map_err(|e| DeployError::Input { what: "cameras".into(), detail: e.to_string() })?;
+            .map_err(|e| DeployError::Input { what: "cameras".into(), source: e.into() })?;
         // The encoder compresses by its factor in both directions; any other size would fail
         // inside its reshape.
         let f = self.appearance.factor();
         if !h.is_multiple_of(f) || !w.is_multiple_of(f) {
             return Err(DeployError::Input {
                 what: "cameras".into(),
-                detail: format!(
+                source: format!(
                     "the {h} x {w} px camera pair (two {h} x {} px views side by side) is not a multiple of the appearance encoder's {f} px factor",
                     w / 2
-                ),
+                )
+                .into(),
             });
         }
         let v0 = self.appearance.encode(Tensor::<4>::from_data(TensorData::new(pixels, [1, 3, h, w]), &self.device));
@@ -455,10 +461,11 @@ impl PolicyRuntime {
         {
             return Err(DeployError::Input {
                 what: "cameras".into(),
-                detail: format!(
+                source: format!(
                     "the {h} x {w} px camera pair gives a {c} x {lh} x {lw} video latent, but the policy was trained on {} x {} x {}: run the cameras (or the simulator's sensor preset) at the training size",
                     want[0], want[1], want[2]
-                ),
+                )
+                .into(),
             });
         }
         if self.spec.video_norm.is_identity() {
@@ -468,7 +475,7 @@ impl PolicyRuntime {
         self.spec
             .video_norm
             .apply(&mut values, lh * lw)
-            .map_err(|e| DeployError::Model(format!("normalizing the video latent: {e}")))?;
+            .map_err(|e| output("normalizing the video latent")(e.into()))?;
         Ok(Tensor::<4>::from_data(TensorData::new(values, [1, c, lh, lw]), &self.device))
     }
 
@@ -484,7 +491,7 @@ impl PolicyRuntime {
         self.spec
             .proprio
             .encode(&self.stats, &obs.joints.position(), past)
-            .map_err(|e| DeployError::Input { what: "joints".into(), detail: e.to_string() })
+            .map_err(|e| DeployError::Input { what: "joints".into(), source: e.into() })
     }
 
     /// The history window of encoded latents, oldest first; at the episode start the first
@@ -532,7 +539,7 @@ impl PolicyRuntime {
         let mut wrench = host(self.decoder.forward(futures).wrench, "the decoded wrenches")?;
         self.stats
             .denormalize(Quantity::Wrench, &mut wrench)
-            .map_err(|e| DeployError::Model(format!("denormalizing wrenches: {e}")))?;
+            .map_err(|e| output("denormalizing wrenches")(e.into()))?;
         let norm = |w: &[f32]| (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
         let force_n = wrench.chunks(12).map(|w| [norm(&w[0..6]), norm(&w[6..12])]).collect();
         Ok(TactilePrediction { force_n, contact_prob })

@@ -34,7 +34,7 @@ impl ChunkPolicy for ScriptedChunks {
 
     fn infer(&mut self, obs: &Observation, _seed: u64) -> Result<Chunk, DeployError> {
         let Some(last) = self.actions.last() else {
-            return Err(DeployError::Input { what: "script".into(), detail: "no actions".into() });
+            return Err(DeployError::Input { what: "script".into(), source: "no actions".into() });
         };
         let k = (obs.time.secs() * self.rate_hz).round() as usize;
         let actions = (k..k + self.horizon).map(|i| *self.actions.get(i).unwrap_or(last)).collect();

@@ -53,7 +53,7 @@ pub fn write_untrained_policy(
     // As training writes it: the frozen Stage 1 weights travel inside the policy.
     let s1_weights_path = s1_dir.join(checkpoint::WEIGHTS_FILE);
     let s1_weights = std::fs::read(&s1_weights_path)
-        .map_err(|e| DeployError::Checkpoint { path: s1_weights_path.clone(), detail: format!("reading: {e}") })?;
+        .map_err(|source| DeployError::Read { path: s1_weights_path.clone(), source })?;
     let files: [(&str, &[u8]); 1] = [(policy::spec::STAGE1_WEIGHTS_FILE, &s1_weights)];
     checkpoint::save_with_files(&s2_dir, &info, &model, "", stats, None, &files)?;
     Ok(s2_dir)

@@ -181,7 +181,7 @@ impl deploy::control::ChunkPolicy for ForgetfulPolicy {
         if self.seen > self.fail_from {
             return Err(deploy::DeployError::Input {
                 what: format!("observation {}", self.seen - 1),
-                detail: "history buffer refused it".into(),
+                source: "history buffer refused it".into(),
             });
         }
         self.inner.observe(obs)
@@ -232,7 +232,7 @@ struct FailingSink {
 impl deploy::control::TickSink for FailingSink {
     fn tick(&mut self, record: &deploy::control::TickRecord<'_>) -> Result<(), deploy::DeployError> {
         if record.tick == self.at {
-            return Err(deploy::DeployError::Input { what: "trial record".into(), detail: "disk full".into() });
+            return Err(deploy::DeployError::Input { what: "trial record".into(), source: "disk full".into() });
         }
         Ok(())
     }

@@ -48,13 +48,13 @@ pub enum ConditionSet {
 }
 
 impl std::str::FromStr for ConditionSet {
-    type Err = String;
+    type Err = sim::UnknownName;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "fresh" => Ok(Self::Fresh),
             "demos" | "demonstrations" => Ok(Self::Demonstrations),
-            other => Err(format!("conditions `{other}`: expected fresh or demos")),
+            other => Err(sim::UnknownName { what: "conditions", got: other.into(), expected: "fresh or demos" }),
         }
     }
 }
@@ -80,7 +80,7 @@ mod tests {
         assert_eq!(d.iter().map(|c| c.seed).collect::<Vec<_>>(), vec![10, 11, 12, 13, 10, 11, 12, 13]);
         assert_eq!(condition_set(ConditionSet::Fresh, &TaskKind::ALL, 3, 1), conditions(&TaskKind::ALL, 3, 1));
         assert_eq!("demos".parse::<ConditionSet>(), Ok(ConditionSet::Demonstrations));
-        assert!("train".parse::<ConditionSet>().unwrap_err().contains("fresh or demos"));
+        assert!("train".parse::<ConditionSet>().unwrap_err().to_string().contains("fresh or demos"));
     }
 
     #[test]

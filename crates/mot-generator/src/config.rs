@@ -103,19 +103,19 @@ impl MotConfig {
     }
 
     /// Checks the constraints the formulas rely on.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), ConfigError> {
         if !self.head_dim.is_multiple_of(2) {
-            return Err(format!("head_dim {} must be even (RoPE pairs)", self.head_dim));
+            return Err(ConfigError::OddHeadDim { head_dim: self.head_dim });
         }
-        let video_split = self.video_rope_split();
-        if video_split.iter().any(|d| !d.is_multiple_of(2) || *d == 0) {
-            return Err(format!("head_dim {} gives an odd or empty video RoPE split {video_split:?}", self.head_dim));
+        let split = self.video_rope_split();
+        if split.iter().any(|d| !d.is_multiple_of(2) || *d == 0) {
+            return Err(ConfigError::RopeSplit { head_dim: self.head_dim, split });
         }
         if self.patch[0] != 1 {
-            return Err("only temporal patch 1 is supported (FastWAM's (1, 2, 2))".into());
+            return Err(ConfigError::TemporalPatch { patch: self.patch });
         }
         if self.layers == 0 || self.heads == 0 {
-            return Err("layers and heads must be at least 1".into());
+            return Err(ConfigError::Empty { layers: self.layers, heads: self.heads });
         }
         Ok(())
     }
@@ -126,6 +126,39 @@ impl MotConfig {
         let d = self.head_dim;
         [d - 2 * (d / 3), d / 3, d / 3]
     }
+}
+
+/// A generator config that breaks a constraint of the formulas.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigError {
+    /// RoPE rotates pairs of dims.
+    #[error("head_dim {head_dim} must be even (RoPE rotates pairs of dims)")]
+    OddHeadDim {
+        /// The head width.
+        head_dim: usize,
+    },
+    /// FastWAM's split of head_dim over frame, row and column has an odd or empty part.
+    #[error("head_dim {head_dim} gives an odd or empty video RoPE split {split:?} (frame, row, column)")]
+    RopeSplit {
+        /// The head width.
+        head_dim: usize,
+        /// Dims given to frame, row and column.
+        split: [usize; 3],
+    },
+    /// Only FastWAM's temporal patch 1 is built.
+    #[error("patch {patch:?}: only temporal patch 1 is supported (FastWAM's (1, 2, 2))")]
+    TemporalPatch {
+        /// The (frame, row, column) patch.
+        patch: [usize; 3],
+    },
+    /// A model with no layer or no head.
+    #[error("layers {layers} and heads {heads} must both be at least 1")]
+    Empty {
+        /// Transformer blocks.
+        layers: usize,
+        /// Attention heads.
+        heads: usize,
+    },
 }
 
 /// Parameter counts of a generator, per part.

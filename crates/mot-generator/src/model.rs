@@ -21,11 +21,17 @@ use crate::expert::{Expert, SeqExpert, VideoExpert};
 use crate::nn::{Mlp2, RopeTables, cast_to, dense, sinusoid};
 
 /// Why a forward pass cannot run.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum MotError {
     /// Inputs do not fit the model or each other.
     #[error("{0}")]
     Input(String),
+    /// The inputs' geometry gives no token layout.
+    #[error("token layout: {0}")]
+    Layout(#[from] agt_mask::LayoutError),
+    /// The prompts could not be encoded.
+    #[error(transparent)]
+    Text(#[from] crate::text::TextError),
     /// The variant cannot run this way (e.g. the fast path when actions read future tokens).
     #[error("variant {variant}: {detail}")]
     Variant {
@@ -421,7 +427,7 @@ impl MotModel {
     /// The joint pass: every stream's velocity under `mixing`.
     pub fn forward(&self, input: JointInput, mixing: Mixing) -> Result<JointOutput, MotError> {
         let g = self.check(&input, mixing)?;
-        let layout = mixing.variant.layout(g).map_err(|e| MotError::Input(e.to_string()))?;
+        let layout = mixing.variant.layout(g)?;
         let vis = mixing.variant.visibility_with(&layout, mixing.video_mode);
         let plans = plan(&vis, &layout, &self.device());
         let ctx = self.context_with_proprio(input.context, input.proprio);
@@ -480,7 +486,7 @@ impl MotModel {
             action_horizon: action_horizon.max(1),
         };
         // Actions must read exactly the anchors and themselves.
-        let full = variant.layout(g).map_err(|e| MotError::Input(e.to_string()))?;
+        let full = variant.layout(g)?;
         let vis = variant.visibility_with(&full, mixing.video_mode);
         for k in full.spans() {
             let reach = vis.reach(Segment::A, k.segment).unwrap_or(Reach::None);
@@ -498,8 +504,7 @@ impl MotModel {
         let anchors = TokenLayout::from_lengths(
             &[(Segment::V0, g.tokens_per_frame), (Segment::T0, usize::from(variant.has_tactile()))],
             g.tokens_per_frame,
-        )
-        .map_err(|e| MotError::Input(e.to_string()))?;
+        )?;
         let avis = Visibility::from_rules(&anchors, |q, k| variant.rule(q, k, mixing.video_mode));
         let plans = plan(&avis, &anchors, &self.device());
         let ctx = self.context_with_proprio(context, proprio);

@@ -41,9 +41,15 @@ pub enum ParityError {
     /// The weights do not load.
     #[error(transparent)]
     Weights(#[from] WeightsError),
-    /// The case file is malformed or lacks a tensor.
+    /// The case file is not valid safetensors.
+    #[error("case: not a safetensors file: {0}")]
+    CaseFile(#[source] safetensors::SafeTensorError),
+    /// The case file lacks a tensor or holds one of the wrong kind.
     #[error("case: {0}")]
     Case(String),
+    /// The case's geometry gives no token layout.
+    #[error("case: {0}")]
+    Layout(#[from] agt_mask::LayoutError),
     /// The model refused the inputs.
     #[error(transparent)]
     Model(#[from] crate::model::MotError),
@@ -64,7 +70,7 @@ struct Case {
 
 impl Case {
     fn parse(bytes: &[u8]) -> Result<Self, ParityError> {
-        let st = SafeTensors::deserialize(bytes).map_err(|e| ParityError::Case(e.to_string()))?;
+        let st = SafeTensors::deserialize(bytes).map_err(ParityError::CaseFile)?;
         let mut map = HashMap::new();
         for (name, v) in st.tensors() {
             let data: Vec<f32> = match v.dtype() {
@@ -160,7 +166,7 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
     let (gh, gw) = (h / ph, w / pw);
     let ha = x0_a.dims()[1];
     let g = Geometry { video_frames: f, tokens_per_frame: gh * gw, tactile_horizon: 0, action_horizon: ha };
-    let layout = Variant::FastWam.layout(g).map_err(|e| ParityError::Case(e.to_string()))?;
+    let layout = Variant::FastWam.layout(g)?;
     let vis = Variant::FastWam.visibility_with(&layout, VideoMode::FirstFrameCausal);
     push("attn_mask", vis.as_slice().iter().map(|&m| f32::from(u8::from(m))).collect(), 0.0)?;
     let half = |t: &RopeTables, cos: bool| -> Result<Vec<f32>, ParityError> {

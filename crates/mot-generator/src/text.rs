@@ -11,7 +11,7 @@ use burn::tensor::{Device, Int, Tensor, TensorData};
 use safetensors::{Dtype, SafeTensors};
 
 /// Why prompts could not be encoded.
-#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum TextError {
     /// A prompt has no precomputed embedding.
     #[error("no embedding for prompt {prompt:?}; known prompts: {known}")]
@@ -21,7 +21,10 @@ pub enum TextError {
         /// The prompts that have one.
         known: String,
     },
-    /// The embeddings file is malformed.
+    /// The embeddings file is not valid safetensors.
+    #[error("text embeddings: not a safetensors file: {0}")]
+    File(#[source] safetensors::SafeTensorError),
+    /// The embeddings file is valid safetensors but its tensors do not form embeddings.
     #[error("text embeddings: {0}")]
     Format(String),
 }
@@ -46,7 +49,7 @@ pub struct PrecomputedText {
 impl PrecomputedText {
     /// Reads a safetensors file's bytes.
     pub fn from_safetensors(bytes: &[u8]) -> Result<Self, TextError> {
-        let st = SafeTensors::deserialize(bytes).map_err(|e| TextError::Format(e.to_string()))?;
+        let st = SafeTensors::deserialize(bytes).map_err(TextError::File)?;
         let mut map = HashMap::new();
         let mut shape: Option<Vec<usize>> = None;
         for (name, v) in st.tensors() {

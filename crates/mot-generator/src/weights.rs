@@ -23,11 +23,17 @@ use crate::config::{ExpertConfig, MotConfig};
 use crate::model::MotModel;
 
 /// Why weights could not be loaded or saved.
-#[derive(Debug, PartialEq, thiserror::Error)]
+#[derive(Debug, thiserror::Error)]
 pub enum WeightsError {
     /// The file is not valid safetensors.
-    #[error("{0}: not a safetensors file: {1}")]
-    Format(String, String),
+    #[error("{source_name}: not a safetensors file: {source}")]
+    Format {
+        /// The file.
+        source_name: String,
+        /// The safetensors parser's error.
+        #[source]
+        source: safetensors::SafeTensorError,
+    },
     /// Keys or shapes do not match the model.
     #[error("{source_name}: weights do not match the model:\n  {}", problems.join("\n  "))]
     Mismatch {
@@ -40,8 +46,14 @@ pub enum WeightsError {
     #[error("{0}: {1}")]
     Config(String, String),
     /// Writing failed.
-    #[error("{0}: {1}")]
-    Io(String, String),
+    #[error("writing {}: {source}", path.display())]
+    Write {
+        /// The file.
+        path: std::path::PathBuf,
+        /// The safetensors writer's error (I/O included).
+        #[source]
+        source: safetensors::SafeTensorError,
+    },
     /// A parameter's values could not be read back from the device.
     #[error("reading back {key}: {source}")]
     ReadBack {
@@ -81,7 +93,8 @@ struct Tensors {
 }
 
 fn read(bytes: &[u8], source: &str) -> Result<Tensors, WeightsError> {
-    let st = SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Format(source.into(), e.to_string()))?;
+    let st =
+        SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Format { source_name: source.into(), source: e })?;
     let mut map = HashMap::new();
     let mut problems = Vec::new();
     for (name, view) in st.tensors() {
@@ -240,18 +253,18 @@ pub fn save_reference(model: &MotModel, path: &Path) -> Result<(), WeightsError>
         .map(|(k, shape, data)| {
             safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), data)
                 .map(|v| (k.clone(), v))
-                .map_err(|e| WeightsError::Io(path.display().to_string(), e.to_string()))
+                .map_err(|source| WeightsError::Write { path: path.to_path_buf(), source })
         })
         .collect::<Result<_, _>>()?;
     safetensors::serialize_to_file(views, None, path)
-        .map_err(|e| WeightsError::Io(path.display().to_string(), e.to_string()))
+        .map_err(|source| WeightsError::Write { path: path.to_path_buf(), source })
 }
 
 /// Reads the architecture from a FastWAM checkpoint: widths from tensor shapes, heads and
 /// head_dim from the `video_dit_config` metadata (shapes alone cannot split the attention width).
 pub fn config_from_reference(bytes: &[u8], source: &str) -> Result<MotConfig, WeightsError> {
-    let (_, meta) =
-        SafeTensors::read_metadata(bytes).map_err(|e| WeightsError::Format(source.into(), e.to_string()))?;
+    let (_, meta) = SafeTensors::read_metadata(bytes)
+        .map_err(|e| WeightsError::Format { source_name: source.into(), source: e })?;
     let tensors = read(bytes, source)?;
     let err = |m: String| WeightsError::Config(source.into(), m);
     let shape = |k: &str| tensors.map.get(k).map(|t| t.0.clone()).ok_or_else(|| err(format!("no {k}")));

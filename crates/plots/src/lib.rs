@@ -64,12 +64,13 @@ pub enum PlotError {
         detail: String,
     },
     /// Writing a file failed.
-    #[error("{path}: {detail}")]
+    #[error("{}: {source}", path.display())]
     Write {
         /// The file.
         path: PathBuf,
-        /// What went wrong.
-        detail: String,
+        /// The OS or PNG encoder's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
 }
 
@@ -168,7 +169,7 @@ impl LineChart {
             self.draw(&root)?;
             root.present().map_err(|e| self.draw_error(e))?;
         }
-        std::fs::write(path, text).map_err(|e| PlotError::Write { path: path.to_path_buf(), detail: e.to_string() })
+        std::fs::write(path, text).map_err(|e| PlotError::Write { path: path.to_path_buf(), source: e.into() })
     }
 
     /// Writes the chart as an RGB PNG file.
@@ -180,14 +181,15 @@ impl LineChart {
             self.draw(&root)?;
             root.present().map_err(|e| self.draw_error(e))?;
         }
-        let werr = |detail: String| PlotError::Write { path: path.to_path_buf(), detail };
-        let file = File::create(path).map_err(|e| werr(e.to_string()))?;
+        let werr =
+            |source: Box<dyn std::error::Error + Send + Sync>| PlotError::Write { path: path.to_path_buf(), source };
+        let file = File::create(path).map_err(|e| werr(e.into()))?;
         let mut enc = png::Encoder::new(BufWriter::new(file), w, h);
         enc.set_color(png::ColorType::Rgb);
         enc.set_depth(png::BitDepth::Eight);
-        let mut writer = enc.write_header().map_err(|e| werr(e.to_string()))?;
-        writer.write_image_data(&rgb).map_err(|e| werr(e.to_string()))?;
-        writer.finish().map_err(|e| werr(e.to_string()))
+        let mut writer = enc.write_header().map_err(|e| werr(e.into()))?;
+        writer.write_image_data(&rgb).map_err(|e| werr(e.into()))?;
+        writer.finish().map_err(|e| werr(e.into()))
     }
 
     fn draw_error<E: std::fmt::Display>(&self, e: E) -> PlotError {

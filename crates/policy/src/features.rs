@@ -19,7 +19,7 @@ pub const CELLS: usize = GRID_ROWS * GRID_COLS;
 pub const FIELD: usize = N_SENSORS * GRID_LEN;
 
 /// Why a payload cannot become network input.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Debug, thiserror::Error)]
 pub enum FeatureError {
     /// The two camera views differ in size.
     #[error("wrist image {wrist:?} (w x h) differs from the overhead's {overhead:?}")]
@@ -30,12 +30,13 @@ pub enum FeatureError {
         wrist: [u32; 2],
     },
     /// The statistics do not fit the payload.
-    #[error("normalizing {what}: {detail}")]
+    #[error("normalizing {what}: {source}")]
     Stats {
         /// The quantity.
         what: &'static str,
-        /// The statistics' message.
-        detail: String,
+        /// The statistics' error.
+        #[source]
+        source: tactile_io::stats::StatsError,
     },
 }
 
@@ -67,7 +68,7 @@ pub fn channels_first(field: &[f32], out: &mut Vec<f32>) {
 }
 
 fn normalize(stats: &DatasetStats, q: Quantity, values: &mut [f32]) -> Result<(), FeatureError> {
-    stats.normalize(q, values).map_err(|e| FeatureError::Stats { what: q.name(), detail: e.to_string() })
+    stats.normalize(q, values).map_err(|source| FeatureError::Stats { what: q.name(), source })
 }
 
 /// One tactile frame as the SAF encoder takes it.
@@ -160,6 +161,6 @@ mod tests {
         let a = RgbImage::filled(4, 2, [0, 0, 0]).unwrap();
         let b = RgbImage::filled(4, 3, [0, 0, 0]).unwrap();
         let e = camera_pair(&a, &b, &mut Vec::new()).unwrap_err();
-        assert_eq!(e, FeatureError::CameraSizes { overhead: [4, 2], wrist: [4, 3] });
+        assert!(matches!(e, FeatureError::CameraSizes { overhead: [4, 2], wrist: [4, 3] }), "{e:?}");
     }
 }

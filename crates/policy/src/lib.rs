@@ -48,8 +48,8 @@ pub use actions::ActionEncoding;
 pub use chunk::ChunkGeometry;
 pub use model::{Stage2Model, TEXT_VOCAB};
 pub use proprio::ProprioEncoding;
-pub use spec::{PolicySpec, SafWidths};
-pub use variant::{LossSet, Stage2Variant};
+pub use spec::{PolicySpec, SafWidths, SpecError};
+pub use variant::{LossSet, Stage2Variant, UnknownVariant};
 pub use video::VideoNorm;
 
 /// Statistics of three frames of the synthetic tiny demo, for the unit tests.

@@ -105,25 +105,59 @@ pub struct PolicySpec {
 }
 
 impl PolicySpec {
-    /// The generator config: the preset with the recorded layer count and action widths.
-    pub fn mot_config(&self) -> Option<mot_generator::config::MotConfig> {
-        let mut cfg = mot_generator::config::MotConfig::preset(&self.preset)?;
+    /// Checks the recorded chunk geometry and the proprio encoding against its history window.
+    pub fn validate(&self) -> Result<(), SpecError> {
+        self.geometry.validate()?;
+        self.proprio.validate(self.geometry.history)?;
+        Ok(())
+    }
+
+    /// The generator config: the preset with the recorded layer count and action widths,
+    /// checked against the constraints of the generator's formulas.
+    pub fn mot_config(&self) -> Result<mot_generator::config::MotConfig, SpecError> {
+        let mut cfg = mot_generator::config::MotConfig::preset(&self.preset)
+            .ok_or_else(|| SpecError::UnknownPreset(self.preset.clone()))?;
         cfg.layers = self.layers;
         if let Some([hidden, ffn]) = self.action_width {
             cfg.action.hidden = hidden;
             cfg.action.ffn = ffn;
         }
         cfg.proprio_dim = self.proprio.dim();
-        Some(cfg)
+        cfg.validate()?;
+        Ok(cfg)
     }
 
-    /// The spec inside a checkpoint's `extra` object, or an explanation of why it is not there.
-    pub fn from_extra(extra: &serde_json::Value) -> Result<Self, String> {
-        let value = extra.get(EXTRA_KEY).ok_or_else(|| {
-            format!("no `extra.{EXTRA_KEY}` entry: not a Stage 2 policy checkpoint (or written before policies carried one; retrain Stage 2)")
-        })?;
-        serde_json::from_value(value.clone()).map_err(|e| format!("extra.{EXTRA_KEY}: {e}"))
+    /// The spec inside a checkpoint's `extra` object, or why it is not there.
+    pub fn from_extra(extra: &serde_json::Value) -> Result<Self, SpecError> {
+        let value = extra.get(EXTRA_KEY).ok_or(SpecError::Missing)?;
+        serde_json::from_value(value.clone()).map_err(SpecError::Json)
     }
+}
+
+/// Why a checkpoint's spec does not describe a network that can be rebuilt.
+#[derive(Debug, thiserror::Error)]
+pub enum SpecError {
+    /// The checkpoint has no spec.
+    #[error(
+        "no `extra.{}` entry: not a Stage 2 policy checkpoint (or written before policies carried one; retrain Stage 2)",
+        EXTRA_KEY
+    )]
+    Missing,
+    /// The spec is not the JSON this version reads.
+    #[error("extra.{key}: {error}", key = EXTRA_KEY, error = .0)]
+    Json(#[source] serde_json::Error),
+    /// The spec names a generator preset this build does not know.
+    #[error("unknown generator preset {0:?}")]
+    UnknownPreset(String),
+    /// The recorded widths break a constraint of the generator's formulas.
+    #[error("generator: {0}")]
+    Generator(#[from] mot_generator::config::ConfigError),
+    /// The recorded chunk geometry is not one the data and the sampler can form.
+    #[error("geometry: {0}")]
+    Geometry(#[from] crate::chunk::GeometryError),
+    /// The recorded proprio encoding does not fit the history window.
+    #[error("proprio: {0}")]
+    Proprio(#[from] crate::proprio::ProprioError),
 }
 
 #[cfg(test)]
@@ -175,8 +209,22 @@ mod tests {
             "the recorded widths replace the preset's"
         );
         assert_eq!(spec.saf.config().latent_dim, 128);
-        assert!(PolicySpec::from_extra(&serde_json::json!({})).unwrap_err().contains("extra.policy"));
+        let missing = PolicySpec::from_extra(&serde_json::json!({})).unwrap_err();
+        assert!(matches!(missing, SpecError::Missing) && missing.to_string().contains("extra.policy"), "{missing}");
         let bad = serde_json::json!({ EXTRA_KEY: { "variant": "tacwam" } });
-        assert!(PolicySpec::from_extra(&bad).unwrap_err().contains("preset"));
+        let err = PolicySpec::from_extra(&bad).unwrap_err();
+        assert!(matches!(err, SpecError::Json(_)) && err.to_string().contains("preset"), "{err}");
+        // The serde error is the cause, not a copy of its text.
+        assert!(std::error::Error::source(&err).is_some());
+        let unknown = PolicySpec { preset: "huge".into(), ..spec.clone() };
+        assert!(matches!(unknown.mot_config(), Err(SpecError::UnknownPreset(p)) if p == "huge"));
+        let empty = PolicySpec { layers: 0, ..spec };
+        assert!(
+            matches!(
+                empty.mot_config(),
+                Err(SpecError::Generator(mot_generator::config::ConfigError::Empty { layers: 0, .. }))
+            ),
+            "a recorded layer count of 0 is refused, not built"
+        );
     }
 }

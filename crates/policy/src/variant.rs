@@ -112,14 +112,19 @@ impl fmt::Display for Stage2Variant {
     }
 }
 
+/// A name that is none of the Stage 2 variants.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown variant {name:?}; expected one of {}", Stage2Variant::ALL.map(|v| v.name()).join(", "))]
+pub struct UnknownVariant {
+    /// The name given.
+    pub name: String,
+}
+
 impl FromStr for Stage2Variant {
-    type Err = String;
+    type Err = UnknownVariant;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        Self::ALL
-            .into_iter()
-            .find(|v| v.name() == s.trim())
-            .ok_or_else(|| format!("unknown variant {s:?}; expected one of {}", Self::ALL.map(|v| v.name()).join(", ")))
+        Self::ALL.into_iter().find(|v| v.name() == s.trim()).ok_or_else(|| UnknownVariant { name: s.into() })
     }
 }
 
@@ -150,6 +155,8 @@ mod tests {
         for v in Stage2Variant::ALL {
             assert_eq!(v.name().parse::<Stage2Variant>().unwrap(), v);
         }
-        assert!("tac_wam".parse::<Stage2Variant>().unwrap_err().contains("tacwam"));
+        let err = "tac_wam".parse::<Stage2Variant>().unwrap_err();
+        assert_eq!(err.name, "tac_wam");
+        assert!(err.to_string().contains("tacwam"), "{err}");
     }
 }

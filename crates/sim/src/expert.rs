@@ -2,7 +2,11 @@
 //! speed, approach and grip targets vary by seed), and the **open-loop** baseline that follows
 //! the same motion but replaces every force-dependent set-point by what vision alone can know:
 //! the population mean of the hidden parameters (and, for the cherry, a size estimate with the
-//! error of a 64-pixel camera).
+//! error of a 64-pixel camera). Between the two, the **observable** demonstrator moves as the
+//! expert does and uses force feedback, but switches only on what a learner's sensors show
+//! (touch, not the hidden thickness; a force inside every twirling band, not the hidden band's
+//! centre): a privileged demonstrator's switches on hidden state are what a policy imitating it
+//! can only average.
 
 use nalgebra::{Isometry3, Point3, Translation3};
 use rand::{Rng, SeedableRng};
@@ -20,18 +24,30 @@ use crate::tasks::{self, CHIP_CENTER_Z_MM, PLATE, TaskKind, TaskParams, WIPE_REG
 pub enum Policy {
     /// Privileged expert with force feedback.
     Expert,
+    /// The expert restricted to what a learner can observe, for demonstrations a policy can
+    /// imitate: it closes on the chip and the cherry until the pads *touch* (the privileged
+    /// expert switches to its slow closing 1 mm outside the hidden thickness or the true
+    /// diameter), and it holds the pens at the middle of [`tasks::TWIRL_BAND_CORE_N`], a force
+    /// inside every trial's band (the privileged expert aims at the hidden band's centre).
+    /// Everything else is the expert's, seed for seed.
+    Observable,
     /// The expert's motion with mean set-points and no force feedback.
     OpenLoop,
 }
 
 impl std::str::FromStr for Policy {
-    type Err = String;
+    type Err = crate::UnknownName;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "expert" => Ok(Policy::Expert),
+            "observable" => Ok(Policy::Observable),
             "open-loop" => Ok(Policy::OpenLoop),
-            other => Err(format!("unknown policy `{other}`: expected expert or open-loop")),
+            other => Err(crate::UnknownName {
+                what: "policy",
+                got: other.into(),
+                expected: "expert, observable or open-loop",
+            }),
         }
     }
 }
@@ -68,6 +84,14 @@ pub struct Scripted {
     start: Point3<f64>,
 }
 
+/// Std of the cherry size estimate from the 64 px wrist view, mm (about 3 mm per pixel at grasp
+/// distance).
+const CHERRY_SIZE_ERROR_MM: f64 = 2.5;
+
+/// Grip force at which the observable demonstrator takes the pads as touching, N (well above
+/// the tactile noise, well below every force target).
+const TOUCH_N: f64 = 0.05;
+
 fn lerp(a: Point3<f64>, b: Point3<f64>, s: f64) -> Point3<f64> {
     let s = s.clamp(0.0, 1.0);
     let s = 0.5 - 0.5 * (std::f64::consts::PI * s).cos();
@@ -91,7 +115,7 @@ impl Scripted {
                 // Box-Muller: the size-estimate error of a 64 px camera (std 2.5 mm: the wrist view
                 // spans about 3 mm per pixel at grasp distance).
                 let (u1, u2): (f64, f64) = (rng.random::<f64>().max(1e-12), rng.random());
-                diameter_mm + 2.5 * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+                diameter_mm + CHERRY_SIZE_ERROR_MM * (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
             }
             _ => 0.0,
         };
@@ -215,6 +239,30 @@ impl Scripted {
                             };
                         }
                     }
+                    Policy::Observable => {
+                        let f = trial.state.grip.force_n;
+                        if f >= self.force_target {
+                            self.next_phase(Phase::Lift, frame);
+                        } else {
+                            // Fast to 1 mm outside the largest object vision allows (the chip's
+                            // thickest; the cherry's size estimate plus two of its errors), then
+                            // at a steady rate until the pads touch, then finely while watching
+                            // the force: every switch is on something the sensors show.
+                            let (outside, steady, fine) = if self.task == TaskKind::Chip {
+                                (tasks::CHIP_THICKNESS_RANGE_MM[1] + 1.0, 0.03, 0.004)
+                            } else {
+                                (self.vision_size_mm + 2.0 * CHERRY_SIZE_ERROR_MM + 1.0, 0.3, 0.06)
+                            };
+                            let o = self.opening_mm;
+                            self.opening_mm = if f > TOUCH_N {
+                                (o - fine).max(0.0)
+                            } else if o > outside {
+                                (o - 1.5).max(outside)
+                            } else {
+                                (o - steady).max(0.0)
+                            };
+                        }
+                    }
                     Policy::OpenLoop => {
                         let size = if self.task == TaskKind::Chip {
                             tasks::nominal::CHIP_THICKNESS_MM
@@ -288,7 +336,7 @@ impl Scripted {
             (xb + (xa - xb) * s(t3, t4), yb)
         };
         let z = match self.policy {
-            Policy::Expert => {
+            Policy::Expert | Policy::Observable => {
                 let f = trial.state.board_force_n;
                 if f < 0.5 {
                     // Not touching yet: go down steadily.
@@ -312,9 +360,12 @@ impl Scripted {
         let frame = f64::from(env.frame());
         let trial = env.trial();
         match self.policy {
-            Policy::Expert => {
+            Policy::Expert | Policy::Observable => {
                 if let TaskParams::Twirling { band, .. } = &trial.params {
-                    let goal = 0.5 * (band[0] + band[1]);
+                    let goal = match self.policy {
+                        Policy::Expert => 0.5 * (band[0] + band[1]),
+                        _ => 0.5 * (tasks::TWIRL_BAND_CORE_N[0] + tasks::TWIRL_BAND_CORE_N[1]),
+                    };
                     let f = trial.state.grip.force_n;
                     self.opening_mm -= (0.03 * (goal - f)).clamp(-0.05, 0.05);
                 }

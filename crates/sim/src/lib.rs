@@ -29,3 +29,15 @@ pub mod snapshot;
 pub mod tasks;
 pub mod teleop;
 pub mod trial;
+
+/// A name that is none of the choices of a setting (a policy, a camera framing, a condition set).
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+#[error("unknown {what} `{got}`: expected {expected}")]
+pub struct UnknownName {
+    /// The setting.
+    pub what: &'static str,
+    /// The name given.
+    pub got: String,
+    /// The choices, in words.
+    pub expected: &'static str,
+}

@@ -46,13 +46,15 @@ impl std::fmt::Display for Framing {
 }
 
 impl std::str::FromStr for Framing {
-    type Err = String;
+    type Err = crate::UnknownName;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         match s {
             "wide" => Ok(Framing::Wide),
             "workspace" => Ok(Framing::Workspace),
-            other => Err(format!("unknown camera framing `{other}`: expected wide or workspace")),
+            other => {
+                Err(crate::UnknownName { what: "camera framing", got: other.into(), expected: "wide or workspace" })
+            }
         }
     }
 }

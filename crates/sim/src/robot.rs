@@ -79,15 +79,13 @@ impl Robot for SimRobot {
 
     fn command(&mut self, action: &Action) -> Result<(), RobotError> {
         if self.stopped {
-            return Err(RobotError::Fatal { robot: self.name.clone(), detail: "emergency-stopped".into() });
+            return Err(RobotError::Fatal { robot: self.name.clone(), source: "emergency-stopped".into() });
         }
         if self.outcome.is_some() {
             return Err(RobotError::Ended { robot: self.name.clone() });
         }
-        let step = self
-            .env
-            .step(action)
-            .map_err(|e| RobotError::Command { robot: self.name.clone(), detail: e.to_string() })?;
+        let step =
+            self.env.step(action).map_err(|e| RobotError::Command { robot: self.name.clone(), source: e.into() })?;
         self.count(&step.control);
         self.obs = step.obs;
         self.outcome = step.outcome;

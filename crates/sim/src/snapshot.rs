@@ -17,12 +17,13 @@ pub enum SnapshotError {
         source: std::io::Error,
     },
     /// PNG encoding failed.
-    #[error("{path}: PNG encoding: {detail}")]
+    #[error("{path}: PNG encoding: {source}")]
     Encode {
         /// The file.
         path: String,
-        /// The error.
-        detail: String,
+        /// The encoder's error.
+        #[source]
+        source: png::EncodingError,
     },
 }
 
@@ -44,7 +45,7 @@ pub fn save_png(path: impl AsRef<Path>, image: &RgbImage, scale: u32) -> Result<
     let mut enc = png::Encoder::new(BufWriter::new(file), w * s, h * s);
     enc.set_color(png::ColorType::Rgb);
     enc.set_depth(png::BitDepth::Eight);
-    let enc_err = |e: png::EncodingError| SnapshotError::Encode { path: name.clone(), detail: e.to_string() };
+    let enc_err = |source: png::EncodingError| SnapshotError::Encode { path: name.clone(), source };
     let mut writer = enc.write_header().map_err(enc_err)?;
     writer.write_image_data(&data).map_err(enc_err)?;
     writer.finish().map_err(enc_err)

@@ -196,6 +196,16 @@ pub mod nominal {
     pub const PEN_DIAMETER_MM: f64 = 7.0;
 }
 
+/// The range the chip's hidden thickness is drawn from, mm.
+pub const CHIP_THICKNESS_RANGE_MM: [f64; 2] = [1.2, 1.8];
+/// The range the twirling band's lower edge is drawn from, N.
+pub const TWIRL_BAND_LOW_N: [f64; 2] = [1.0, 2.0];
+/// The range the twirling band's width is drawn from, N.
+pub const TWIRL_BAND_WIDTH_N: [f64; 2] = [1.5, 2.5];
+/// Grip forces inside every twirling band that can be drawn: from the highest lower edge to the
+/// lowest upper edge, N.
+pub const TWIRL_BAND_CORE_N: [f64; 2] = [TWIRL_BAND_LOW_N[1], TWIRL_BAND_LOW_N[0] + TWIRL_BAND_WIDTH_N[0]];
+
 /// How the chip (standing) meets the pads: its top 16 mm across the pad width.
 pub const CHIP_CONTACT: PadContact = PadContact::Flat { half: [9.5, 8.0] };
 /// How the eraser handle meets the pads.
@@ -214,7 +224,7 @@ impl TaskParams {
             TaskKind::Chip => TaskParams::Chip {
                 xy: [u(220.0, 280.0), u(-70.0, -30.0)],
                 yaw: u(-0.4, 0.4),
-                thickness_mm: u(1.2, 1.8),
+                thickness_mm: u(CHIP_THICKNESS_RANGE_MM[0], CHIP_THICKNESS_RANGE_MM[1]),
                 stiffness: u(20.0, 60.0),
                 break_n: u(1.5, 3.0),
                 mass_kg: u(0.002, 0.004),
@@ -230,8 +240,11 @@ impl TaskParams {
                 TaskParams::Wiping { board_offset_mm: u(-6.0, 6.0), friction: u(0.3, 0.6), foam_stiffness: u(1.5, 3.0) }
             }
             TaskKind::Twirling => {
-                let lo = u(1.0, 2.0);
-                TaskParams::Twirling { diameter_mm: u(6.8, 7.2), band: [lo, lo + u(1.5, 2.5)] }
+                let lo = u(TWIRL_BAND_LOW_N[0], TWIRL_BAND_LOW_N[1]);
+                TaskParams::Twirling {
+                    diameter_mm: u(6.8, 7.2),
+                    band: [lo, lo + u(TWIRL_BAND_WIDTH_N[0], TWIRL_BAND_WIDTH_N[1])],
+                }
             }
         }
     }

@@ -64,7 +64,10 @@ impl RecordingRig for ExpertRig {
             return Ok(last.clone());
         }
         let action = ctrl.act(&self.env);
-        let step = self.env.step(&action).map_err(|e| dev(e.to_string()))?;
+        let step = self
+            .env
+            .step(&action)
+            .map_err(|e| RecordError::Stream { stream: "simulator".into(), source: std::sync::Arc::new(e) })?;
         if let Some(o) = step.outcome {
             self.outcome = Some(EpisodeOutcome {
                 success: Some(o.is_ok()),

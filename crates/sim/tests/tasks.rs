@@ -29,6 +29,16 @@ fn experts_succeed_in_at_least_95_percent_of_40_seeds() {
     }
 }
 
+/// The observable demonstrator (every switch on what the sensors show) must stay a demonstrator:
+/// as reliable as the privileged expert.
+#[test]
+fn the_observable_demonstrator_succeeds_in_at_least_95_percent_of_40_seeds() {
+    for task in TaskKind::ALL {
+        let t = tally(task, Policy::Observable, 40);
+        assert!(t.rate() >= 0.95, "{task}: {}/{} ({:?})", t.successes, t.trials, t.failures);
+    }
+}
+
 #[test]
 fn open_loop_without_force_feedback_fails_measurably_more() {
     for task in [TaskKind::Chip, TaskKind::Cherry, TaskKind::Wiping] {

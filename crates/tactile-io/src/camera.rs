@@ -19,13 +19,16 @@ pub enum CameraError {
         /// Why.
         detail: String,
     },
-    /// Capturing failed.
-    #[error("camera {device}: {detail}")]
-    Capture {
+    /// A V4L2 call failed (opening, setting the format, starting or reading the stream).
+    #[error("camera {device}: {what}: {source}")]
+    Device {
         /// The device.
         device: String,
-        /// Why.
-        detail: String,
+        /// The step that failed.
+        what: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
     },
     /// The frame is not an image of the expected size.
     #[error("camera {device}: {source}")]
@@ -92,16 +95,17 @@ impl V4l2Camera {
     pub fn open(device: &str, capture_wh: (u32, u32), out_wh: (u32, u32)) -> Result<Self, CameraError> {
         use linuxvideo::format::{PixFormat, PixelFormat};
         let open = |detail: String| CameraError::Open { device: device.into(), detail };
-        let dev = linuxvideo::Device::open(std::path::Path::new(device)).map_err(|e| open(e.to_string()))?;
+        let call = |what: String| move |source| CameraError::Device { device: device.into(), what, source };
+        let dev = linuxvideo::Device::open(std::path::Path::new(device)).map_err(call("opening".into()))?;
         let capture = dev
             .video_capture(PixFormat::new(capture_wh.0, capture_wh.1, PixelFormat::YUYV))
-            .map_err(|e| open(format!("setting YUYV {}x{}: {e}", capture_wh.0, capture_wh.1)))?;
+            .map_err(call(format!("setting YUYV {}x{}", capture_wh.0, capture_wh.1)))?;
         let f = capture.format();
         if f.pixel_format() != PixelFormat::YUYV {
             return Err(open(format!("the driver offers {:?}, not YUYV", f.pixel_format())));
         }
         let size = (f.width() as usize, f.height() as usize);
-        let stream = capture.into_stream().map_err(|e| open(format!("starting the stream: {e}")))?;
+        let stream = capture.into_stream().map_err(call("starting the stream".into()))?;
         Ok(Self { name: device.into(), stream, size, out: out_wh, opened: Instant::now() })
     }
 }
@@ -114,10 +118,11 @@ impl CameraSource for V4l2Camera {
 
     fn next_image(&mut self) -> Result<(Timestamp, RgbImage), CameraError> {
         let (w, h) = self.size;
-        let rgb = self
-            .stream
-            .dequeue(|buf| Ok(yuyv_to_rgb(&buf, w, h)))
-            .map_err(|e| CameraError::Capture { device: self.name.clone(), detail: e.to_string() })?;
+        let rgb = self.stream.dequeue(|buf| Ok(yuyv_to_rgb(&buf, w, h))).map_err(|source| CameraError::Device {
+            device: self.name.clone(),
+            what: "capturing".into(),
+            source,
+        })?;
         let t = Timestamp(self.opened.elapsed().as_nanos() as u64);
         let (ow, oh) = self.out;
         let data = resize_nearest(&rgb, w, h, ow as usize, oh as usize);

@@ -24,24 +24,34 @@ use crate::source::TactileSource;
 /// Why recording stopped.
 #[derive(Debug, thiserror::Error)]
 pub enum RecordError {
-    /// A device failed.
+    /// A device stream is not in a state to record from (no sample yet, no bus frames).
     #[error("{stream}: {detail}")]
     Device {
         /// The stream.
         stream: String,
-        /// What happened.
+        /// What is missing.
         detail: String,
+    },
+    /// A device stream failed with an error of its driver.
+    #[error("{stream}: {source}")]
+    Stream {
+        /// The stream.
+        stream: String,
+        /// The driver's error (shared: a failed source reports it to every later sample).
+        #[source]
+        source: SourceError,
     },
     /// Writing failed.
     #[error(transparent)]
     Episode(#[from] Box<EpisodeError>),
     /// A file operation failed.
-    #[error("{path}: {detail}")]
+    #[error("{}: {source}", path.display())]
     Io {
         /// The file.
         path: PathBuf,
         /// The OS error.
-        detail: String,
+        #[source]
+        source: std::io::Error,
     },
 }
 
@@ -191,7 +201,7 @@ impl Session {
             partial.push(".partial");
             let partial = PathBuf::from(partial);
             if partial.exists() {
-                std::fs::remove_file(&partial).map_err(|e| RecordError::Io { path: partial, detail: e.to_string() })?;
+                std::fs::remove_file(&partial).map_err(|source| RecordError::Io { path: partial, source })?;
             }
             self.discarded += 1;
         }
@@ -215,8 +225,11 @@ impl Session {
     }
 }
 
+/// A source's error, shared between the thread that hit it and every later reader.
+pub type SourceError = Arc<dyn std::error::Error + Send + Sync>;
+
 /// The newest sample with its arrival time, and the source's error once it failed.
-type Slot<T> = Arc<Mutex<(Option<(Instant, T)>, Option<String>)>>;
+type Slot<T> = Arc<Mutex<(Option<(Instant, T)>, Option<SourceError>)>>;
 
 /// The newest sample of a source running on its own thread, with the host time it arrived.
 pub struct Latest<T> {
@@ -226,7 +239,9 @@ pub struct Latest<T> {
 
 impl<T: Clone + Send + 'static> Latest<T> {
     /// Runs `read` in a loop on a thread (until it errors; the error is kept).
-    pub fn spawn(mut read: impl FnMut() -> Result<T, String> + Send + 'static) -> Self {
+    pub fn spawn<E: std::error::Error + Send + Sync + 'static>(
+        mut read: impl FnMut() -> Result<T, E> + Send + 'static,
+    ) -> Self {
         let slot: Slot<T> = Arc::new(Mutex::new((None, None)));
         let s = slot.clone();
         let thread = std::thread::spawn(move || {
@@ -234,7 +249,7 @@ impl<T: Clone + Send + 'static> Latest<T> {
                 match read() {
                     Ok(v) => crate::lock(&s).0 = Some((Instant::now(), v)),
                     Err(e) => {
-                        crate::lock(&s).1 = Some(e);
+                        crate::lock(&s).1 = Some(Arc::new(e));
                         return;
                     }
                 }
@@ -244,7 +259,7 @@ impl<T: Clone + Send + 'static> Latest<T> {
     }
 
     /// The newest sample and when it arrived, or the source's error.
-    pub fn get(&self) -> Result<Option<(Instant, T)>, String> {
+    pub fn get(&self) -> Result<Option<(Instant, T)>, SourceError> {
         let g = crate::lock(&self.slot);
         match (&g.0, &g.1) {
             (_, Some(e)) => Err(e.clone()),
@@ -266,11 +281,8 @@ pub type SensorSample = (CameraFrame, TactileFrame, Timestamp, [Timestamp; 2]);
 impl SensorHub {
     /// Starts every source.
     pub fn new(cameras: [Box<dyn CameraSource>; 2], tactile: [Box<dyn TactileSource + Send>; 2]) -> Self {
-        let cameras =
-            cameras.map(|mut c| Latest::spawn(move || c.next_image().map(|(_, img)| img).map_err(|e| e.to_string())));
-        let tactile = tactile.map(|mut t| {
-            Latest::spawn(move || t.next_reading(Timestamp(0)).map(|(_, r)| r).map_err(|e| e.to_string()))
-        });
+        let cameras = cameras.map(|mut c| Latest::spawn(move || c.next_image().map(|(_, img)| img)));
+        let tactile = tactile.map(|mut t| Latest::spawn(move || t.next_reading(Timestamp(0)).map(|(_, r)| r)));
         Self { cameras, tactile, epoch: Instant::now() }
     }
 
@@ -287,7 +299,7 @@ impl SensorHub {
         let (tl, left) = need("tactile left", self.tactile[0].get())?;
         let (tr, right) = need("tactile right", self.tactile[1].get())?;
         let tactile = TactileFrame::new(left, right)
-            .map_err(|e| RecordError::Device { stream: "tactile".into(), detail: e.to_string() })?;
+            .map_err(|e| RecordError::Stream { stream: "tactile".into(), source: Arc::new(e) })?;
         Ok((CameraFrame { overhead, wrist }, tactile, self.stamp(tc0.min(tc1)), [self.stamp(tl), self.stamp(tr)]))
     }
 }
@@ -319,11 +331,11 @@ impl HardwareRig {
     }
 }
 
-fn need<T>(stream: &str, v: Result<Option<(Instant, T)>, String>) -> Result<(Instant, T), RecordError> {
+fn need<T>(stream: &str, v: Result<Option<(Instant, T)>, SourceError>) -> Result<(Instant, T), RecordError> {
     match v {
         Ok(Some(x)) => Ok(x),
         Ok(None) => Err(RecordError::Device { stream: stream.into(), detail: "no sample yet".into() }),
-        Err(detail) => Err(RecordError::Device { stream: stream.into(), detail }),
+        Err(source) => Err(RecordError::Stream { stream: stream.into(), source }),
     }
 }
 
@@ -348,8 +360,9 @@ impl RecordingRig for HardwareRig {
             return Err(device("piper", "no leader/follower joint frames on the bus yet".into()));
         };
         let f32s = |q: [f64; 7]| q.map(|v| v as f32);
-        let joints = JointState::new(&f32s(t.follower)).map_err(|e| device("joints", e.to_string()))?;
-        let action = Action::new(&f32s(t.leader)).map_err(|e| device("leader joints", e.to_string()))?;
+        let stream = |stream: &'static str| move |e| RecordError::Stream { stream: stream.into(), source: Arc::new(e) };
+        let joints = JointState::new(&f32s(t.follower)).map_err(stream("joints"))?;
+        let action = Action::new(&f32s(t.leader)).map_err(stream("leader joints"))?;
         Ok(RigSample {
             time: self.hub.stamp(Instant::now()),
             cameras,

@@ -98,30 +98,33 @@ pub struct RobotObservation {
 #[derive(Debug, thiserror::Error)]
 pub enum RobotError {
     /// A command was refused (invalid, or the arm is not enabled).
-    #[error("{robot}: command refused: {detail}")]
+    #[error("{robot}: command refused: {source}")]
     Command {
         /// The robot.
         robot: String,
-        /// Why.
-        detail: String,
+        /// Why (the driver's or simulator's error).
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// A stream could not be read.
-    #[error("{robot}: {stream}: {detail}")]
+    #[error("{robot}: {stream}: {source}")]
     Sensor {
         /// The robot.
         robot: String,
         /// The stream.
         stream: String,
-        /// Why.
-        detail: String,
+        /// Why (the stream's error, or what is missing).
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// The robot reported a fatal fault (e-stop, collision, driver error); it has stopped.
-    #[error("{robot}: fatal: {detail}")]
+    #[error("{robot}: fatal: {source}")]
     Fatal {
         /// The robot.
         robot: String,
-        /// What happened.
-        detail: String,
+        /// What happened (the arm's fault, or the driver's error).
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// The episode is over; no more commands are taken.
     #[error("{robot}: the episode has ended")]

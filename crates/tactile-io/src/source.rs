@@ -21,6 +21,26 @@ pub enum TactileSourceError {
         /// What was wrong.
         detail: String,
     },
+    /// The link to the sensor failed (connecting, writing, or a read that was not a timeout).
+    #[error("{sensor}: {what}: {source}")]
+    Link {
+        /// The sensor.
+        sensor: String,
+        /// What was being done.
+        what: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A frame's header or layout is not the transport's format.
+    #[error("{sensor}: {source}")]
+    Frame {
+        /// The sensor.
+        sensor: String,
+        /// What is wrong with the frame.
+        #[source]
+        source: crate::xense::FrameError,
+    },
     /// The sensor stopped delivering frames.
     #[error("{sensor}: stream stalled: {detail}")]
     Stalled {

@@ -83,7 +83,16 @@ pub enum StatsError {
         /// The OS error.
         source: std::io::Error,
     },
-    /// The statistics file does not parse or does not hold valid statistics.
+    /// The statistics file is not the JSON this version reads (or they cannot be written as JSON).
+    #[error("{}: statistics JSON: {source}", path.display())]
+    Json {
+        /// The file.
+        path: PathBuf,
+        /// The serde error (with line and column when reading).
+        #[source]
+        source: serde_json::Error,
+    },
+    /// The statistics file parses but does not hold valid statistics.
     #[error("{path}: invalid statistics: {detail}")]
     Invalid {
         /// The file.
@@ -395,7 +404,7 @@ impl DatasetStats {
     pub fn save(&self, path: impl AsRef<Path>) -> Result<(), StatsError> {
         let path = path.as_ref();
         let text = serde_json::to_string_pretty(self)
-            .map_err(|e| StatsError::Invalid { path: path.to_path_buf(), detail: e.to_string() })?;
+            .map_err(|source| StatsError::Json { path: path.to_path_buf(), source })?;
         std::fs::write(path, text).map_err(|source| StatsError::Io { path: path.to_path_buf(), op: "writing", source })
     }
 
@@ -407,8 +416,8 @@ impl DatasetStats {
             op: "reading",
             source,
         })?;
-        let stats: DatasetStats = serde_json::from_str(&text)
-            .map_err(|e| StatsError::Invalid { path: path.to_path_buf(), detail: e.to_string() })?;
+        let stats: DatasetStats =
+            serde_json::from_str(&text).map_err(|source| StatsError::Json { path: path.to_path_buf(), source })?;
         stats.validate().map_err(|detail| StatsError::Invalid { path: path.to_path_buf(), detail })?;
         Ok(stats)
     }
@@ -483,6 +492,11 @@ mod tests {
         let err = DatasetStats::load(&path).unwrap_err().to_string();
         assert!(err.contains("wrench") && err.contains("stats.json"), "{err}");
         std::fs::write(&path, "{").unwrap();
-        assert!(matches!(DatasetStats::load(&path), Err(StatsError::Invalid { .. })));
+        let err = DatasetStats::load(&path).unwrap_err();
+        assert!(
+            matches!(err, StatsError::Json { .. }),
+            "a truncated file is a JSON error, with serde's as its cause: {err:?}"
+        );
+        assert!(std::error::Error::source(&err).is_some() && err.to_string().contains("stats.json"), "{err}");
     }
 }

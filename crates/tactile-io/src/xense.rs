@@ -212,16 +212,23 @@ impl XenseBridge {
     }
 
     fn open(&mut self) -> Result<(), TactileSourceError> {
-        let stream = UnixStream::connect(&self.config.socket)
-            .map_err(|e| self.err(format!("connecting: {e} (is tools/xense_bridge.py running?)")))?;
-        stream.set_read_timeout(Some(self.config.read_timeout)).map_err(|e| self.err(e.to_string()))?;
-        let mut w = stream.try_clone().map_err(|e| self.err(e.to_string()))?;
+        let link = |what: &str| {
+            let sensor = self.name.clone();
+            let what = what.to_string();
+            move |source| TactileSourceError::Link { sensor, what, source }
+        };
+        let stream = UnixStream::connect(&self.config.socket).map_err(link(&format!(
+            "connecting to {} (is tools/xense_bridge.py running?)",
+            self.config.socket.display()
+        )))?;
+        stream.set_read_timeout(Some(self.config.read_timeout)).map_err(link("setting the read timeout"))?;
+        let mut w = stream.try_clone().map_err(link("cloning the socket"))?;
         let (h, wd) = self.config.image_hw;
         let hello = format!("{{\"version\": {VERSION}, \"image_height\": {h}, \"image_width\": {wd}}}\n");
-        w.write_all(hello.as_bytes()).map_err(|e| self.err(format!("sending the request: {e}")))?;
+        w.write_all(hello.as_bytes()).map_err(link("sending the request"))?;
         let mut reader = BufReader::new(stream);
         let mut line = String::new();
-        reader.read_line(&mut line).map_err(|e| self.err(format!("reading the hello: {e}")))?;
+        reader.read_line(&mut line).map_err(link("reading the hello"))?;
         let v: serde_json::Value =
             serde_json::from_str(line.trim()).map_err(|e| self.err(format!("hello {:?}: {e}", line.trim())))?;
         if let Some(e) = v.get("error") {
@@ -247,18 +254,19 @@ impl XenseBridge {
                     detail: format!("no {what} within the read timeout"),
                 }
             } else {
-                TactileSourceError::Protocol { sensor: name.clone(), detail: format!("reading the {what}: {e}") }
+                TactileSourceError::Link { sensor: name.clone(), what: format!("reading the {what}"), source: e }
             }
         };
         let mut header = [0u8; HEADER_LEN];
         reader.read_exact(&mut header).map_err(|e| io("frame header", e))?;
-        let head = FrameHeader::parse(&header).map_err(|e| self.err(e.to_string()))?;
+        let head = FrameHeader::parse(&header)
+            .map_err(|source| TactileSourceError::Frame { sensor: self.name.clone(), source })?;
         let mut payload = vec![0u8; head.payload_len];
         let Some(reader) = self.reader.as_mut() else { return Err(self.err("not connected")) };
         reader.read_exact(&mut payload).map_err(|e| io("frame payload", e))?;
         let reading = head.reading(&payload, self.config.image_hw).map_err(|e| match e {
             FrameError::Invalid(source) => TactileSourceError::InvalidFrame { sensor: self.name.clone(), source },
-            layout => self.err(layout.to_string()),
+            layout => TactileSourceError::Frame { sensor: self.name.clone(), source: layout },
         })?;
         Ok((head.seq, head.t_ns, reading))
     }
@@ -275,7 +283,7 @@ impl TactileSource for XenseBridge {
 
     fn next_reading(&mut self, _now: Timestamp) -> Result<(Timestamp, SensorReading), TactileSourceError> {
         let r = match self.read_frame() {
-            Err(TactileSourceError::Protocol { detail, .. }) if detail.contains("reading the") => {
+            Err(TactileSourceError::Link { .. }) => {
                 // The link broke (sidecar restarted): reconnect once, then read again.
                 self.reader = None;
                 self.open()?;

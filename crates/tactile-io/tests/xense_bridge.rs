@@ -113,7 +113,11 @@ fn gaps_count_as_dropped_and_a_dead_link_is_a_clear_error() {
     let mut b = bridge(&s);
     let (times, err) = read_all(&mut b, 8);
     assert_eq!(times.len(), 3);
-    let e = err.unwrap().to_string();
+    let err = err.unwrap();
+    // Typed: the reconnect is decided on the variant, not on the message's words.
+    assert!(matches!(err, TactileSourceError::Link { .. }), "{err:?}");
+    assert!(std::error::Error::source(&err).is_some(), "the OS error is kept as the cause: {err:?}");
+    let e = err.to_string();
     assert!(e.contains("connecting") || e.contains("reading"), "{e}");
 }
 

@@ -22,13 +22,23 @@ pub enum ConfigError {
         source: std::io::Error,
     },
     /// The file is not valid TOML.
-    #[error("{path}: {detail}")]
+    #[error("{}: {source}", path.display())]
     Parse {
         /// The file.
         path: PathBuf,
-        /// The parser's message (with line and column).
-        detail: String,
+        /// The parser's error (with line and column).
+        #[source]
+        source: toml::de::Error,
     },
+    /// The merged table does not deserialize into the config (a value of the wrong shape).
+    #[error("invalid config: {0}")]
+    Decode(#[source] toml::de::Error),
+    /// `variant` names no Stage 2 variant.
+    #[error("variant: {0}")]
+    Variant(#[from] policy::UnknownVariant),
+    /// A config could not be written as TOML.
+    #[error("writing the config as TOML: {0}")]
+    Encode(#[source] toml::ser::Error),
     /// An override is not `key=value`.
     #[error("override {0:?}: expected key=value (e.g. optim.lr=3e-4)")]
     Syntax(String),
@@ -142,20 +152,19 @@ pub fn resolve<T: Serialize + DeserializeOwned>(
     file: Option<&Path>,
     overrides: &[String],
 ) -> Result<T, ConfigError> {
-    let mut table = Table::try_from(preset).map_err(|e| ConfigError::Invalid(e.to_string()))?;
+    let mut table = Table::try_from(preset).map_err(ConfigError::Encode)?;
     if let Some(path) = file {
         let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io { path: path.into(), source })?;
-        let over: Table =
-            toml::from_str(&text).map_err(|e| ConfigError::Parse { path: path.into(), detail: e.to_string() })?;
+        let over: Table = toml::from_str(&text).map_err(|source| ConfigError::Parse { path: path.into(), source })?;
         merge(&mut table, over, "", &path.display().to_string())?;
     }
     apply_overrides(&mut table, overrides)?;
-    Value::Table(table).try_into().map_err(|e: toml::de::Error| ConfigError::Invalid(e.to_string()))
+    Value::Table(table).try_into().map_err(ConfigError::Decode)
 }
 
 /// A config as TOML text (what is saved beside a checkpoint).
 pub fn to_toml<T: Serialize>(config: &T) -> Result<String, ConfigError> {
-    toml::to_string_pretty(config).map_err(|e| ConfigError::Invalid(e.to_string()))
+    toml::to_string_pretty(config).map_err(ConfigError::Encode)
 }
 
 /// Serde default of `train.workers` in configs written before it existed: one worker.

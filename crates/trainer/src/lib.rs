@@ -57,6 +57,16 @@ pub enum TrainError {
         /// What is wrong.
         detail: String,
     },
+    /// A step failed on another part's error (an encoding, a file format, the model, the thread
+    /// pool); the cause is kept as the source.
+    #[error("{what}: {source}")]
+    Caused {
+        /// The step, file or setting.
+        what: String,
+        /// The underlying error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
     /// An episode could not be read.
     #[error(transparent)]
     Episode(#[from] Box<tactile_io::episode::EpisodeError>),
@@ -114,6 +124,14 @@ pub enum TrainError {
         /// The loss value.
         loss: f32,
     },
+}
+
+/// A `map_err` adapter: `what` failed because of the error it is given (kept as the source).
+pub(crate) fn caused<E: std::error::Error + Send + Sync + 'static>(
+    what: impl Into<String>,
+) -> impl FnOnce(E) -> TrainError {
+    let what = what.into();
+    move |e| TrainError::Caused { what, source: Box::new(e) }
 }
 
 /// A tensor's values on the host as f32 (any float dtype); `what` names it in the error.

@@ -2,7 +2,7 @@
 //! figures drawn from them.
 
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, BufWriter, Write};
+use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 use crate::{TrainError, io};
@@ -72,25 +72,30 @@ impl MetricsLog {
     }
 }
 
-/// A CSV write failure: the csv crate's errors here are I/O errors underneath.
+/// A CSV write failure (the csv crate's error, I/O underneath, kept as the source).
 fn csv_error(path: &Path, e: csv::Error) -> TrainError {
-    match e.into_kind() {
-        csv::ErrorKind::Io(source) => TrainError::Io { path: path.to_path_buf(), op: "writing", source },
-        other => TrainError::Data { what: path.display().to_string(), detail: format!("{other:?}") },
-    }
+    crate::caused(format!("writing {}", path.display()))(e)
 }
 
 /// Reads the rows of a JSON-lines metrics file (keys sorted by name).
+///
+/// A last line without its newline is a write cut short (a run killed mid-row): it is left out,
+/// as it was never completely written; any other line that is not a JSON object is an error
+/// naming the file and line.
 pub fn read_rows(path: &Path) -> Result<Vec<Row>, TrainError> {
-    let f = File::open(path).map_err(io(path, "opening"))?;
+    let text = std::fs::read_to_string(path).map_err(io(path, "reading"))?;
+    let complete = match text.rfind('\n') {
+        Some(end) => &text[..end],
+        None => "",
+    };
     let mut rows = Vec::new();
-    for (i, line) in BufReader::new(f).lines().enumerate() {
-        let line = line.map_err(io(path, "reading"))?;
+    for (i, line) in complete.lines().enumerate() {
         if line.trim().is_empty() {
             continue;
         }
         let bad = |detail: String| TrainError::Data { what: format!("{}:{}", path.display(), i + 1), detail };
-        let v: serde_json::Value = serde_json::from_str(&line).map_err(|e| bad(e.to_string()))?;
+        let v: serde_json::Value =
+            serde_json::from_str(line).map_err(crate::caused(format!("{}:{}", path.display(), i + 1)))?;
         let obj = v.as_object().ok_or_else(|| bad("not a JSON object".into()))?;
         rows.push(obj.iter().filter_map(|(k, v)| v.as_f64().map(|x| (k.clone(), x))).collect());
     }
@@ -164,6 +169,32 @@ mod tests {
         assert_eq!(s.len(), 5);
         assert_eq!(s[2].1, 2.0);
         assert_eq!(s[0].1, 0.5);
+    }
+
+    #[test]
+    fn a_row_cut_short_by_a_killed_run_is_left_out_and_the_run_resumes() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut log = MetricsLog::open(dir.path(), "train", &["step", "loss"], None).unwrap();
+        for s in 1..=3 {
+            log.write(&row(s, 1.0)).unwrap();
+        }
+        log.flush().unwrap();
+        drop(log);
+        // The process died while writing row 4: half a line, no newline.
+        let path = dir.path().join("train.jsonl");
+        let mut text = std::fs::read_to_string(&path).unwrap();
+        text.push_str("{\"loss\":0.5,\"st");
+        std::fs::write(&path, &text).unwrap();
+        let steps = |rows: &[Row]| rows.iter().filter_map(|r| step_of(r)).collect::<Vec<_>>();
+        assert_eq!(steps(&read_rows(&path).unwrap()), [1.0, 2.0, 3.0]);
+        let mut log = MetricsLog::open(dir.path(), "train", &["step", "loss"], Some(3)).unwrap();
+        log.write(&row(4, 0.5)).unwrap();
+        log.flush().unwrap();
+        assert_eq!(steps(&read_rows(&path).unwrap()), [1.0, 2.0, 3.0, 4.0]);
+        // A complete line that does not parse is still an error naming it, cause attached.
+        std::fs::write(&path, "{\"step\": 1}\n{\"step\": 2,}\n").unwrap();
+        let e = read_rows(&path).unwrap_err();
+        assert!(e.to_string().contains("train.jsonl:2") && std::error::Error::source(&e).is_some(), "{e}");
     }
 
     #[test]

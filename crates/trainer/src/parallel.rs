@@ -73,7 +73,7 @@ impl Workers {
                     .num_threads(threads)
                     .thread_name(move |t| format!("train-worker{i}-{t}"))
                     .build()
-                    .map_err(|e| TrainError::Data { what: "train.threads".into(), detail: e.to_string() })
+                    .map_err(crate::caused("train.threads"))
             })
             .collect::<Result<_, _>>()?;
         Ok(Self { pools })

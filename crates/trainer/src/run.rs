@@ -38,10 +38,7 @@ impl RunOptions {
 
 /// A rayon pool of `threads` threads (0 = all cores) for the CPU kernels of a run.
 pub(crate) fn rayon_pool(threads: usize) -> Result<rayon::ThreadPool, TrainError> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|e| TrainError::Data { what: "train.threads".into(), detail: e.to_string() })
+    rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(crate::caused("train.threads"))
 }
 
 /// A progress bar on stderr (hidden when `show` is false), the style of every long job.

@@ -77,14 +77,15 @@ pub enum EpisodeError {
         len: u64,
     },
     /// Bytes that fail their checksum or do not parse.
-    #[error("{path}: corrupt data{}: {detail}", where_.as_ref().map(|w| format!(" in {w}")).unwrap_or_default())]
+    #[error("{}: corrupt data{}: {source}", path.display(), where_.as_ref().map(|w| format!(" in {w}")).unwrap_or_default())]
     Corrupt {
         /// The file.
         path: PathBuf,
         /// Where: a chunk and the channels and frames it holds, or the last good message.
         where_: Option<String>,
-        /// What failed.
-        detail: String,
+        /// What failed (the MCAP or OS error, or what the check found).
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// A channel whose schema or encoding is not the one the layout requires.
     #[error("{path}: channel {topic} has schema `{got}` ({got_encoding}), expected `{expected}` (protobuf)")]
@@ -119,7 +120,7 @@ pub enum EpisodeError {
         source: PayloadError,
     },
     /// A message whose bytes do not decode under its schema.
-    #[error("{path}: {at}: cannot decode {schema}: {detail}")]
+    #[error("{}: {at}: cannot decode {schema}: {source}", path.display())]
     Decode {
         /// The file.
         path: PathBuf,
@@ -127,8 +128,9 @@ pub enum EpisodeError {
         at: Box<Location>,
         /// The schema.
         schema: &'static str,
-        /// Decoder's message.
-        detail: String,
+        /// The decoder's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// The `tacwam.episode` metadata record is missing or malformed.
     #[error("{path}: episode metadata: {detail}")]
@@ -139,14 +141,15 @@ pub enum EpisodeError {
         detail: String,
     },
     /// Writing failed (MCAP layer).
-    #[error("{path}: writing {what}: {detail}")]
+    #[error("{}: writing {what}: {source}", path.display())]
     Write {
         /// The file.
         path: PathBuf,
         /// What was being written.
         what: String,
-        /// The error.
-        detail: String,
+        /// The MCAP or protobuf layer's error (or, for a refused request, what was wrong).
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// A frame slot lacked some stream and the sync policy forbids gaps.
     #[error("{path}: frame {} (t = {} ns) has no sample within tolerance on {}", gap.slot, gap.time_ns, gap.missing.iter().map(|s| s.topic()).collect::<Vec<_>>().join(", "))]

@@ -107,7 +107,7 @@ pub(crate) fn check_start_magic(path: &Path, head: &[u8]) -> Result<(), EpisodeE
         return Err(EpisodeError::Corrupt {
             path: path.to_path_buf(),
             where_: Some("file header".into()),
-            detail: "not an MCAP file (bad magic bytes)".into(),
+            source: "not an MCAP file (bad magic bytes)".into(),
         });
     }
     Ok(())
@@ -124,20 +124,20 @@ pub(crate) fn check_end_magic(path: &Path, len: u64, tail: &[u8]) -> Result<(), 
 /// Drives mcap's sans-io summary reader over any seekable source.
 pub(crate) fn read_summary<R: Read + Seek>(path: &Path, r: &mut R, len: u64) -> Result<mcap::Summary, EpisodeError> {
     use mcap::sans_io::{SummaryReadEvent, SummaryReader, SummaryReaderOptions};
-    let corrupt = |detail: String| EpisodeError::Corrupt {
+    let corrupt = |source: Box<dyn std::error::Error + Send + Sync>| EpisodeError::Corrupt {
         path: path.to_path_buf(),
         where_: Some("summary section".into()),
-        detail,
+        source,
     };
     let mut reader = SummaryReader::new_with_options(SummaryReaderOptions::default().with_file_size(len));
     while let Some(event) = reader.next_event() {
-        match event.map_err(|e| corrupt(e.to_string()))? {
+        match event.map_err(|e| corrupt(e.into()))? {
             SummaryReadEvent::ReadRequest(n) => {
-                let got = r.read(reader.insert(n)).map_err(|e| corrupt(e.to_string()))?;
+                let got = r.read(reader.insert(n)).map_err(|e| corrupt(e.into()))?;
                 reader.notify_read(got);
             }
             SummaryReadEvent::SeekRequest(to) => {
-                let pos = r.seek(to).map_err(|e| corrupt(e.to_string()))?;
+                let pos = r.seek(to).map_err(|e| corrupt(e.into()))?;
                 reader.notify_seeked(pos);
             }
         }

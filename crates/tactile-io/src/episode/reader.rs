@@ -214,7 +214,7 @@ impl EpisodeReader {
         EpisodeError::Corrupt {
             path: self.path.clone(),
             where_: after.map(|l| format!("the data after {l}")),
-            detail: e.to_string(),
+            source: Box::new(e),
         }
     }
 
@@ -234,7 +234,7 @@ fn check_data_crc(
     let footer = mcap::read::footer(bytes).map_err(|e| EpisodeError::Corrupt {
         path: path.to_path_buf(),
         where_: Some("footer".into()),
-        detail: e.to_string(),
+        source: Box::new(e),
     })?;
     // DataEnd = opcode (1) + length (8) + crc (4), right before the summary section.
     let data_end = usize::try_from(footer.summary_start).ok().and_then(|s| s.checked_sub(13));
@@ -242,7 +242,7 @@ fn check_data_crc(
         return Err(EpisodeError::Corrupt {
             path: path.to_path_buf(),
             where_: Some("footer".into()),
-            detail: "the footer does not point just past a DataEnd record".into(),
+            source: "the footer does not point just past a DataEnd record".into(),
         });
     };
     let saved =
@@ -267,7 +267,7 @@ fn check_data_crc(
                     slot(ci.message_end_time).round(),
                     topics.join(", ")
                 )),
-                detail: "the chunk fails its checksum or does not decompress".into(),
+                source: "the chunk fails its checksum or does not decompress".into(),
             });
         }
     }
@@ -277,7 +277,7 @@ fn check_data_crc(
     Err(EpisodeError::Corrupt {
         path: path.to_path_buf(),
         where_: Some("data section (outside any chunk: record framing or message indexes)".into()),
-        detail: format!("data-section CRC mismatch (stored {saved:08x})"),
+        source: format!("data-section CRC mismatch (stored {saved:08x})").into(),
     })
 }
 
@@ -334,11 +334,8 @@ impl Samples<'_> {
             })
         };
         let path = &self.reader.path;
-        let decode_err = |schema: &'static str, detail: String| EpisodeError::Decode {
-            path: path.clone(),
-            at: at(),
-            schema,
-            detail,
+        let decode_err = |schema: &'static str, source: Box<dyn std::error::Error + Send + Sync>| {
+            EpisodeError::Decode { path: path.clone(), at: at(), schema, source }
         };
         let payload_err = |source: PayloadError| EpisodeError::Payload { path: path.clone(), at: at(), source };
         self.clocks[i].accept(Timestamp(log_time)).map_err(payload_err)?;
@@ -350,7 +347,7 @@ impl Samples<'_> {
         let sample = match stream {
             Stream::CameraImage(_) | Stream::TactileImage(_) => {
                 let msg = foxglove::messages::RawImage::decode(data)
-                    .map_err(|e| decode_err(schema::RAW_IMAGE_SCHEMA, e.to_string()))?;
+                    .map_err(|e| decode_err(schema::RAW_IMAGE_SCHEMA, e.into()))?;
                 let header_ns = msg.timestamp.as_ref().map_or(0, schema::foxglove_ns);
                 if header_ns != log_time {
                     return Err(payload_err(header_time_mismatch(header_ns)));
@@ -365,8 +362,8 @@ impl Samples<'_> {
                 Sample::Image(RgbImage::new(msg.width, msg.height, msg.data.into()).map_err(payload_err)?)
             }
             Stream::TactileField(_) => {
-                let msg = TactileFieldMsg::decode(data)
-                    .map_err(|e| decode_err(schema::TACTILE_FIELD_SCHEMA, e.to_string()))?;
+                let msg =
+                    TactileFieldMsg::decode(data).map_err(|e| decode_err(schema::TACTILE_FIELD_SCHEMA, e.into()))?;
                 if msg.timestamp_ns != log_time {
                     return Err(payload_err(header_time_mismatch(msg.timestamp_ns)));
                 }
@@ -387,7 +384,7 @@ impl Samples<'_> {
             Stream::JointState | Stream::Action => {
                 let name =
                     if stream == Stream::Action { schema::JOINT_COMMAND_SCHEMA } else { schema::JOINT_STATE_SCHEMA };
-                let msg = JointVectorMsg::decode(data).map_err(|e| decode_err(name, e.to_string()))?;
+                let msg = JointVectorMsg::decode(data).map_err(|e| decode_err(name, e.into()))?;
                 if msg.timestamp_ns != log_time {
                     return Err(payload_err(header_time_mismatch(msg.timestamp_ns)));
                 }

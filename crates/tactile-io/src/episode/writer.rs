@@ -100,7 +100,7 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         let werr = |what: &str, e: mcap::McapError| EpisodeError::Write {
             path: name.clone(),
             what: what.into(),
-            detail: e.to_string(),
+            source: Box::new(e),
         };
         let mut mcap = mcap::WriteOptions::new()
             .profile(schema::PROFILE)
@@ -167,19 +167,19 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             return Err(EpisodeError::Write {
                 path: self.name.clone(),
                 what: topic.into(),
-                detail: "the topic is already taken".into(),
+                source: "the topic is already taken".into(),
             });
         }
         let werr = |e: mcap::McapError| EpisodeError::Write {
             path: self.name.clone(),
             what: topic.into(),
-            detail: e.to_string(),
+            source: Box::new(e),
         };
         let schema_id = self.mcap.add_schema(schema_name, "jsonschema", json_schema.as_bytes()).map_err(werr)?;
         let id = self
             .mcap
             .add_channel(schema_id, topic, "json", &BTreeMap::new())
-            .map_err(|e| EpisodeError::Write { path: self.name.clone(), what: topic.into(), detail: e.to_string() })?;
+            .map_err(|e| EpisodeError::Write { path: self.name.clone(), what: topic.into(), source: Box::new(e) })?;
         self.extras.push(Extra { id, topic: topic.into(), count: 0, last_ns: 0 });
         Ok(ExtraChannel(self.extras.len() - 1))
     }
@@ -190,7 +190,7 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             return Err(EpisodeError::Write {
                 path: self.name.clone(),
                 what: format!("extra channel {}", channel.0),
-                detail: "not a channel of this writer".into(),
+                source: "not a channel of this writer".into(),
             });
         };
         // Annotations may share a time (several events in one tick), but never go back.
@@ -215,7 +215,7 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         self.mcap.write_to_known_channel(&header, json).map_err(|e| EpisodeError::Write {
             path: self.name.clone(),
             what: format!("{} message {}", extra.topic, extra.count),
-            detail: e.to_string(),
+            source: Box::new(e),
         })?;
         extra.count += 1;
         Ok(())
@@ -237,7 +237,7 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         msg.encode(&mut self.scratch).map_err(|e| EpisodeError::Write {
             path: self.name.clone(),
             what: stream.topic().into(),
-            detail: e.to_string(),
+            source: Box::new(e),
         })?;
         let header = mcap::records::MessageHeader {
             channel_id: self.channel_ids[i],
@@ -248,7 +248,7 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         self.mcap.write_to_known_channel(&header, &self.scratch).map_err(|e| EpisodeError::Write {
             path: self.name.clone(),
             what: format!("{} message {}", stream.topic(), self.counts[i]),
-            detail: e.to_string(),
+            source: Box::new(e),
         })?;
         self.counts[i] += 1;
         self.first_ns = Some(self.first_ns.map_or(t.0, |f| f.min(t.0)));
@@ -300,12 +300,12 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         self.mcap.write_metadata(&record).map_err(|e| EpisodeError::Write {
             path: self.name.clone(),
             what: "episode metadata".into(),
-            detail: e.to_string(),
+            source: Box::new(e),
         })?;
         self.mcap.finish().map_err(|e| EpisodeError::Write {
             path: self.name.clone(),
             what: "the MCAP summary".into(),
-            detail: e.to_string(),
+            source: Box::new(e),
         })?;
         let mut sink = self.mcap.into_inner();
         sink.flush().map_err(|source| EpisodeError::Io { path: self.name.clone(), op: "flushing", source })?;

@@ -11,21 +11,40 @@ use super::protocol::CanFrame;
 pub enum BusError {
     /// The interface could not be opened.
     #[error(
-        "CAN interface {interface}: {detail} (is it up? `ip link set {interface} type can bitrate 1000000 && ip link set {interface} up`)"
+        "CAN interface {interface}: {source} (is it up? `ip link set {interface} type can bitrate 1000000 && ip link set {interface} up`)"
     )]
     Open {
         /// The interface.
         interface: String,
-        /// The OS message.
-        detail: String,
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
     },
     /// Sending or receiving failed.
-    #[error("CAN interface {interface}: {detail}")]
+    #[error("CAN interface {interface}: {source}")]
     Io {
         /// The interface.
         interface: String,
-        /// The OS message.
+        /// The OS error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// A frame cannot go on a classic CAN bus (an extended id, more than 8 bytes).
+    #[error("CAN interface {interface}: {detail}")]
+    Frame {
+        /// The interface.
+        interface: String,
+        /// What is wrong with the frame.
         detail: String,
+    },
+    /// A received frame is not a valid Piper frame.
+    #[error("CAN interface {interface}: received {source}")]
+    Received {
+        /// The interface.
+        interface: String,
+        /// Why the frame was refused.
+        #[source]
+        source: super::protocol::ProtocolError,
     },
     /// The other end of an in-memory bus is gone.
     #[error("{0}: the other end of the bus is closed")]
@@ -92,7 +111,7 @@ impl SocketCanBus {
     pub fn open(interface: &str) -> Result<Self, BusError> {
         use socketcan::Socket;
         let socket = socketcan::CanSocket::open(interface)
-            .map_err(|e| BusError::Open { interface: interface.into(), detail: e.to_string() })?;
+            .map_err(|source| BusError::Open { interface: interface.into(), source })?;
         Ok(Self { name: interface.into(), socket })
     }
 }
@@ -105,16 +124,16 @@ impl CanBus for SocketCanBus {
 
     fn send(&mut self, frame: &CanFrame) -> Result<(), BusError> {
         use socketcan::{EmbeddedFrame, Socket, StandardId};
-        let io = |detail: String| BusError::Io { interface: self.name.clone(), detail };
-        let id = StandardId::new(frame.id()).ok_or_else(|| io(format!("id 0x{:X} is not standard", frame.id())))?;
-        let f = socketcan::CanFrame::new(id, frame.data()).ok_or_else(|| io("frame too long".into()))?;
-        self.socket.write_frame(&f).map_err(|e| io(e.to_string()))
+        let bad = |detail: String| BusError::Frame { interface: self.name.clone(), detail };
+        let id = StandardId::new(frame.id()).ok_or_else(|| bad(format!("id 0x{:X} is not standard", frame.id())))?;
+        let f = socketcan::CanFrame::new(id, frame.data()).ok_or_else(|| bad("frame too long".into()))?;
+        self.socket.write_frame(&f).map_err(|source| BusError::Io { interface: self.name.clone(), source })
     }
 
     fn recv(&mut self, timeout: Duration) -> Result<Option<CanFrame>, BusError> {
         use socketcan::{EmbeddedFrame, Frame, Socket};
-        let io = |detail: String| BusError::Io { interface: self.name.clone(), detail };
-        self.socket.set_read_timeout(timeout).map_err(|e| io(e.to_string()))?;
+        let io = |source: std::io::Error| BusError::Io { interface: self.name.clone(), source };
+        self.socket.set_read_timeout(timeout).map_err(io)?;
         loop {
             match self.socket.read_frame() {
                 Ok(f) => {
@@ -123,12 +142,14 @@ impl CanBus for SocketCanBus {
                         continue;
                     }
                     let id = f.raw_id() as u16;
-                    return CanFrame::new(id, f.data()).map(Some).map_err(|e| io(e.to_string()));
+                    return CanFrame::new(id, f.data())
+                        .map(Some)
+                        .map_err(|source| BusError::Received { interface: self.name.clone(), source });
                 }
                 Err(e) if matches!(e.kind(), std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut) => {
                     return Ok(None);
                 }
-                Err(e) => return Err(io(e.to_string())),
+                Err(e) => return Err(io(e)),
             }
         }
     }

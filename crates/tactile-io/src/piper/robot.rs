@@ -57,17 +57,17 @@ impl Robot for PiperRobot {
 
     fn observe(&mut self) -> Result<RobotObservation, RobotError> {
         if let Some(f) = self.arm.fault() {
-            return Err(RobotError::Fatal { robot: self.name.clone(), detail: f });
+            return Err(RobotError::Fatal { robot: self.name.clone(), source: f.into() });
         }
-        let sensor = |stream: &str, detail: String| RobotError::Sensor {
+        let sensor = |stream: &str, source: Box<dyn std::error::Error + Send + Sync>| RobotError::Sensor {
             robot: self.name.clone(),
             stream: stream.into(),
-            detail,
+            source,
         };
-        let (cameras, tactile, tc, tt) = self.hub.sample().map_err(|e| sensor("sensors", e.to_string()))?;
+        let (cameras, tactile, tc, tt) = self.hub.sample().map_err(|e| sensor("sensors", e.into()))?;
         let st = self.arm.state();
         let joints_at = st.joints_at.ok_or_else(|| sensor("joints", "no joint feedback yet".into()))?;
-        let joints = JointState::new(&st.q.map(|v| v as f32)).map_err(|e| sensor("joints", e.to_string()))?;
+        let joints = JointState::new(&st.q.map(|v| v as f32)).map_err(|e| sensor("joints", e.into()))?;
         let mut time = self.hub.stamp(std::time::Instant::now());
         if time <= self.last_time {
             time = Timestamp(self.last_time.0 + 1);
@@ -82,8 +82,8 @@ impl Robot for PiperRobot {
 
     fn command(&mut self, action: &Action) -> Result<(), RobotError> {
         self.arm.set_target(action.target().map(f64::from)).map_err(|e| match e {
-            super::ArmError::Fault(detail) => RobotError::Fatal { robot: self.name.clone(), detail },
-            other => RobotError::Command { robot: self.name.clone(), detail: other.to_string() },
+            super::ArmError::Fault(fault) => RobotError::Fatal { robot: self.name.clone(), source: fault.into() },
+            other => RobotError::Command { robot: self.name.clone(), source: other.into() },
         })
     }
 
@@ -92,6 +92,6 @@ impl Robot for PiperRobot {
     }
 
     fn emergency_stop(&mut self) -> Result<(), RobotError> {
-        self.arm.emergency_stop().map_err(|e| RobotError::Fatal { robot: self.name.clone(), detail: e.to_string() })
+        self.arm.emergency_stop().map_err(|e| RobotError::Fatal { robot: self.name.clone(), source: e.into() })
     }
 }

@@ -217,7 +217,7 @@ impl Stage1Config {
     }
 
     /// Range checks serde cannot express.
-    pub fn validate(&self) -> Result<(), String> {
+    pub fn validate(&self) -> Result<(), crate::config::ConfigError> {
         let checks: [(bool, &str); 8] = [
             (self.train.batch_size > 0, "train.batch_size must be at least 1"),
             (self.train.epochs > 0 || self.train.max_steps > 0, "train.epochs or train.max_steps must be positive"),
@@ -229,7 +229,7 @@ impl Stage1Config {
             (self.model.decoder_channels >= 2, "model.decoder_channels must be at least 2"),
         ];
         match checks.iter().find(|(ok, _)| !ok) {
-            Some((_, msg)) => Err((*msg).to_string()),
+            Some((_, msg)) => Err(crate::config::ConfigError::Invalid((*msg).to_string())),
             None => Ok(()),
         }
     }

@@ -228,10 +228,8 @@ impl TactileDataset {
             if k % options.stride.max(1) != 0 {
                 continue;
             }
-            ds.push(ei, frame.index, &frame.tactile, stats, options.contact).map_err(|detail| TrainError::Data {
-                what: format!("{} frame {}", path.display(), frame.index),
-                detail,
-            })?;
+            let what = || format!("{} frame {}", path.display(), frame.index);
+            ds.push(ei, frame.index, &frame.tactile, stats, options.contact, what)?;
         }
         Ok(ds)
     }
@@ -274,24 +272,31 @@ impl TactileDataset {
         tactile: &TactileFrame,
         stats: &DatasetStats,
         contact: ContactThreshold,
-    ) -> Result<(), String> {
+        what: impl Fn() -> String,
+    ) -> Result<(), TrainError> {
         let first = tactile.sensors()[0].image.clone();
         let size = [first.height() as usize, first.width() as usize];
         if self.samples.is_empty() {
             if !size[0].is_multiple_of(16) || !size[1].is_multiple_of(16) {
-                return Err(format!(
-                    "tactile image {} x {} (height x width): both must be multiples of 16 for the appearance grid",
-                    size[0], size[1]
-                ));
+                return Err(TrainError::Data {
+                    what: what(),
+                    detail: format!(
+                        "tactile image {} x {} (height x width): both must be multiples of 16 for the appearance grid",
+                        size[0], size[1]
+                    ),
+                });
             }
             self.image_size = size;
         } else if size != self.image_size {
-            return Err(format!(
-                "tactile image {} x {} differs from the dataset's {} x {}",
-                size[0], size[1], self.image_size[0], self.image_size[1]
-            ));
+            return Err(TrainError::Data {
+                what: what(),
+                detail: format!(
+                    "tactile image {} x {} differs from the dataset's {} x {}",
+                    size[0], size[1], self.image_size[0], self.image_size[1]
+                ),
+            });
         }
-        let f = TactileFeatures::from_frame(tactile, stats).map_err(|e| e.to_string())?;
+        let f = TactileFeatures::from_frame(tactile, stats).map_err(crate::caused(what()))?;
         self.images.extend_from_slice(&f.image);
         self.force.extend_from_slice(&f.force);
         self.flow.extend_from_slice(&f.flow);

@@ -240,14 +240,12 @@ fn latent_check(train: &[(Vec<f32>, bool)], held: &[(Vec<f32>, bool)]) -> Option
 /// `data_dir` (default: the run's `data.dir`).
 pub fn evaluate(checkpoint_dir: &Path, data_dir: Option<&Path>, device: &Device) -> Result<Stage1Eval, TrainError> {
     let ckpt = Checkpoint::open(checkpoint_dir)?;
-    let cfg: Stage1Config = toml::from_str(&ckpt.config_toml).map_err(|e| TrainError::Data {
-        what: checkpoint_dir.join(checkpoint::CONFIG_FILE).display().to_string(),
-        detail: e.to_string(),
-    })?;
-    let split: Split = serde_json::from_value(ckpt.info.extra["split"].clone()).map_err(|e| TrainError::Data {
-        what: checkpoint_dir.join(checkpoint::INFO_FILE).display().to_string(),
-        detail: format!("no train/held-out split: {e}"),
-    })?;
+    let cfg: Stage1Config = toml::from_str(&ckpt.config_toml)
+        .map_err(crate::caused(checkpoint_dir.join(checkpoint::CONFIG_FILE).display().to_string()))?;
+    let split: Split = serde_json::from_value(ckpt.info.extra["split"].clone()).map_err(crate::caused(format!(
+        "{}: no train/held-out split",
+        checkpoint_dir.join(checkpoint::INFO_FILE).display()
+    )))?;
     let dir = data_dir.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(&cfg.data.dir));
     let files = episode_files(&dir)?;
     let pick = |names: &[String]| -> Result<Vec<PathBuf>, TrainError> {

@@ -200,7 +200,7 @@ fn run_stats(cfg: &Stage1Config, train_eps: &[PathBuf]) -> Result<(DatasetStats,
 
 /// Trains Stage 1 as `cfg` says and returns the report (also written to `report.json`).
 pub fn train(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, TrainError> {
-    cfg.validate().map_err(config::ConfigError::Invalid)?;
+    cfg.validate()?;
     // Evaluation and encoding run here, on as many threads as the workers use together.
     let pool = rayon_pool(cfg.train.threads * cfg.train.workers.max(1))?;
     pool.install(|| train_inner(cfg, opts))
@@ -275,9 +275,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     let save = |model: &SafAutoencoder, optim: &ModuleOptimizer, step: u64, last: Option<EvalLoss>| {
         let mut info = CheckpointInfo::new("stage1", step, step / steps_per_epoch);
         info.extra = serde_json::json!({ "split": split, "held_out_loss": last, "total_steps": total });
-        let bytes = optim
-            .into_bytes()
-            .map_err(|e| TrainError::Data { what: "optimizer state".into(), detail: e.to_string() })?;
+        let bytes = optim.into_bytes().map_err(crate::caused("optimizer state"))?;
         Ok::<_, TrainError>(ckpts.save(&info, model, &config_toml, &stats, Some(&bytes), cfg.train.keep_checkpoints)?)
     };
 
@@ -369,8 +367,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         wall_s: started.elapsed().as_secs_f64(),
         samples_per_s: if train_time > 0.0 { trained as f64 / train_time } else { 0.0 },
     };
-    let json = serde_json::to_string_pretty(&report)
-        .map_err(|e| TrainError::Data { what: "report".into(), detail: e.to_string() })?;
+    let json = serde_json::to_string_pretty(&report).map_err(crate::caused("report"))?;
     std::fs::write(run_dir.join("report.json"), json).map_err(|source| TrainError::Io {
         path: run_dir.join("report.json"),
         op: "writing",

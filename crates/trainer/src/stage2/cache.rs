@@ -114,8 +114,7 @@ impl LatentCache {
     fn save_manifest(&self) -> Result<(), TrainError> {
         let path = self.dir.join(MANIFEST);
         let tmp = self.dir.join(format!("{MANIFEST}.tmp"));
-        let text = serde_json::to_string_pretty(&self.manifest)
-            .map_err(|e| TrainError::Data { what: path.display().to_string(), detail: e.to_string() })?;
+        let text = serde_json::to_string_pretty(&self.manifest).map_err(crate::caused(path.display().to_string()))?;
         fs::write(&tmp, text).map_err(io(&tmp, "writing"))?;
         fs::rename(&tmp, &path).map_err(io(&path, "replacing"))
     }
@@ -237,30 +236,31 @@ fn write_shard(path: &Path, shard: &Shard) -> Result<(), TrainError> {
         .iter()
         .map(|(k, (shape, v))| (k.clone(), shape.clone(), v.iter().flat_map(|x| x.to_le_bytes()).collect()))
         .collect();
-    let bad = |e: String| TrainError::Data { what: path.display().to_string(), detail: e };
+    let bad = |e: safetensors::SafeTensorError| crate::caused(path.display().to_string())(e);
     let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = bytes
         .iter()
         .map(|(k, shape, data)| {
-            safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), data)
-                .map(|v| (k.clone(), v))
-                .map_err(|e| bad(e.to_string()))
+            safetensors::tensor::TensorView::new(Dtype::F32, shape.clone(), data).map(|v| (k.clone(), v)).map_err(bad)
         })
         .collect::<Result<_, _>>()?;
     let meta: std::collections::HashMap<String, String> = shard.meta.clone().into_iter().collect();
     let tmp = path.with_extension("safetensors.tmp");
-    safetensors::serialize_to_file(views, Some(meta), &tmp).map_err(|e| bad(e.to_string()))?;
+    safetensors::serialize_to_file(views, Some(meta), &tmp).map_err(bad)?;
     fs::rename(&tmp, path).map_err(io(path, "renaming into place"))
 }
 
 fn read_shard(path: &Path) -> Result<Shard, TrainError> {
     let bytes = fs::read(path).map_err(io(path, "reading"))?;
-    let bad = |e: String| TrainError::Data { what: path.display().to_string(), detail: e };
-    let st = SafeTensors::deserialize(&bytes).map_err(|e| bad(e.to_string()))?;
-    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(|e| bad(e.to_string()))?;
+    let bad = |e: safetensors::SafeTensorError| crate::caused(path.display().to_string())(e);
+    let st = SafeTensors::deserialize(&bytes).map_err(bad)?;
+    let (_, header) = SafeTensors::read_metadata(&bytes).map_err(bad)?;
     let mut shard = Shard::default();
     for (name, v) in st.tensors() {
         if v.dtype() != Dtype::F32 {
-            return Err(bad(format!("{name}: dtype {:?}", v.dtype())));
+            return Err(TrainError::Data {
+                what: path.display().to_string(),
+                detail: format!("{name}: dtype {:?}", v.dtype()),
+            });
         }
         let data = v.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
         shard.tensors.insert(name, (v.shape().to_vec(), data));

@@ -236,9 +236,7 @@ impl Stage2Dataset {
     /// the absolute encoding).
     pub fn with_actions(mut self, actions: ActionEncoding, stats: &DatasetStats) -> Result<Self, TrainError> {
         let mut probe = stats.actions.mean.clone();
-        actions
-            .encode(stats, &mut probe, &stats.joints.mean)
-            .map_err(|e| TrainError::Data { what: "action encoding".into(), detail: e.to_string() })?;
+        actions.encode(stats, &mut probe, &stats.joints.mean).map_err(crate::caused("action encoding"))?;
         if actions.reads_joints() && self.physical.is_none() {
             self.physical = Some(self.physical(stats)?);
         }
@@ -248,9 +246,7 @@ impl Stage2Dataset {
 
     /// Builds the proprio inputs with `proprio` (its displacement terms need the physical joints).
     pub fn with_proprio(mut self, proprio: ProprioEncoding, stats: &DatasetStats) -> Result<Self, TrainError> {
-        proprio
-            .validate(self.geometry.history)
-            .map_err(|e| TrainError::Data { what: "proprio encoding".into(), detail: e.to_string() })?;
+        proprio.validate(self.geometry.history).map_err(crate::caused("proprio encoding"))?;
         if !proprio.lags.is_empty() && self.physical.is_none() {
             self.physical = Some(self.physical(stats)?);
         }
@@ -276,7 +272,7 @@ impl Stage2Dataset {
     pub fn fit_video_norm(&self, episodes: &[usize]) -> Result<VideoNorm, TrainError> {
         let [c, h, w] = self.episodes.first().map_or([0; 3], |e| e.video_dims);
         VideoNorm::fit(episodes.iter().map(|&e| self.episodes[e].video.as_slice()), c, h * w)
-            .map_err(|e| TrainError::Data { what: "video normalization".into(), detail: e.to_string() })
+            .map_err(crate::caused("video normalization"))
     }
 
     /// The physical joints of the episodes `episodes`, `N_JOINTS` per frame: what
@@ -298,10 +294,7 @@ impl Stage2Dataset {
     fn physical(&self, stats: &DatasetStats) -> Result<Physical, TrainError> {
         let denorm = |q: Quantity, v: &[f32]| {
             let mut v = v.to_vec();
-            stats
-                .denormalize(q, &mut v)
-                .map(|()| v)
-                .map_err(|e| TrainError::Data { what: "dataset statistics".into(), detail: e.to_string() })
+            stats.denormalize(q, &mut v).map(|()| v).map_err(crate::caused("dataset statistics"))
         };
         Ok(Physical {
             joints: self.episodes.iter().map(|e| denorm(Quantity::Joints, &e.joints)).collect::<Result<_, _>>()?,

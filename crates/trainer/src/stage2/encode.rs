@@ -52,9 +52,8 @@ pub fn encode_episode(
     };
     for frame in reader.frames(SyncConfig::default())? {
         let frame = frame?;
-        let size = camera_pair(&frame.cameras.overhead, &frame.cameras.wrist, &mut pending).map_err(|e| {
-            TrainError::Data { what: format!("{} frame {}", path.display(), frame.index), detail: e.to_string() }
-        })?;
+        let size = camera_pair(&frame.cameras.overhead, &frame.cameras.wrist, &mut pending)
+            .map_err(crate::caused(format!("{} frame {}", path.display(), frame.index)))?;
         match image_size {
             None => image_size = Some(size),
             Some(s) if s != size => {

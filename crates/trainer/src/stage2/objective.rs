@@ -148,7 +148,7 @@ pub fn stage2_loss(
         None => (None, None),
     };
     let prompts: Vec<&str> = batch.prompts.iter().map(String::as_str).collect();
-    let context = model.text.encode(&prompts, &device).map_err(|e| MotError::Input(e.to_string()))?;
+    let context = model.text.encode(&prompts, &device)?;
     let input = JointInput {
         video: video_in,
         video_t: noise.t_video.t.clone(),

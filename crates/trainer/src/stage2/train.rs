@@ -102,7 +102,7 @@ pub fn held_out_terms(
         let batch = data.batch(chunk, device);
         let noise = draw_noise(&batch, cfg.train.seed ^ 0x5eed_e7a1, k as u64, device);
         let t = stage2_loss(model, decoder, batch, noise, variant, cfg.weights())
-            .map_err(|e| TrainError::Data { what: "stage 2 evaluation".into(), detail: e.to_string() })?;
+            .map_err(crate::caused("stage 2 evaluation"))?;
         add_terms(&mut sum, &terms_of(&t), chunk.len() as f64);
     }
     let n = samples.len().max(1) as f64;
@@ -138,7 +138,7 @@ pub fn batch_gradients(
     let (grads, shards) = workers.gradients(model, n, precision, |replica, rows| {
         let share = rows.len() as f64 / n as f64;
         let t = stage2_loss(replica, decoder, batch.rows(rows.clone()), noise.rows(rows), variant, weights)
-            .map_err(|e| TrainError::Data { what: "stage 2 step".into(), detail: e.to_string() })?;
+            .map_err(crate::caused("stage 2 step"))?;
         let named = terms_of(&t);
         Ok::<_, TrainError>((t.total.mul_scalar(share * scale), (named, share)))
     })?;
@@ -158,7 +158,7 @@ pub fn train(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Trai
 
 fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
     let started = Instant::now();
-    let variant: Stage2Variant = cfg.variant.parse().map_err(config::ConfigError::Invalid)?;
+    let variant: Stage2Variant = cfg.variant.parse().map_err(config::ConfigError::Variant)?;
     let mot_cfg = MotConfig::preset(&cfg.model.preset).ok_or_else(|| {
         config::ConfigError::Invalid(format!("model.preset {:?}: expected tiny or paper", cfg.model.preset))
     })?;
@@ -192,10 +192,8 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     // Frozen Stage 1 modules.
     let s1_dir = stage1_checkpoint(Path::new(&cfg.data.stage1))?;
     let s1 = Checkpoint::open(&s1_dir)?;
-    let s1_cfg: Stage1Config = toml::from_str(&s1.config_toml).map_err(|e| TrainError::Data {
-        what: s1_dir.join(checkpoint::CONFIG_FILE).display().to_string(),
-        detail: e.to_string(),
-    })?;
+    let s1_cfg: Stage1Config = toml::from_str(&s1.config_toml)
+        .map_err(crate::caused(s1_dir.join(checkpoint::CONFIG_FILE).display().to_string()))?;
     let plain = opts.device.clone();
     let ad = plain.clone().autodiff();
     let saf = init::with_path_ids(s1.load_weights(s1_cfg.saf().init_autoencoder(&plain))?);
@@ -361,7 +359,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         recorded_on: match episodes.first() {
             Some(p) => Some(
                 tactile_io::episode::EpisodeReader::open(p)
-                    .map_err(|e| TrainError::Data { what: p.display().to_string(), detail: e.to_string() })?
+                    .map_err(crate::caused(p.display().to_string()))?
                     .index()
                     .meta
                     .robot
@@ -391,9 +389,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             "split": split,
             policy::spec::EXTRA_KEY: policy_spec,
         });
-        let bytes = optim
-            .into_bytes()
-            .map_err(|e| TrainError::Data { what: "optimizer state".into(), detail: e.to_string() })?;
+        let bytes = optim.into_bytes().map_err(crate::caused("optimizer state"))?;
         let files: [(&str, &[u8]); 1] = [(policy::spec::STAGE1_WEIGHTS_FILE, &s1_weights)];
         Ok::<_, TrainError>(ckpts.save_with_files(
             &info,
@@ -511,8 +507,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         wall_s: started.elapsed().as_secs_f64(),
         samples_per_s: if train_time > 0.0 { trained as f64 / train_time } else { 0.0 },
     };
-    let json = serde_json::to_string_pretty(&report)
-        .map_err(|e| TrainError::Data { what: "report".into(), detail: e.to_string() })?;
+    let json = serde_json::to_string_pretty(&report).map_err(crate::caused("report"))?;
     std::fs::write(run_dir.join("report.json"), json).map_err(crate::io(&run_dir, "writing report.json"))?;
     Ok(report)
 }
