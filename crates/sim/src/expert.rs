@@ -222,44 +222,40 @@ impl Scripted {
             }
             Phase::Close => {
                 match self.policy {
-                    Policy::Expert => {
+                    Policy::Expert | Policy::Observable => {
                         let f = trial.state.grip.force_n;
                         if f >= self.force_target {
                             self.next_phase(Phase::Lift, frame);
                         } else {
-                            // Fast to just outside the object, then slowly while watching the force.
+                            // The finest closing rate, used while watching the force.
                             let fine = if self.task == TaskKind::Chip { 0.004 } else { 0.06 };
-                            // Fast to 1 mm outside the object, slower to 0.2 mm, then finely.
-                            self.opening_mm = if self.opening_mm > width + 1.0 {
-                                (self.opening_mm - 1.5).max(width + 1.0)
-                            } else if self.opening_mm > width + 0.2 {
-                                (self.opening_mm - 0.05).max(width + 0.2)
-                            } else {
-                                (self.opening_mm - fine).max(0.0)
-                            };
-                        }
-                    }
-                    Policy::Observable => {
-                        let f = trial.state.grip.force_n;
-                        if f >= self.force_target {
-                            self.next_phase(Phase::Lift, frame);
-                        } else {
-                            // Fast to 1 mm outside the largest object vision allows (the chip's
-                            // thickest; the cherry's size estimate plus two of its errors), then
-                            // at a steady rate until the pads touch, then finely while watching
-                            // the force: every switch is on something the sensors show.
-                            let (outside, steady, fine) = if self.task == TaskKind::Chip {
-                                (tasks::CHIP_THICKNESS_RANGE_MM[1] + 1.0, 0.03, 0.004)
-                            } else {
-                                (self.vision_size_mm + 2.0 * CHERRY_SIZE_ERROR_MM + 1.0, 0.3, 0.06)
-                            };
                             let o = self.opening_mm;
-                            self.opening_mm = if f > TOUCH_N {
-                                (o - fine).max(0.0)
-                            } else if o > outside {
-                                (o - 1.5).max(outside)
+                            self.opening_mm = if self.policy == Policy::Expert {
+                                // Fast to 1 mm outside the object, slower to 0.2 mm, then finely.
+                                if o > width + 1.0 {
+                                    (o - 1.5).max(width + 1.0)
+                                } else if o > width + 0.2 {
+                                    (o - 0.05).max(width + 0.2)
+                                } else {
+                                    (o - fine).max(0.0)
+                                }
                             } else {
-                                (o - steady).max(0.0)
+                                // Fast to 1 mm outside the largest object vision allows (the
+                                // chip's thickest; the cherry's size estimate plus two of its
+                                // errors), then at a steady rate until the pads touch, then
+                                // finely: every switch is on something the sensors show.
+                                let (outside, steady) = if self.task == TaskKind::Chip {
+                                    (tasks::CHIP_THICKNESS_RANGE_MM[1] + 1.0, 0.03)
+                                } else {
+                                    (self.vision_size_mm + 2.0 * CHERRY_SIZE_ERROR_MM + 1.0, 0.3)
+                                };
+                                if f > TOUCH_N {
+                                    (o - fine).max(0.0)
+                                } else if o > outside {
+                                    (o - 1.5).max(outside)
+                                } else {
+                                    (o - steady).max(0.0)
+                                }
                             };
                         }
                     }
