@@ -57,6 +57,31 @@ pub enum DeployError {
         /// Why.
         detail: String,
     },
+    /// A checkpoint names a Stage 2 variant this build does not know.
+    #[error("{}: {source}", path.display())]
+    Variant {
+        /// The checkpoint's info file.
+        path: PathBuf,
+        /// The unknown name.
+        #[source]
+        source: policy::UnknownVariant,
+    },
+    /// A checkpoint written before policies carried their Stage 1 weights names a Stage 1
+    /// checkpoint that cannot be opened.
+    #[error(
+        "{}: it carries no Stage 1 weights (written before policies carried them), and its frozen Stage 1 checkpoint {}: {source}",
+        path.display(),
+        stage1.display()
+    )]
+    LegacyStage1 {
+        /// The policy checkpoint.
+        path: PathBuf,
+        /// The Stage 1 checkpoint it names.
+        stage1: PathBuf,
+        /// Why it does not open.
+        #[source]
+        source: Box<checkpoint::CheckpointError>,
+    },
     /// A checkpoint's policy spec does not describe a network this build can rebuild.
     #[error("{}: {source}", path.display())]
     Spec {

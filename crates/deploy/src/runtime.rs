@@ -147,7 +147,7 @@ impl PolicyRuntime {
         let spec_err = |source| DeployError::Spec { path: info.clone(), source };
         let spec = PolicySpec::from_extra(&ck.info.extra).map_err(spec_err)?;
         let variant: Stage2Variant =
-            spec.variant.parse().map_err(|e: policy::UnknownVariant| bad(&info, e.to_string()))?;
+            spec.variant.parse().map_err(|source| DeployError::Variant { path: info.clone(), source })?;
         let mot = spec.mot_config().map_err(spec_err)?;
         if spec.appearance != "pixel_unshuffle" {
             return Err(bad(
@@ -162,14 +162,10 @@ impl PolicyRuntime {
             Some(file) => file,
             None => {
                 let s1_path = PathBuf::from(&spec.stage1_checkpoint);
-                Checkpoint::open(&s1_path).map_err(|e| {
-                    bad(
-                        &dir,
-                        format!(
-                            "it carries no {STAGE1_WEIGHTS_FILE} (written before policies carried their Stage 1 weights), and its frozen Stage 1 checkpoint {}: {e}",
-                            s1_path.display()
-                        ),
-                    )
+                Checkpoint::open(&s1_path).map_err(|source| DeployError::LegacyStage1 {
+                    path: dir.clone(),
+                    stage1: s1_path.clone(),
+                    source: Box::new(source),
                 })?;
                 s1_path.join(checkpoint::WEIGHTS_FILE)
             }

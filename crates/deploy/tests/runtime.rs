@@ -136,6 +136,13 @@ fn unusable_checkpoints_and_inputs_are_named() {
     PolicyRuntime::load(&path, &device, RuntimeOptions::default()).expect("a legacy policy loads from the path");
     let other = saf::network::SafConfig::paper().init_autoencoder(&device);
     std::fs::remove_dir_all(dir.path().join("stage1")).unwrap();
+    // Its Stage 1 checkpoint gone: the error names both and keeps the checkpoint's own error.
+    let e = load(&path);
+    assert!(
+        matches!(&e, DeployError::LegacyStage1 { stage1, .. } if stage1.ends_with("stage1"))
+            && std::error::Error::source(&e).is_some(),
+        "{e}"
+    );
     checkpoint::save(
         &dir.path().join("stage1"),
         &checkpoint::CheckpointInfo::new("stage1", 1, 0),
@@ -155,6 +162,16 @@ fn unusable_checkpoints_and_inputs_are_named() {
     std::fs::write(&copy, &tampered).unwrap();
     let e = load(&path).to_string();
     assert!(e.contains("weights hash") && e.contains(policy::spec::STAGE1_WEIGHTS_FILE), "{e}");
+
+    // A variant this build does not know is refused as such, with the name.
+    let dir = tempfile::tempdir().unwrap();
+    let path = untrained_tacwam(dir.path(), &device);
+    let info = path.join(checkpoint::INFO_FILE);
+    let text = std::fs::read_to_string(&info).unwrap();
+    assert_eq!(text.matches("\"tacwam\"").count(), 1, "{text}");
+    std::fs::write(&info, text.replace("\"tacwam\"", "\"tac_wam\"")).unwrap();
+    let e = load(&path);
+    assert!(matches!(e, DeployError::Variant { .. }) && e.to_string().contains("tac_wam"), "{e}");
 
     let dir = tempfile::tempdir().unwrap();
     let path = write_untrained_policy(dir.path(), Stage2Variant::WoHistory, tiny(), "tiny", &stats, &device).unwrap();

@@ -56,12 +56,13 @@ pub enum PlotError {
         why: &'static str,
     },
     /// Drawing failed inside plotters.
-    #[error("chart {title:?}: drawing failed: {detail}")]
+    #[error("chart {title:?}: drawing failed: {source}")]
     Draw {
         /// The chart title.
         title: String,
-        /// The backend's message.
-        detail: String,
+        /// The drawing backend's error.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
     },
     /// Writing a file failed.
     #[error("{}: {source}", path.display())]
@@ -192,8 +193,8 @@ impl LineChart {
         writer.finish().map_err(|e| werr(e.into()))
     }
 
-    fn draw_error<E: std::fmt::Display>(&self, e: E) -> PlotError {
-        PlotError::Draw { title: self.title.clone(), detail: e.to_string() }
+    fn draw_error<E: std::error::Error + Send + Sync + 'static>(&self, e: E) -> PlotError {
+        PlotError::Draw { title: self.title.clone(), source: Box::new(e) }
     }
 
     /// Data bounds after checking every point.

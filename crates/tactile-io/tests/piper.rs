@@ -8,7 +8,7 @@ use tactile_io::piper::protocol::{
     Angle, ArmStatus, Current, EStop, Effort, EffortCommand, GripperCode, JointSpeed, ProtocolError, Stroke,
 };
 use tactile_io::piper::{
-    ArmConfig, ArmError, CanBus, CanFrame, Command, Faults, Feedback, MemoryBus, PiperArm, SimulatedPiper,
+    ArmConfig, ArmError, ArmFault, CanBus, CanFrame, Command, Faults, Feedback, MemoryBus, PiperArm, SimulatedPiper,
 };
 
 fn hex(f: &CanFrame) -> String {
@@ -261,16 +261,16 @@ fn stale_feedback_and_fatal_status_latch_a_fault_and_send_the_e_stop() {
     arm.enable().unwrap();
     peer.inject(Faults { drop_feedback: true, ..Faults::default() });
     wait_for("the stale fault", || arm.fault().is_some());
-    assert!(arm.fault().unwrap().contains("stale"), "{:?}", arm.fault());
+    assert!(matches!(arm.fault(), Some(ArmFault::Stale(_))), "{:?}", arm.fault());
     wait_for("the e-stop frame", || peer.state().estopped);
     let e = arm.set_target(HOME).unwrap_err();
-    assert!(matches!(e, ArmError::Fault(_)), "{e}");
+    assert!(matches!(e, ArmError::Fault(ArmFault::Stale(_))), "{e}");
 
     let (arm, peer) = connected();
     arm.enable().unwrap();
     peer.inject(Faults { status: Some(ArmStatus::Collision), ..Faults::default() });
     wait_for("the collision fault", || arm.fault().is_some());
-    assert!(arm.fault().unwrap().contains("Collision"));
+    assert!(matches!(arm.fault(), Some(ArmFault::Status(ArmStatus::Collision))), "{:?}", arm.fault());
     wait_for("the e-stop frame", || peer.state().estopped);
 }
 

@@ -67,6 +67,15 @@ pub enum ConfigError {
     /// The merged table does not form a valid config (e.g. a value out of range).
     #[error("invalid config: {0}")]
     Invalid(String),
+    /// A value is refused by the part of the system it configures, which says why.
+    #[error("invalid config: {key}")]
+    Refused {
+        /// The dotted key.
+        key: &'static str,
+        /// The refusal.
+        #[source]
+        source: Box<dyn std::error::Error + Send + Sync>,
+    },
 }
 
 fn type_name(v: &Value) -> &'static str {

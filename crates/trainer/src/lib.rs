@@ -90,13 +90,20 @@ pub enum TrainError {
         /// The run folder.
         dir: PathBuf,
     },
-    /// A checkpoint cannot be resumed from.
-    #[error("cannot resume from {dir}: {detail}")]
-    Resume {
+    /// A checkpoint cannot be resumed from: it holds no optimizer state.
+    #[error("cannot resume from {dir}: the checkpoint has no optimizer state")]
+    NoOptimizerState {
         /// The checkpoint.
         dir: PathBuf,
-        /// Why.
-        detail: String,
+    },
+    /// A checkpoint's optimizer state does not load into this run's optimizer.
+    #[error("cannot resume from {dir}: its optimizer state does not load")]
+    OptimizerState {
+        /// The checkpoint.
+        dir: PathBuf,
+        /// What burn's record loader said.
+        #[source]
+        source: burn::store::RecordError,
     },
     /// A tensor could not be read back to the host.
     #[error("reading back {what}: {source}")]

@@ -93,13 +93,10 @@ pub(crate) fn resume<M: Module>(
 ) -> Result<(M, ModuleOptimizer, u64), TrainError> {
     let ckpt = Checkpoint::open(dir)?;
     let model = crate::init::with_path_ids(ckpt.load_weights(model)?);
-    let bytes = ckpt.optimizer_state()?.ok_or_else(|| TrainError::Resume {
-        dir: dir.to_path_buf(),
-        detail: "the checkpoint has no optimizer state".into(),
-    })?;
+    let bytes = ckpt.optimizer_state()?.ok_or_else(|| TrainError::NoOptimizerState { dir: dir.to_path_buf() })?;
     let optim = optim
         .from_bytes(burn::tensor::Bytes::from_bytes_vec(bytes))
-        .map_err(|e| TrainError::Resume { dir: dir.to_path_buf(), detail: format!("optimizer state: {e}") })?;
+        .map_err(|source| TrainError::OptimizerState { dir: dir.to_path_buf(), source })?;
     Ok((model, optim, ckpt.info.step))
 }
 

@@ -141,4 +141,19 @@ fn stage2_is_deterministic_resumable_and_cached() {
     // Unknown variants are named.
     let e = train(&config(&data, &s1, &a_root, "tac_wam"), &RunOptions::quiet_cpu()).unwrap_err().to_string();
     assert!(e.contains("tac_wam") && e.contains("tacwam"), "{e}");
+    // A proprio lag outside the history window is refused under its key, and the refusal
+    // carries the proprio encoder's own error as its cause (it was flattened to text before).
+    let mut l = config(&data, &s1, &a_root, "tacwam");
+    l.model.proprio_lags = vec![1000];
+    l.output_dir = tmp.path().join("l/{variant}").display().to_string();
+    let e = train(&l, &RunOptions::quiet_cpu()).unwrap_err();
+    assert!(e.to_string().contains("model.proprio_lags"), "{e}");
+    let cause = std::error::Error::source(&e).expect("a cause");
+    assert!(
+        matches!(
+            cause.downcast_ref::<policy::proprio::ProprioError>(),
+            Some(policy::proprio::ProprioError::Lag { lag: 1000, .. })
+        ),
+        "{cause}"
+    );
 }

@@ -113,11 +113,35 @@ pub enum ArmError {
         hi: f64,
     },
     /// A fault latched (the e-stop frame was sent); reconnect to go on.
-    #[error("arm fault: {0}")]
-    Fault(String),
+    #[error("arm fault")]
+    Fault(#[source] ArmFault),
     /// The I/O thread ended.
     #[error("the CAN I/O thread ended")]
     Gone,
+}
+
+/// Why the arm latched a fault and stopped commanding.
+#[derive(Clone, Debug, thiserror::Error)]
+pub enum ArmFault {
+    /// The arm's status frame reports a state it cannot go on from (e-stop, joint
+    /// communication error, collision).
+    #[error("the arm reports {0:?}")]
+    Status(ArmStatus),
+    /// Joint feedback stopped arriving while commanding.
+    #[error("joint feedback stale for {0:?}")]
+    Stale(Duration),
+    /// No joint feedback at all while commanding.
+    #[error("no joint feedback")]
+    NoFeedback,
+    /// The host asked for the e-stop.
+    #[error("emergency stop requested by the host")]
+    Requested,
+    /// The CAN bus failed; the I/O thread ended.
+    #[error("the CAN bus failed")]
+    Bus(#[source] Arc<BusError>),
+    /// A command could not be encoded (a target outside what the protocol can carry).
+    #[error("a command could not be encoded")]
+    Encode(#[source] ProtocolError),
 }
 
 struct Shared {
@@ -125,7 +149,7 @@ struct Shared {
     target: Mutex<Option<[f64; 7]>>,
     commanding: AtomicBool,
     stop: AtomicBool,
-    fault: Mutex<Option<String>>,
+    fault: Mutex<Option<ArmFault>>,
 }
 
 /// Disables the arm from another thread (a Ctrl-C handler) while the driver is in use.
@@ -245,14 +269,14 @@ impl PiperArm {
     }
 
     /// The latched fault, if any.
-    pub fn fault(&self) -> Option<String> {
+    pub fn fault(&self) -> Option<ArmFault> {
         lock(&self.shared.fault).clone()
     }
 
     /// Sends the e-stop frame and stops commanding.
     pub fn emergency_stop(&self) -> Result<(), ArmError> {
         self.shared.commanding.store(false, Ordering::SeqCst);
-        latch(&self.shared, "emergency stop requested by the host");
+        latch(&self.shared, ArmFault::Requested);
         self.send(Command::EmergencyStop(EStop::Stop))
     }
 
@@ -280,10 +304,10 @@ impl Drop for PiperArm {
     }
 }
 
-fn latch(shared: &Shared, why: &str) {
+fn latch(shared: &Shared, why: ArmFault) {
     let mut f = lock(&shared.fault);
     if f.is_none() {
-        *f = Some(why.to_string());
+        *f = Some(why);
     }
 }
 
@@ -340,18 +364,19 @@ fn io_thread(mut bus: impl CanBus, s: &Shared, rx: &mpsc::Receiver<Command>, con
     let period = Duration::from_secs_f64(1.0 / config.command_rate_hz.max(1.0));
     let mut next = Instant::now();
     let mut seen = [false; 3];
-    let fail = |why: String| latch(s, &why);
+    let fail = |why: ArmFault| latch(s, why);
+    let bus_failed = |e: BusError| latch(s, ArmFault::Bus(Arc::new(e)));
     while !s.stop.load(Ordering::SeqCst) {
         // One-off commands first.
         while let Ok(c) = rx.try_recv() {
             match c.encode() {
                 Ok(f) => {
                     if let Err(e) = bus.send(&f) {
-                        fail(e.to_string());
+                        bus_failed(e);
                         return;
                     }
                 }
-                Err(e) => fail(e.to_string()),
+                Err(e) => fail(ArmFault::Encode(e)),
             }
         }
         // Feedback until the next cycle.
@@ -375,7 +400,7 @@ fn io_thread(mut bus: impl CanBus, s: &Shared, rx: &mpsc::Receiver<Command>, con
                     }
                 }
                 Err(e) => {
-                    fail(e.to_string());
+                    bus_failed(e);
                     return;
                 }
             }
@@ -389,9 +414,9 @@ fn io_thread(mut bus: impl CanBus, s: &Shared, rx: &mpsc::Receiver<Command>, con
             (st.status, st.joint_age())
         };
         let fatal = match (status, age) {
-            (Some(st), _) if st.is_fatal() => Some(format!("the arm reports {st:?}")),
-            (_, Some(a)) if a > config.stale_after => Some(format!("joint feedback stale for {a:?}")),
-            (_, None) => Some("no joint feedback".into()),
+            (Some(st), _) if st.is_fatal() => Some(ArmFault::Status(st)),
+            (_, Some(a)) if a > config.stale_after => Some(ArmFault::Stale(a)),
+            (_, None) => Some(ArmFault::NoFeedback),
             _ => None,
         };
         if let Some(why) = fatal {
@@ -409,12 +434,12 @@ fn io_thread(mut bus: impl CanBus, s: &Shared, rx: &mpsc::Receiver<Command>, con
                     if let Ok(f) = c.encode()
                         && let Err(e) = bus.send(&f)
                     {
-                        fail(e.to_string());
+                        bus_failed(e);
                         return;
                     }
                 }
             }
-            Err(e) => fail(e.to_string()),
+            Err(e) => fail(ArmFault::Encode(e)),
         }
     }
 }

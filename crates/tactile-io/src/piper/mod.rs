@@ -19,7 +19,7 @@ pub mod protocol;
 #[cfg(unix)]
 pub mod robot;
 
-pub use arm::{ArmConfig, ArmError, ArmState, PiperArm};
+pub use arm::{ArmConfig, ArmError, ArmFault, ArmState, PiperArm};
 pub use bus::{BusError, CanBus, MemoryBus};
 pub use listen::{BusListener, Teleop};
 pub use peer::{Faults, SimulatedPiper};

@@ -52,7 +52,7 @@ impl CanFrame {
 }
 
 /// Why a frame could not be encoded or decoded.
-#[derive(Debug, thiserror::Error, PartialEq)]
+#[derive(Clone, Debug, thiserror::Error, PartialEq)]
 pub enum ProtocolError {
     /// The id is not one of the protocol's (or not an 11-bit id).
     #[error("CAN id 0x{id:03X}: {detail}")]

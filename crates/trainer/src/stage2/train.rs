@@ -278,7 +278,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     // The runtime keeps the history window's frames, so a lag must lie inside it.
     proprio
         .validate(data.geometry.history)
-        .map_err(|e| config::ConfigError::Invalid(format!("model.proprio_lags: {e}")))?;
+        .map_err(|e| config::ConfigError::Refused { key: "model.proprio_lags", source: e.into() })?;
     let data = data.with_proprio(proprio.clone(), &stats)?;
     let video_norm = match fit_video_norm {
         true => data.fit_video_norm(&train_eps)?,
