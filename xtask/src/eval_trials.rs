@@ -14,7 +14,7 @@ use sim::tasks::TaskKind;
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Stage 2 checkpoints or run folders, comma-separated; default: every run under runs/stage2.
+    /// Stage 2 checkpoints or run folders, comma-separated; default: every run under runs/stage2 (not the `<run>.previous-N` folders `train --fresh` moved aside).
     #[arg(long, value_delimiter = ',')]
     checkpoints: Vec<PathBuf>,
     /// Tasks, comma-separated (chip, cherry, wiping, twirling) or `all`.
@@ -95,7 +95,9 @@ fn default_checkpoints(root: &Path) -> anyhow::Result<Vec<PathBuf>> {
     })?;
     for e in entries {
         let p = e?.path();
-        if p.is_dir() && checkpoint::resolve(&p).ok().flatten().is_some() {
+        // Runs that `train --fresh` moved aside are not "every trained policy": they may name a
+        // Stage 1 that has since been retrained (and then refuse to load).
+        if p.is_dir() && !trainer::run::is_moved_aside(&p) && checkpoint::resolve(&p).ok().flatten().is_some() {
             out.push(p);
         }
     }

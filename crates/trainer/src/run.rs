@@ -85,6 +85,15 @@ pub(crate) fn claim_run_dir(run_dir: &Path, opts: &RunOptions) -> Result<(), Tra
     std::fs::create_dir_all(run_dir).map_err(crate::io(run_dir, "creating"))
 }
 
+/// Whether `path` is an earlier run that `--fresh` moved aside (`<folder>.previous-<n>`), which
+/// tools that gather "every run" leave out: it may name a Stage 1 that has since been retrained.
+pub fn is_moved_aside(path: &Path) -> bool {
+    path.file_name()
+        .and_then(|n| n.to_str())
+        .and_then(|n| n.rsplit_once(".previous-"))
+        .is_some_and(|(stem, n)| !stem.is_empty() && !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
+}
+
 /// Restores `model` and `optim` from the checkpoint in `dir` and returns them with its step.
 pub(crate) fn resume<M: Module>(
     dir: &Path,
@@ -107,5 +116,26 @@ pub(crate) fn total_steps(epochs: u64, max_steps: u64, steps_per_epoch: u64) -> 
         (_, 0) => epochs * steps_per_epoch,
         (0, m) => m,
         (e, m) => (e * steps_per_epoch).min(m),
+    }
+}
+
+#[cfg(test)]
+mod moved_aside_tests {
+    use super::*;
+
+    #[test]
+    fn the_names_fresh_gives_earlier_runs_are_recognised_and_nothing_else() {
+        let tmp = tempfile::tempdir().unwrap();
+        let run = tmp.path().join("tacwam");
+        std::fs::create_dir_all(&run).unwrap();
+        let opts = RunOptions { fresh: true, ..RunOptions::quiet_cpu() };
+        claim_run_dir(&run, &opts).unwrap();
+        let aside = tmp.path().join("tacwam.previous-1");
+        assert!(aside.is_dir() && is_moved_aside(&aside));
+        assert!(!is_moved_aside(&run));
+        for other in ["tacwam.previous-", "tacwam.previous-x1", ".previous-3", "previous-2", "tacwam.prev-1"] {
+            assert!(!is_moved_aside(Path::new(other)), "{other}");
+        }
+        assert!(is_moved_aside(Path::new("runs/stage2/fast_wam.previous-12")));
     }
 }
