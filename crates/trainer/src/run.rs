@@ -77,7 +77,7 @@ pub(crate) fn claim_run_dir(run_dir: &Path, opts: &RunOptions) -> Result<(), Tra
     if opts.fresh && !opts.resume && run_dir.exists() {
         let name = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
         let aside = (1..)
-            .map(|n| run_dir.with_file_name(format!("{name}.previous-{n}")))
+            .map(|n| run_dir.with_file_name(format!("{name}{MOVED_ASIDE}{n}")))
             .find(|p| !p.exists())
             .expect("an unbounded range has a free name");
         std::fs::rename(run_dir, &aside).map_err(crate::io(run_dir, "moving the earlier run aside"))?;
@@ -85,12 +85,15 @@ pub(crate) fn claim_run_dir(run_dir: &Path, opts: &RunOptions) -> Result<(), Tra
     std::fs::create_dir_all(run_dir).map_err(crate::io(run_dir, "creating"))
 }
 
+/// What `--fresh` puts between a run folder's name and its number when it moves the run aside.
+const MOVED_ASIDE: &str = ".previous-";
+
 /// Whether `path` is an earlier run that `--fresh` moved aside (`<folder>.previous-<n>`), which
 /// tools that gather "every run" leave out: it may name a Stage 1 that has since been retrained.
 pub fn is_moved_aside(path: &Path) -> bool {
     path.file_name()
         .and_then(|n| n.to_str())
-        .and_then(|n| n.rsplit_once(".previous-"))
+        .and_then(|n| n.rsplit_once(MOVED_ASIDE))
         .is_some_and(|(stem, n)| !stem.is_empty() && !n.is_empty() && n.bytes().all(|b| b.is_ascii_digit()))
 }
 
