@@ -7,8 +7,9 @@ use backend::DeviceChoice;
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Checkpoint folder, or a run folder (its latest checkpoint).
-    #[arg(long, default_value = "runs/stage1")]
+    /// Checkpoint folder, or a run folder (its latest checkpoint); default: the Stage 1 run the
+    /// default `cargo xtask train` (the `sim` preset) writes.
+    #[arg(long, default_value = "runs/sim/stage1")]
     checkpoint: PathBuf,
     /// Episode folder (default: the run's data.dir).
     #[arg(long)]

@@ -1,6 +1,6 @@
 //! `cargo xtask eval-trials`: closed-loop trials of trained policies on the simulator's four
 //! tasks, with the paper's tables and force-rollout figures. With no arguments it evaluates
-//! every Stage 2 run under `runs/stage2/` (what `cargo xtask train` produced) and the scripted
+//! every Stage 2 run under `runs/sim/` and `runs/stage2/` (what `cargo xtask train` produced) and the scripted
 //! references, 20 trials per task. The logic lives in the `eval` and `deploy` crates.
 
 use std::path::{Path, PathBuf};
@@ -14,7 +14,8 @@ use sim::tasks::TaskKind;
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Stage 2 checkpoints or run folders, comma-separated; default: every run under runs/stage2 (not the `<run>.previous-N` folders `train --fresh` moved aside).
+    /// Stage 2 checkpoints or run folders, comma-separated; default: every Stage 2 run under
+    /// runs/sim and runs/stage2 (not the `<run>.previous-N` folders `train --fresh` moved aside).
     #[arg(long, value_delimiter = ',')]
     checkpoints: Vec<PathBuf>,
     /// Tasks, comma-separated (chip, cherry, wiping, twirling) or `all`.
@@ -36,7 +37,9 @@ pub(crate) struct Args {
     #[arg(long, default_value = "tiny")]
     sensors: String,
     /// Overhead camera placement in the simulator (wide, workspace), as the policy's
-    /// demonstrations were recorded (`gen-demos --framing`); default: the sensor preset's.
+    /// demonstrations were recorded (`gen-demos --framing`); default: with neither this nor
+    /// --camera-px, the camera size and framing the policies' demonstrations name, else the
+    /// sensor preset's.
     #[arg(long)]
     framing: Option<sim::rig::Framing>,
     /// Scripted reference controllers run on the same conditions (expert, open-loop; `none`).
@@ -55,8 +58,9 @@ pub(crate) struct Args {
     #[arg(long, default_value_t = 32)]
     n_action_steps: usize,
     /// Action chunks sampled from independent noise and averaged per inference (1: one sample,
-    /// the paper).
-    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=64))]
+    /// the paper's sampler; the default 4 beat 1 on every recipe measured, rows 14, 16 and 37 of
+    /// docs/policies.md).
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=64))]
     samples: u32,
     /// Charge inference slower than this many ms to the simulated world (held ticks); default:
     /// the world waits for the policy.
@@ -87,23 +91,64 @@ fn parse_tasks(s: &str) -> anyhow::Result<Vec<TaskKind>> {
     s.split(',').map(|t| t.trim().parse::<TaskKind>().map_err(|e| anyhow::anyhow!("--tasks: {e}"))).collect()
 }
 
-/// Every run folder under `root` with a checkpoint, sorted.
-fn default_checkpoints(root: &Path) -> anyhow::Result<Vec<PathBuf>> {
+/// The folders `cargo xtask train` writes Stage 2 runs to: the `sim` preset's (the default)
+/// and the other presets'.
+const DEFAULT_ROOTS: [&str; 2] = ["runs/sim", "runs/stage2"];
+
+/// Every Stage 2 run folder with a checkpoint under the `roots` that exist, sorted per root.
+fn default_checkpoints(roots: &[&Path]) -> anyhow::Result<Vec<PathBuf>> {
     let mut out = Vec::new();
-    let entries = std::fs::read_dir(root).with_context(|| {
-        format!("{}: no Stage 2 runs (run `cargo xtask train` first, or pass --checkpoints)", root.display())
-    })?;
-    for e in entries {
-        let p = e?.path();
-        // Runs that `train --fresh` moved aside are not "every trained policy": they may name a
-        // Stage 1 that has since been retrained (and then refuse to load).
-        if p.is_dir() && !trainer::run::is_moved_aside(&p) && checkpoint::resolve(&p).ok().flatten().is_some() {
-            out.push(p);
+    for root in roots.iter().filter(|r| r.is_dir()) {
+        let mut found = Vec::new();
+        for e in std::fs::read_dir(root).with_context(|| format!("reading {}", root.display()))? {
+            let p = e?.path();
+            // Runs that `train --fresh` moved aside are not "every trained policy": they may name a
+            // Stage 1 that has since been retrained (and then refuse to load).
+            if !p.is_dir() || trainer::run::is_moved_aside(&p) {
+                continue;
+            }
+            // Only Stage 2 runs are policies (`runs/sim/stage1` is the Stage 1 run beside them).
+            let Some(dir) = checkpoint::resolve(&p).ok().flatten() else { continue };
+            if checkpoint::Checkpoint::open(&dir).is_ok_and(|ck| ck.info.kind == "stage2") {
+                found.push(p);
+            }
+        }
+        found.sort();
+        out.extend(found);
+    }
+    let names: Vec<String> = roots.iter().map(|r| r.display().to_string()).collect();
+    anyhow::ensure!(
+        !out.is_empty(),
+        "no Stage 2 run with a checkpoint under {} (run `cargo xtask train` first, or pass --checkpoints)",
+        names.join(" or ")
+    );
+    Ok(out)
+}
+
+/// The camera size and overhead framing the policies' simulated demonstrations were recorded
+/// with (`sim::demos::robot_description`), when they name one; an error when two disagree.
+fn recorded_setup(methods: &[Method]) -> anyhow::Result<Option<(u32, sim::rig::Framing)>> {
+    let mut setup: Option<(u32, sim::rig::Framing, PathBuf)> = None;
+    for m in methods {
+        let MethodSource::Checkpoint(p) = &m.source else { continue };
+        let Some(dir) = checkpoint::resolve(p)? else { continue };
+        let spec = policy::PolicySpec::from_extra(&checkpoint::Checkpoint::open(&dir)?.info.extra)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+        let Some((px, framing)) = spec.recorded_on.as_deref().and_then(sim::demos::parse_robot_description) else {
+            continue;
+        };
+        match &setup {
+            None => setup = Some((px, framing, p.clone())),
+            Some((px0, framing0, p0)) => anyhow::ensure!(
+                (*px0, *framing0) == (px, framing),
+                "{} was trained on {px0} px cameras with the {framing0} overhead framing, {} on {px} px with {framing}: \
+                 evaluate them separately, or pass --framing and --camera-px",
+                p0.display(),
+                p.display()
+            ),
         }
     }
-    out.sort();
-    anyhow::ensure!(!out.is_empty(), "{}: no Stage 2 run has a checkpoint yet", root.display());
-    Ok(out)
+    Ok(setup.map(|(px, framing, _)| (px, framing)))
 }
 
 fn method_name(path: &Path) -> anyhow::Result<String> {
@@ -236,7 +281,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         other => anyhow::bail!("--record `{other}`: expected all, failures or none"),
     };
     let paths = if args.checkpoints.is_empty() {
-        default_checkpoints(Path::new("runs/stage2"))?
+        default_checkpoints(&DEFAULT_ROOTS.map(Path::new))?
     } else {
         args.checkpoints.clone()
     };
@@ -262,7 +307,19 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let device = args.device.device()?;
-    let env = crate::sim_check::env_config("--sensors", &args.sensors, args.hardware.camera_px, args.framing)?;
+    // Without --framing and --camera-px the simulator is set up as the policies' demonstrations
+    // were recorded.
+    let (camera_px, framing) = match (args.hardware.camera_px, args.framing, args.robot.as_str()) {
+        (None, None, "sim") => match recorded_setup(&methods)? {
+            Some((px, framing)) => {
+                println!("simulator: {px} px cameras, {framing} overhead framing (as the policies' demonstrations)");
+                (Some(px), Some(framing))
+            }
+            None => (None, None),
+        },
+        (px, framing, _) => (px, framing),
+    };
+    let env = crate::sim_check::env_config("--sensors", &args.sensors, camera_px, framing)?;
     if args.robot == "sim" {
         // A policy trained on simulated demonstrations names their camera setup: refuse another.
         let here = sim::demos::robot_description(&env);
@@ -385,4 +442,71 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
 
 fn runtime_options(args: &Args) -> deploy::RuntimeOptions {
     deploy::RuntimeOptions { samples: args.samples as usize, ..Default::default() }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A run folder with one checkpoint of `kind` (the weights are a stand-in).
+    fn run_with(dir: &Path, kind: &str) {
+        let device = backend::cpu();
+        let model = burn::nn::LinearConfig::new(2, 2).init(&device);
+        let info = checkpoint::CheckpointInfo::new(kind, 1, 0);
+        checkpoint::CheckpointSet::new(dir.join("checkpoints"))
+            .save(&info, &model, "", &checkpoint::doc_stats(), None, 0)
+            .expect("checkpoint");
+    }
+
+    #[test]
+    fn default_checkpoints_gather_stage2_runs_of_both_roots_and_skip_stage1_and_moved_aside_runs() {
+        let tmp = tempfile::tempdir().expect("temp dir");
+        let (sim_root, stage2_root) = (tmp.path().join("sim"), tmp.path().join("stage2"));
+        run_with(&sim_root.join("tacwam"), "stage2");
+        run_with(&sim_root.join("stage1"), "stage1");
+        run_with(&sim_root.join("tacwam.previous-1"), "stage2");
+        run_with(&stage2_root.join("fast_wam"), "stage2");
+        std::fs::create_dir_all(stage2_root.join("empty")).expect("folder");
+        let missing = tmp.path().join("absent");
+        let found = default_checkpoints(&[&sim_root, &missing, &stage2_root]).expect("runs");
+        assert_eq!(found, vec![sim_root.join("tacwam"), stage2_root.join("fast_wam")]);
+        let err = default_checkpoints(&[&missing]).expect_err("no runs").to_string();
+        assert!(err.contains("absent") && err.contains("cargo xtask train"), "{err}");
+    }
+
+    #[test]
+    fn the_simulator_follows_the_policies_recorded_setup_and_refuses_a_mix() {
+        let tmp = tempfile::tempdir().expect("temp dir");
+        let (stats, device) = (checkpoint::doc_stats(), backend::cpu());
+        let policy = |name: &str, recorded: &str| -> PathBuf {
+            let dir = deploy::testing::write_untrained_policy(
+                &tmp.path().join(name),
+                policy::Stage2Variant::Tacwam,
+                mot_generator::config::MotConfig::tiny(),
+                "tiny",
+                &stats,
+                &device,
+            )
+            .expect("policy");
+            // As a run on those demonstrations records it.
+            let info = dir.join(checkpoint::INFO_FILE);
+            let mut v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&info).expect("info")).expect("json");
+            v["extra"][policy::spec::EXTRA_KEY]["recorded_on"] = recorded.into();
+            std::fs::write(&info, v.to_string()).expect("info");
+            dir
+        };
+        let method = |p: &PathBuf| Method { name: "m".into(), source: MethodSource::Checkpoint(p.clone()) };
+        let ws = policy("ws", "sim-piper; cameras 64 px; overhead workspace");
+        let wide = policy("wide", "sim-piper; cameras 64 px; overhead wide");
+        let real = policy("real", "agilex-piper@can0");
+        let scripted = Method { name: "expert".into(), source: MethodSource::Scripted(sim::expert::Policy::Expert) };
+        assert_eq!(
+            recorded_setup(&[method(&real), method(&ws), scripted]).expect("one setup"),
+            Some((64, sim::rig::Framing::Workspace))
+        );
+        assert_eq!(recorded_setup(&[method(&real)]).expect("none"), None);
+        let err = recorded_setup(&[method(&ws), method(&wide)]).expect_err("a mix").to_string();
+        assert!(err.contains("workspace") && err.contains("wide") && err.contains("--framing"), "{err}");
+    }
 }

@@ -10,8 +10,9 @@ use eval::replay::{EpisodeReplay, markdown, replay_episode, summarize};
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Policy checkpoint, or a Stage 2 run folder (its latest checkpoint).
-    #[arg(long, default_value = "runs/stage2/tacwam")]
+    /// Policy checkpoint, or a Stage 2 run folder (its latest checkpoint); default: the one
+    /// `cargo xtask train` trains.
+    #[arg(long, default_value = "runs/sim/tacwam")]
     checkpoint: PathBuf,
     /// Episode folder (default: the one the policy was trained on, from its checkpoint).
     #[arg(long)]

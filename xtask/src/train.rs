@@ -1,6 +1,7 @@
-//! `cargo xtask train`: the training pipeline. With no arguments: simulator demos if absent,
-//! Stage 1 (reused when `runs/stage1` already has a checkpoint), the latent cache, and Stage 2
-//! for `tacwam` at the tiny preset. The logic lives in the `trainer` crate.
+//! `cargo xtask train`: the training pipeline. With no arguments, the `sim` recipe: simulator
+//! demos if absent (`runs/demos-sim`), Stage 1 (reused when `runs/sim/stage1` already has a
+//! checkpoint), the latent cache, and Stage 2 for `tacwam` (`runs/sim/tacwam`). The logic lives
+//! in the `trainer` crate.
 
 use std::path::Path;
 
@@ -14,11 +15,12 @@ pub(crate) struct Args {
     /// Which stage: 1 (SAF encoder/decoder), 2 (generator) or all.
     #[arg(long, default_value = "all")]
     stage: String,
-    /// Named preset both stages start from: cpu (tiny generator, CPU-sized, the default demos),
-    /// sim (the closed-loop candidate recipe: 100 workspace-framed, noise-perturbed demos per
-    /// task, absolute arm and relative gripper targets, a proprio lag of 3 frames, the action
-    /// expert at 128 / 256, 10,000 steps; see docs/policies.md), paper, smoke.
-    #[arg(long, default_value = "cpu")]
+    /// Named preset both stages start from: sim (the default: the closed-loop recipe that fits
+    /// an hour on 2 cores: 100 workspace-framed, noise-perturbed demos per task with approach
+    /// detours on the grasping tasks, absolute arm targets and the companded relative gripper,
+    /// the action expert at 128 / 256, 8000 steps; see docs/policies.md), cpu (tiny generator
+    /// on 4 demos per task: minutes, not a working policy), paper, smoke.
+    #[arg(long, default_value = "sim")]
     preset: String,
     /// TOML file merged over the Stage 2 preset (over Stage 1's with `--stage 1`).
     #[arg(long)]
@@ -231,12 +233,13 @@ fn run_stage1(cfg: &Stage1Config, opts: &RunOptions) -> anyhow::Result<()> {
 
 /// The simulator demos a preset's default data folder holds: `runs/demos` (the `cpu` preset's:
 /// 4 per task, wide overhead framing) and `runs/demos-sim` (the `sim` recipe's: 100 per task,
-/// workspace framing, DART-style action noise 1).
+/// workspace framing, DART-style action noise 1, approach detours of 0.06 rad on the grasping
+/// tasks).
 fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
-    let (episodes, framing, noise) = if dir == Path::new("runs/demos") {
-        (4, sim::rig::Framing::Wide, 0.0)
+    let (episodes, framing, noise, detour) = if dir == Path::new("runs/demos") {
+        (4, sim::rig::Framing::Wide, 0.0, 0.0)
     } else if dir == Path::new("runs/demos-sim") {
-        (100, sim::rig::Framing::Workspace, 1.0)
+        (100, sim::rig::Framing::Workspace, 1.0, 0.06)
     } else {
         return None;
     };
@@ -249,7 +252,7 @@ fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
         camera_px: None,
         framing: Some(framing),
         noise,
-        detour: 0.0,
+        detour,
         demonstrator: sim::expert::Policy::Expert,
         threads: 0,
     })

@@ -7,6 +7,7 @@ use tactile_io::payload::{EpisodeMeta, EpisodeOutcome, Frame};
 
 use crate::env::{EnvConfig, EnvError};
 use crate::expert::Policy;
+use crate::rig::Framing;
 use crate::tasks::TaskKind;
 use crate::trial::{ActionNoise, TrialResult, run_trial_perturbed};
 
@@ -38,6 +39,25 @@ pub fn episode_meta(task: TaskKind, seed: u64) -> EpisodeMeta {
 /// policy trained on them can refuse a simulator set up otherwise.
 pub fn robot_description(config: &EnvConfig) -> String {
     format!("sim-piper; cameras {} px; overhead {}", config.camera_px, config.framing)
+}
+
+/// The camera size and overhead framing a [`robot_description`] names, or `None` for any other
+/// text (a real rig's description, or one written before the framing was recorded), so that
+/// an evaluation can set the simulator up the way a policy's demonstrations were recorded.
+///
+/// ```
+/// use sim::demos::{parse_robot_description, robot_description};
+/// use sim::env::EnvConfig;
+/// use sim::rig::Framing;
+///
+/// let config = EnvConfig { framing: Framing::Workspace, ..EnvConfig::tiny() };
+/// assert_eq!(parse_robot_description(&robot_description(&config)), Some((64, Framing::Workspace)));
+/// assert_eq!(parse_robot_description("agilex-piper@can0"), None);
+/// ```
+pub fn parse_robot_description(description: &str) -> Option<(u32, Framing)> {
+    let rest = description.strip_prefix("sim-piper; cameras ")?;
+    let (px, rest) = rest.split_once(" px; overhead ")?;
+    Some((px.parse().ok()?, rest.parse().ok()?))
 }
 
 /// Runs `policy` on `task` trial `seed` and writes every frame (observation `o_t` with the action

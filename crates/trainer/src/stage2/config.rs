@@ -244,27 +244,29 @@ impl Stage2Config {
         c
     }
 
-    /// The closed-loop candidate recipe (`docs/policies.md`, row 15): `cpu` on the 100-per-task
-    /// workspace-framed, noise-perturbed (DART) demos of `runs/demos-sim` with one episode in
-    /// ten held out, absolute arm targets with a relative gripper (`relative_gripper`), a
-    /// proprio token that also reads the joints' displacement over the last 3 frames, the
-    /// action expert widened to 128 / 256, and 10,000 steps (Stage 2 measured at 2916 s on 2
-    /// cores, partly beside evaluations; with demos, Stage 1 and the latent cache about an
-    /// hour, not timed end to end). It succeeds in 12 of 80 trials (twirling 12 of 20) with
-    /// `n_action_steps` 32, and in 17 of 80 (twirling 17 of 20) with 4 samples averaged per
-    /// chunk: not yet a working policy on the grasping tasks and wiping.
+    /// The closed-loop recipe that fits the one-hour main job (`cargo xtask train`'s default;
+    /// `docs/policies.md`, rows 28, 36 and 37): `cpu` on the 100-per-task workspace-framed,
+    /// noise-perturbed (DART) demos of `runs/demos-sim` with approach detours on the grasping
+    /// tasks, one episode in ten held out; absolute arm targets with the companded relative
+    /// gripper (`relative_gripper_log`), a proprio token that also reads the joints'
+    /// displacement over the last 3 frames, the action expert widened to 128 / 256, the video
+    /// latents normalized per channel, a chunk start at every frame of each episode's first 48
+    /// frames, and 8000 steps.
     pub fn sim() -> Self {
         let mut c = Self::cpu();
         c.preset = "sim".into();
         c.data.dir = "runs/demos-sim".into();
         c.data.stage1 = "runs/sim/stage1".into();
+        c.data.cache_dir = "runs/sim/cache".into();
         c.data.held_out_fraction = 0.1;
-        c.model.actions = "relative_gripper".into();
+        c.data.dense_start_frames = 48;
+        c.model.actions = "relative_gripper_log".into();
         c.model.proprio_lags = vec![3];
         c.model.action_width = vec![128, 256];
+        c.model.video_norm = "channel".into();
         c.train.epochs = 100;
-        c.train.max_steps = 10_000;
-        c.train.eval_every = 250;
+        c.train.max_steps = 8_000;
+        c.train.eval_every = 500;
         c.train.checkpoint_every = 1000;
         c.output_dir = "runs/sim/{variant}".into();
         c
@@ -326,9 +328,10 @@ mod tests {
         let (s1, s2) = (crate::stage1::Stage1Config::sim(), Stage2Config::sim());
         assert_eq!(s2.data.stage1, s1.output.dir, "Stage 2 reads the recipe's own Stage 1");
         assert_eq!(s2.data.dir, s1.data.dir);
-        assert_eq!(s2.model.actions, "relative_gripper");
+        assert_eq!(s2.model.actions, "relative_gripper_log", "row 36 of docs/policies.md: 27/80 against 21/80");
         assert_eq!(s2.model.proprio_lags, [3]);
-        assert_eq!(s2.model.video_norm, "none", "row 24 of docs/policies.md: channel scored 13/80 against 18/80");
+        assert_eq!(s2.model.video_norm, "channel", "rows 28-33 of docs/policies.md train with it");
+        assert_eq!(s2.data.dense_start_frames, 48, "row 26 of docs/policies.md");
         assert_eq!(s2.model.action_width, [128, 256]);
         assert!(Stage2Config::cpu().model.action_width.is_empty(), "the cpu preset keeps tiny's widths");
         assert_eq!(Stage2Config::cpu().model.actions, "absolute", "the cpu preset keeps the paper's targets");
