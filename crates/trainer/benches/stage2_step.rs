@@ -3,7 +3,9 @@
 //! with f32 master weights): one optimizer
 //! step (noise, forward, objective, backward, global clip, AdamW) from a warm latent cache, and
 //! the same step when the batch's frames must first go through the frozen encoders (what a run
-//! without the cache pays per sample), for `tacwam` and `fast_wam`.
+//! without the cache pays per sample), for `tacwam` and `fast_wam`; `wo_history` (the history
+//! encoder's price) and `vt_wam` (the tactile stream without the decoded term); and `tacwam` and
+//! `fast_wam` with the `sim` preset's wider action expert.
 //!
 //! `cargo bench -p trainer --bench stage2_step`
 
@@ -52,12 +54,32 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("stage2_step_tiny_b8");
     g.sample_size(10);
     g.throughput(Throughput::Elements(8));
+    // The `sim` preset (what `cargo xtask train` trains) widens the action expert to 128 / 256.
+    let sim_widths = {
+        let mut m = MotConfig::tiny();
+        m.action.hidden = 128;
+        m.action.ffn = 256;
+        m
+    };
+    // (variant, generator widths and their name, workers, precision, cold-cache case too):
+    // `wo_history` beside `tacwam` prices the history encoder, `fast_wam` the whole tactile path.
+    let mut cases = Vec::new();
     for variant in [Stage2Variant::Tacwam, Stage2Variant::FastWam] {
         for (n_workers, precision) in [(1, Precision::F32), (2, Precision::F32), (2, Precision::Bf16)] {
+            cases.push((variant, MotConfig::tiny(), "", n_workers, precision, precision == Precision::F32));
+        }
+    }
+    cases.push((Stage2Variant::WoHistory, MotConfig::tiny(), "", 2, Precision::F32, false));
+    // `vt_wam` has the tactile stream without the decoded term: the frozen decoder's price.
+    cases.push((Stage2Variant::VtWam, MotConfig::tiny(), "", 2, Precision::F32, false));
+    for variant in [Stage2Variant::Tacwam, Stage2Variant::FastWam] {
+        cases.push((variant, sim_widths, "sim_widths_", 2, Precision::F32, false));
+    }
+    for (variant, mot, widths, n_workers, precision, cold_too) in cases {
+        {
             let workers = Workers::new(n_workers, 1).expect("workers");
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
-            let mut model =
-                Some(trainer::init::seeded(Stage2Model::new(MotConfig::tiny(), variant, 16, &ad), 42).unwrap());
+            let mut model = Some(trainer::init::seeded(Stage2Model::new(mot, variant, 16, &ad), 42).unwrap());
             let mut optim = cfg.optim.adamw();
             let mut step = 0u64;
             let mut run = |cold: bool| {
@@ -88,8 +110,10 @@ fn bench(c: &mut Criterion) {
                     model = Some(optim.step(1e-4, m, grads));
                 })
             };
-            g.bench_function(format!("{variant}_warm_cache_workers{n_workers}_{precision}"), |b| b.iter(|| run(false)));
-            if precision == Precision::F32 {
+            g.bench_function(format!("{variant}_{widths}warm_cache_workers{n_workers}_{precision}"), |b| {
+                b.iter(|| run(false))
+            });
+            if cold_too {
                 g.bench_function(format!("{variant}_no_cache_workers{n_workers}"), |b| b.iter(|| run(true)));
             }
         }
