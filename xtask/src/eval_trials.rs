@@ -62,6 +62,10 @@ pub(crate) struct Args {
     /// docs/policies.md).
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u32).range(1..=64))]
     samples: u32,
+    /// Deploy the trained weights a checkpoint carries beside their moving average (a run with
+    /// train.ema_decay) instead of the average, to compare the two.
+    #[arg(long)]
+    trained_weights: bool,
     /// Charge inference slower than this many ms to the simulated world (held ticks); default:
     /// the world waits for the policy.
     #[arg(long)]
@@ -127,18 +131,15 @@ fn default_checkpoints(roots: &[&Path]) -> anyhow::Result<Vec<PathBuf>> {
 
 /// The camera size and overhead framing the policies' simulated demonstrations were recorded
 /// with (`sim::demos::robot_description`), when they name one; an error when two disagree.
-fn recorded_setup(methods: &[Method]) -> anyhow::Result<Option<(u32, sim::rig::Framing)>> {
-    let mut setup: Option<(u32, sim::rig::Framing, PathBuf)> = None;
-    for m in methods {
-        let MethodSource::Checkpoint(p) = &m.source else { continue };
-        let Some(dir) = checkpoint::resolve(p)? else { continue };
-        let spec = policy::PolicySpec::from_extra(&checkpoint::Checkpoint::open(&dir)?.info.extra)
-            .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
+/// `specs`: each policy's path and spec ([`policy_spec`]).
+fn recorded_setup(specs: &[(PathBuf, policy::PolicySpec)]) -> anyhow::Result<Option<(u32, sim::rig::Framing)>> {
+    let mut setup: Option<(u32, sim::rig::Framing, &Path)> = None;
+    for (p, spec) in specs {
         let Some((px, framing)) = spec.recorded_on.as_deref().and_then(sim::demos::parse_robot_description) else {
             continue;
         };
         match &setup {
-            None => setup = Some((px, framing, p.clone())),
+            None => setup = Some((px, framing, p)),
             Some((px0, framing0, p0)) => anyhow::ensure!(
                 (*px0, *framing0) == (px, framing),
                 "{} was trained on {px0} px cameras with the {framing0} overhead framing, {} on {px} px with {framing}: \
@@ -151,12 +152,12 @@ fn recorded_setup(methods: &[Method]) -> anyhow::Result<Option<(u32, sim::rig::F
     Ok(setup.map(|(px, framing, _)| (px, framing)))
 }
 
-fn method_name(path: &Path) -> anyhow::Result<String> {
+/// The `PolicySpec` of the checkpoint at `path` (a checkpoint or run folder).
+fn policy_spec(path: &Path) -> anyhow::Result<policy::PolicySpec> {
     let dir =
         checkpoint::resolve(path)?.with_context(|| format!("{}: not a checkpoint or run folder", path.display()))?;
     let ck = checkpoint::Checkpoint::open(&dir)?;
-    let spec = policy::PolicySpec::from_extra(&ck.info.extra).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
-    Ok(spec.variant)
+    policy::PolicySpec::from_extra(&ck.info.extra).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))
 }
 
 /// Trials on the real arm: every method, task and trial in turn, the operator in the loop.
@@ -285,9 +286,11 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     } else {
         args.checkpoints.clone()
     };
+    // Each policy's spec, read once: its name, and the setup its demonstrations were recorded in.
+    let specs = paths.iter().map(|p| Ok((p.clone(), policy_spec(p)?))).collect::<anyhow::Result<Vec<_>>>()?;
     let mut methods = Vec::new();
-    for p in &paths {
-        let mut name = method_name(p)?;
+    for (p, spec) in &specs {
+        let mut name = spec.variant.clone();
         if methods.iter().any(|m: &Method| m.name == name) {
             name = format!("{name}@{}", p.display());
         }
@@ -310,7 +313,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     // Without --framing and --camera-px the simulator is set up as the policies' demonstrations
     // were recorded.
     let (camera_px, framing) = match (args.hardware.camera_px, args.framing, args.robot.as_str()) {
-        (None, None, "sim") => match recorded_setup(&methods)? {
+        (None, None, "sim") => match recorded_setup(&specs)? {
             Some((px, framing)) => {
                 println!("simulator: {px} px cameras, {framing} overhead framing (as the policies' demonstrations)");
                 (Some(px), Some(framing))
@@ -323,14 +326,10 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     if args.robot == "sim" {
         // A policy trained on simulated demonstrations names their camera setup: refuse another.
         let here = sim::demos::robot_description(&env);
-        for m in &methods {
-            let MethodSource::Checkpoint(p) = &m.source else { continue };
-            let Some(dir) = checkpoint::resolve(p)? else { continue };
-            let spec = policy::PolicySpec::from_extra(&checkpoint::Checkpoint::open(&dir)?.info.extra)
-                .map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))?;
-            if let Some(r) = spec.recorded_on.filter(|r| r.starts_with("sim-piper;")) {
+        for (p, spec) in &specs {
+            if let Some(r) = spec.recorded_on.as_ref().filter(|r| r.starts_with("sim-piper;")) {
                 anyhow::ensure!(
-                    r == here,
+                    *r == here,
                     "{}: trained on demonstrations recorded as `{r}`, but this simulator is `{here}`: pass the --framing, --sensors or --camera-px its demonstrations had",
                     p.display()
                 );
@@ -420,7 +419,11 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
                 " (**the demonstrations' own seeds**: a memorization check, not a test)",
         },
         args.n_action_steps,
-        if args.samples > 1 { format!(", {} samples averaged per chunk", args.samples) } else { String::new() },
+        format!(
+            "{}{}",
+            if args.samples > 1 { format!(", {} samples averaged per chunk", args.samples) } else { String::new() },
+            if args.trained_weights { ", the trained weights (not their moving average)" } else { "" }
+        ),
         args.deadline_ms.map(|d| format!(" with a {d} ms deadline")).unwrap_or_default(),
         wall,
         trials_s,
@@ -441,7 +444,11 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
 }
 
 fn runtime_options(args: &Args) -> deploy::RuntimeOptions {
-    deploy::RuntimeOptions { samples: args.samples as usize, ..Default::default() }
+    deploy::RuntimeOptions {
+        samples: args.samples as usize,
+        trained_weights: args.trained_weights,
+        ..Default::default()
+    }
 }
 
 #[cfg(test)]
@@ -496,17 +503,16 @@ mod tests {
             std::fs::write(&info, v.to_string()).expect("info");
             dir
         };
-        let method = |p: &PathBuf| Method { name: "m".into(), source: MethodSource::Checkpoint(p.clone()) };
+        let spec = |p: &PathBuf| (p.clone(), policy_spec(p).expect("spec"));
         let ws = policy("ws", "sim-piper; cameras 64 px; overhead workspace");
         let wide = policy("wide", "sim-piper; cameras 64 px; overhead wide");
         let real = policy("real", "agilex-piper@can0");
-        let scripted = Method { name: "expert".into(), source: MethodSource::Scripted(sim::expert::Policy::Expert) };
         assert_eq!(
-            recorded_setup(&[method(&real), method(&ws), scripted]).expect("one setup"),
+            recorded_setup(&[spec(&real), spec(&ws)]).expect("one setup"),
             Some((64, sim::rig::Framing::Workspace))
         );
-        assert_eq!(recorded_setup(&[method(&real)]).expect("none"), None);
-        let err = recorded_setup(&[method(&ws), method(&wide)]).expect_err("a mix").to_string();
+        assert_eq!(recorded_setup(&[spec(&real)]).expect("none"), None);
+        let err = recorded_setup(&[spec(&ws), spec(&wide)]).expect_err("a mix").to_string();
         assert!(err.contains("workspace") && err.contains("wide") && err.contains("--framing"), "{err}");
     }
 }

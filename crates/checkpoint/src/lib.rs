@@ -223,9 +223,7 @@ pub fn save_with_files<M: Module>(
     fs::create_dir(&partial).map_err(io(&partial, "creating folder"))?;
 
     let weights_path = partial.join(WEIGHTS_FILE);
-    let mut store = SafetensorsStore::from_bytes(None);
-    model.save_into(&mut store).map_err(|source| CheckpointError::Store { path: weights_path.clone(), source })?;
-    let weights = store.get_bytes().map_err(|source| CheckpointError::Store { path: weights_path.clone(), source })?;
+    let weights = weights_bytes(model, &weights_path)?;
     write_file(&weights_path, &weights)?;
     write_file(&partial.join(CONFIG_FILE), config_toml.as_bytes())?;
     let stats_path = partial.join(STATS_FILE);
@@ -323,6 +321,15 @@ impl Checkpoint {
         }
         fs::read(&path).map(Some).map_err(io(&path, "reading"))
     }
+}
+
+/// A module's weights as the bytes of a safetensors file (the format of [`WEIGHTS_FILE`], e.g.
+/// for a second set of weights attached with [`save_with_files`]); `path` names the file they
+/// are for in errors.
+pub fn weights_bytes<M: Module>(model: &M, path: &Path) -> Result<Vec<u8>, CheckpointError> {
+    let mut store = SafetensorsStore::from_bytes(None);
+    model.save_into(&mut store).map_err(|source| CheckpointError::Store { path: path.to_path_buf(), source })?;
+    store.get_bytes().map_err(|source| CheckpointError::Store { path: path.to_path_buf(), source })
 }
 
 /// Loads the safetensors weights file at `path` (a checkpoint's `model.safetensors`, or a file

@@ -48,11 +48,16 @@ pub struct RuntimeOptions {
     /// seeds `seed..seed + samples`, run as one batch. More approaches the conditional mean
     /// chunk. The fast sampler only; joint sampling always draws one.
     pub samples: usize,
+    /// Load the trained weights a checkpoint carries beside their moving average
+    /// (`policy::spec::RAW_WEIGHTS_FILE`, written when training with `train.ema_decay`) instead
+    /// of its main weights, the average: to compare the two. An error for a checkpoint without
+    /// them.
+    pub trained_weights: bool,
 }
 
 impl Default for RuntimeOptions {
     fn default() -> Self {
-        Self { n_steps: 20, predict_tactile: false, samples: 1 }
+        Self { n_steps: 20, predict_tactile: false, samples: 1, trained_weights: false }
     }
 }
 
@@ -212,7 +217,23 @@ impl PolicyRuntime {
                 other => other.into(),
             },
         )?;
-        let model = ck.load_weights(Stage2Model::new(mot, variant, spec.text_len, device))?;
+        let fresh = Stage2Model::new(mot, variant, spec.text_len, device);
+        let model = match options.trained_weights {
+            false => ck.load_weights(fresh)?,
+            true => {
+                let raw = ck.file(policy::spec::RAW_WEIGHTS_FILE).ok_or_else(|| {
+                    bad(
+                        &dir,
+                        format!(
+                            "no trained weights beside the main ones (files/{}): it was not trained with \
+                             train.ema_decay, so its main weights are the trained ones",
+                            policy::spec::RAW_WEIGHTS_FILE
+                        ),
+                    )
+                })?;
+                checkpoint::load_weights_file(&raw, fresh)?
+            }
+        };
         Ok(Self {
             variant,
             checkpoint: dir,

@@ -282,3 +282,29 @@ fn the_video_anchor_is_normalized_as_recorded_and_a_mismatched_normalization_is_
     let e = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).err().unwrap().to_string();
     assert!(e.contains("video_norm has 3 means") && e.contains("48"), "{e}");
 }
+
+#[test]
+fn trained_weights_load_from_beside_the_moving_average() {
+    let device = backend::cpu();
+    let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
+    let (pa, pb) = (untrained_tacwam(a.path(), &device), untrained_tacwam(b.path(), &device));
+    let trained = RuntimeOptions { trained_weights: true, ..Default::default() };
+    let Err(e) = PolicyRuntime::load(&pa, &device, trained.clone()) else { panic!("loaded without trained weights") };
+    assert!(e.to_string().contains("train.ema_decay"), "{e}");
+    let (da, db) = (checkpoint::resolve(&pa).unwrap().unwrap(), checkpoint::resolve(&pb).unwrap().unwrap());
+    let raw = da.join(checkpoint::FILES_DIR).join(policy::spec::RAW_WEIGHTS_FILE);
+    let obs = observations(3);
+    let chunk = |options: RuntimeOptions| {
+        let mut rt = PolicyRuntime::load(&pa, &device, options).unwrap();
+        rt.reset("pick up the chip").unwrap();
+        rt.observe(&obs[0]).unwrap();
+        rt.observe(&obs[1]).unwrap();
+        rt.infer(&obs[2], 3).unwrap().actions
+    };
+    let main = chunk(RuntimeOptions::default());
+    // The same weights beside the main ones: the same chunk; another policy's: another chunk.
+    std::fs::copy(da.join(checkpoint::WEIGHTS_FILE), &raw).unwrap();
+    assert_eq!(max_diff(&chunk(trained.clone()), &main), 0.0);
+    std::fs::copy(db.join(checkpoint::WEIGHTS_FILE), &raw).unwrap();
+    assert!(max_diff(&chunk(trained), &main) > 1e-4, "the attached weights are the ones loaded");
+}

@@ -12,6 +12,10 @@ pub const EXTRA_KEY: &str = "policy";
 /// [`PolicySpec::stage1_weights_fnv64`].
 pub const STAGE1_WEIGHTS_FILE: &str = "stage1.safetensors";
 
+/// The file attached to a policy checkpoint that holds its trained weights when the main
+/// weights are their moving average (the trainer's `train.ema_decay`); `--resume` trains on it.
+pub const RAW_WEIGHTS_FILE: &str = "raw_weights.safetensors";
+
 /// Widths of the frozen SAF encoder and reconstructor (mirrors `saf::network::SafConfig`).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -165,12 +165,55 @@ impl FieldHead {
     /// `[B, trunk] -> [B, 2, 3, 35, 20]`.
     pub fn forward(&self, h: Tensor<2>) -> Tensor<5> {
         let b = h.dims()[0];
+        let out = self.conv2.forward(silu(self.linear_prefix(h))); // [B, 6, 35, 20]
+        out.reshape([b, 2, 3, GRID[0], GRID[1]])
+    }
+
+    /// Everything before the first activation: projection, 7 x 5 -> 35 x 20 upsampling and the
+    /// first 3 x 3 convolution, an affine map `[B, trunk] -> [B, C, 35, 20]`.
+    fn linear_prefix(&self, h: Tensor<2>) -> Tensor<4> {
+        let b = h.dims()[0];
         let d = self.project.forward(h);
         let c = d.dims()[1] / (DECODER_GRID[0] * DECODER_GRID[1]);
         let grid = d.reshape([b, c, DECODER_GRID[0], DECODER_GRID[1]]);
         let up = BilinearResize::new(DECODER_GRID, GRID, &grid.device()).forward(grid);
-        let out = self.conv2.forward(silu(self.conv1.forward(up))); // [B, 6, 35, 20]
-        out.reshape([b, 2, 3, GRID[0], GRID[1]])
+        self.conv1.forward(up)
+    }
+
+    /// The affine prefix as one matrix and bias, read off by applying it to the origin and to
+    /// each unit vector of the trunk's space.
+    fn fold(&self) -> FoldedHead {
+        let [trunk, _] = self.project.weight.val().dims();
+        let device = self.project.weight.val().device();
+        let mut basis = vec![0.0f32; (trunk + 1) * trunk];
+        for i in 0..trunk {
+            basis[(i + 1) * trunk + i] = 1.0;
+        }
+        let basis = Tensor::<2>::from_data(burn::tensor::TensorData::new(basis, [trunk + 1, trunk]), &device);
+        let y = self.linear_prefix(basis).detach();
+        let [_, channels, h, w] = y.dims();
+        let y = y.reshape([trunk + 1, channels * h * w]);
+        let bias = y.clone().narrow(0, 0, 1);
+        let weight = y.narrow(0, 1, trunk) - bias.clone();
+        FoldedHead { weight, bias, channels, conv2: self.conv2.clone() }
+    }
+}
+
+/// A field head whose affine prefix is one `[trunk, C x 35 x 20]` matrix (see [`FoldedDecoder`]).
+#[derive(Clone, Debug)]
+struct FoldedHead {
+    weight: Tensor<2>,
+    bias: Tensor<2>,
+    channels: usize,
+    conv2: Conv2d,
+}
+
+impl FoldedHead {
+    fn forward(&self, h: Tensor<2>) -> Tensor<5> {
+        let b = h.dims()[0];
+        let pre = h.matmul(self.weight.clone()) + self.bias.clone();
+        let pre = pre.reshape([b, self.channels, GRID[0], GRID[1]]);
+        self.conv2.forward(silu(pre)).reshape([b, 2, 3, GRID[0], GRID[1]])
     }
 }
 
@@ -199,6 +242,70 @@ impl SafDecoder {
     /// # Shapes
     /// `z`: `[B, 128]`.
     pub fn forward(&self, z: Tensor<2>) -> SafReconstruction {
+        let h = silu(self.trunk2.forward(silu(self.trunk1.forward(z))));
+        SafReconstruction {
+            force: self.force.forward(h.clone()),
+            flow: self.flow.forward(h.clone()),
+            wrench: self.wrench.forward(h),
+        }
+    }
+}
+
+/// Anything that maps `z_tac` latents `[B, 128]` to SAF reconstructions: `R_tac` itself, or its
+/// [`FoldedDecoder`] form for a frozen decoder.
+pub trait Reconstruct: Send + Sync {
+    /// `z`: `[B, 128]`.
+    fn reconstruct(&self, z: Tensor<2>) -> SafReconstruction;
+}
+
+impl Reconstruct for SafDecoder {
+    fn reconstruct(&self, z: Tensor<2>) -> SafReconstruction {
+        self.forward(z)
+    }
+}
+
+impl SafDecoder {
+    /// This decoder with each field head's affine prefix (projection to 64 x 7 x 5, bilinear
+    /// upsampling to 35 x 20, the first 3 x 3 convolution: all linear, before the first
+    /// activation) folded into one matrix, as batch norm is folded into a convolution. The same
+    /// function to float rounding, and about three times cheaper forward and backward: one
+    /// `[trunk, 32 x 35 x 20]` matrix product per head in place of a 64 -> 32 channel convolution
+    /// at 35 x 20. For a frozen decoder (Stage 2's consistency term): the fold is a snapshot, so
+    /// later changes to the weights do not reach it, and it carries no gradient to them.
+    ///
+    /// ```
+    /// use saf::network::{Reconstruct, SafConfig};
+    /// let device = burn::tensor::Device::flex();
+    /// let decoder = SafConfig::paper().init_decoder(&device);
+    /// let z = burn::tensor::Tensor::<2>::ones([2, 128], &device);
+    /// let a = decoder.forward(z.clone()).force;
+    /// let b = decoder.fold().reconstruct(z).force;
+    /// let diff: f32 = (a - b).abs().max().into_scalar();
+    /// assert!(diff < 1e-4, "{diff}");
+    /// ```
+    pub fn fold(&self) -> FoldedDecoder {
+        FoldedDecoder {
+            trunk1: self.trunk1.clone(),
+            trunk2: self.trunk2.clone(),
+            force: self.force.fold(),
+            flow: self.flow.fold(),
+            wrench: self.wrench.clone(),
+        }
+    }
+}
+
+/// `R_tac` with its field heads' affine prefixes folded into matrices ([`SafDecoder::fold`]).
+#[derive(Clone, Debug)]
+pub struct FoldedDecoder {
+    trunk1: Linear,
+    trunk2: Linear,
+    force: FoldedHead,
+    flow: FoldedHead,
+    wrench: Linear,
+}
+
+impl Reconstruct for FoldedDecoder {
+    fn reconstruct(&self, z: Tensor<2>) -> SafReconstruction {
         let h = silu(self.trunk2.forward(silu(self.trunk1.forward(z))));
         SafReconstruction {
             force: self.force.forward(h.clone()),

@@ -96,3 +96,38 @@ fn the_encoder_trains_end_to_end() {
     let last = loss(&enc, &dec).into_scalar::<f32>();
     assert!(last < 0.8 * first, "reconstruction loss {first} -> {last} after 60 Adam steps");
 }
+
+#[test]
+fn the_folded_decoder_is_the_decoder() {
+    // The fold changes only the order of the sums: the reconstruction and the gradient it
+    // sends back to the latent (what Stage 2's consistency term uses) agree to rounding.
+    use saf::network::Reconstruct;
+    let device = Device::flex().autodiff();
+    device.seed(11);
+    let dec = SafConfig::paper().init_decoder(&device).freeze();
+    let folded = dec.fold();
+    let z = Tensor::<2>::random([5, 128], Distribution::Normal(0.0, 2.0), &device).require_grad();
+    let target = Tensor::<5>::random([5, 2, 3, 35, 20], Distribution::Normal(0.0, 1.0), &device);
+    let run = |r: saf::network::SafReconstruction| {
+        let loss = (r.force.clone() - target.clone()).square().mean()
+            + (r.flow.clone() - target.clone()).square().mean()
+            + r.wrench.clone().square().mean();
+        let grads = loss.backward();
+        let g: Vec<f32> = z.grad(&grads).expect("gradient reaches the latent").into_data().try_to_vec().unwrap();
+        let out: Vec<f32> =
+            Tensor::cat(vec![r.force.flatten::<1>(0, 4), r.flow.flatten::<1>(0, 4), r.wrench.flatten(0, 1)], 0)
+                .into_data()
+                .try_to_vec()
+                .unwrap();
+        (out, g)
+    };
+    let (a, ga) = run(dec.forward(z.clone()));
+    let (b, gb) = run(folded.reconstruct(z.clone()));
+    let scale = a.iter().fold(0f32, |m, v| m.max(v.abs()));
+    let diff = a.iter().zip(&b).map(|(p, q)| (p - q).abs()).fold(0f32, f32::max);
+    assert!(scale > 0.05, "outputs of a usable size: {scale}");
+    assert!(diff <= 1e-5 * scale.max(1.0), "outputs agree: {diff} against {scale}");
+    let gscale = ga.iter().fold(0f32, |m, v| m.max(v.abs()));
+    let gdiff = ga.iter().zip(&gb).map(|(p, q)| (p - q).abs()).fold(0f32, f32::max);
+    assert!(gscale > 0.0 && gdiff <= 1e-4 * gscale, "input gradients agree: {gdiff} against {gscale}");
+}

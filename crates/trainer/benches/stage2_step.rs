@@ -4,12 +4,15 @@
 //! step (noise, forward, objective, backward, global clip, AdamW) from a warm latent cache, and
 //! the same step when the batch's frames must first go through the frozen encoders (what a run
 //! without the cache pays per sample), for `tacwam` and `fast_wam`; `wo_history` (the history
-//! encoder's price) and `vt_wam` (the tactile stream without the decoded term); and `tacwam` and
-//! `fast_wam` with the `sim` preset's wider action expert.
+//! encoder's price) and `vt_wam` (the tactile stream without the decoded term); `tacwam` with the
+//! frozen `R_tac` run as its modules instead of folded (`SafDecoder::fold`, what training runs);
+//! and `tacwam` and `fast_wam` with the `sim` preset's wider action expert.
 //!
 //! `cargo bench -p trainer --bench stage2_step`
 
 use std::hint::black_box;
+
+use burn::module::Module;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use losses::objective::Stage2Weights;
@@ -42,7 +45,9 @@ fn bench(c: &mut Criterion) {
     let ad = plain.clone().autodiff();
     let saf = saf::network::SafConfig::paper();
     let encoder = saf.init_encoder(&plain);
-    let decoder = saf.init_decoder(&ad);
+    // Frozen, as Stage 2 trains it, and folded, as Stage 2 runs it.
+    let decoder = saf.init_decoder(&ad).freeze();
+    let folded = decoder.fold();
     let encode =
         || encode_episode(&path, &stats, &encoder, &PixelUnshuffleEncoder, ContactThreshold::default(), &plain);
     let shard = encode().expect("encode");
@@ -66,16 +71,19 @@ fn bench(c: &mut Criterion) {
     let mut cases = Vec::new();
     for variant in [Stage2Variant::Tacwam, Stage2Variant::FastWam] {
         for (n_workers, precision) in [(1, Precision::F32), (2, Precision::F32), (2, Precision::Bf16)] {
-            cases.push((variant, MotConfig::tiny(), "", n_workers, precision, precision == Precision::F32));
+            cases.push((variant, MotConfig::tiny(), "", n_workers, precision, precision == Precision::F32, true));
         }
     }
-    cases.push((Stage2Variant::WoHistory, MotConfig::tiny(), "", 2, Precision::F32, false));
+    cases.push((Stage2Variant::WoHistory, MotConfig::tiny(), "", 2, Precision::F32, false, true));
     // `vt_wam` has the tactile stream without the decoded term: the frozen decoder's price.
-    cases.push((Stage2Variant::VtWam, MotConfig::tiny(), "", 2, Precision::F32, false));
+    cases.push((Stage2Variant::VtWam, MotConfig::tiny(), "", 2, Precision::F32, false, true));
+    // The decoder as modules: the fold's gain.
+    cases.push((Stage2Variant::Tacwam, MotConfig::tiny(), "unfolded_decoder_", 2, Precision::F32, false, false));
     for variant in [Stage2Variant::Tacwam, Stage2Variant::FastWam] {
-        cases.push((variant, sim_widths, "sim_widths_", 2, Precision::F32, false));
+        cases.push((variant, sim_widths, "sim_widths_", 2, Precision::F32, false, true));
     }
-    for (variant, mot, widths, n_workers, precision, cold_too) in cases {
+    for (variant, mot, widths, n_workers, precision, cold_too, fold) in cases {
+        let decoder: &dyn saf::network::Reconstruct = if fold { &folded } else { &decoder };
         {
             let workers = Workers::new(n_workers, 1).expect("workers");
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
@@ -97,7 +105,7 @@ fn bench(c: &mut Criterion) {
                     let (mut grads, _) = batch_gradients(
                         &workers,
                         &m,
-                        &decoder,
+                        decoder,
                         &batch,
                         &noise,
                         variant,

@@ -1,6 +1,8 @@
 //! Stage 2 end to end on small procedural episodes: the latent cache is reused, runs are
-//! deterministic, resume is exact, and a variant without touch trains too.
+//! deterministic, resume is exact (with the weights' moving average too), and a variant without
+//! touch trains too.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use tactile_io::demo::DemoConfig;
@@ -97,6 +99,38 @@ fn stage2_is_deterministic_resumable_and_cached() {
     assert_eq!(totals(&rc.run_dir), totals(&ra.run_dir));
     assert_eq!(rc.last, ra.last);
     assert!(rc.run_dir.join("loss_terms.png").is_file());
+
+    // The weights' moving average: training is unchanged (the same losses, the same trained
+    // weights, attached), the checkpoint's weights are the average and the held-out evaluation
+    // scores it, and a resume continues both exactly. Weights are compared by name and value
+    // (the writer's key order is not fixed, so the files' bytes may differ).
+    let weights = |p: PathBuf| -> BTreeMap<String, Vec<f32>> {
+        let bytes = std::fs::read(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
+        let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        st.tensors()
+            .into_iter()
+            .map(|(name, t)| (name, t.data().chunks(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()))
+            .collect()
+    };
+    let mut m = config(&data, &s1, &a_root, "tacwam");
+    m.train.ema_decay = 0.99;
+    m.output_dir = tmp.path().join("m/{variant}").display().to_string();
+    let rm = train(&m, &RunOptions::quiet_cpu()).unwrap();
+    assert_eq!(totals(&rm.run_dir), totals(&ra.run_dir));
+    let trained = weights(ra.checkpoint.join("model.safetensors"));
+    assert_eq!(weights(rm.checkpoint.join("files").join(trainer::ema::RAW_WEIGHTS_FILE)), trained);
+    let averaged = weights(rm.checkpoint.join("model.safetensors"));
+    assert_eq!(averaged.keys().collect::<Vec<_>>(), trained.keys().collect::<Vec<_>>());
+    assert_ne!(averaged, trained, "the checkpoint deploys the average");
+    assert_ne!(rm.last, ra.last, "the held-out evaluation scores the average");
+    m.output_dir = tmp.path().join("n/{variant}").display().to_string();
+    train(&m, &RunOptions { stop_after: Some(2), ..RunOptions::quiet_cpu() }).unwrap();
+    let rn = train(&m, &RunOptions { resume: true, ..RunOptions::quiet_cpu() }).unwrap();
+    assert_eq!(totals(&rn.run_dir), totals(&ra.run_dir));
+    assert_eq!(weights(rn.checkpoint.join("model.safetensors")), averaged, "resumed average");
+    m.train.ema_decay = 1.0;
+    let e = train(&m, &RunOptions { fresh: true, ..RunOptions::quiet_cpu() }).unwrap_err().to_string();
+    assert!(e.contains("train.ema_decay"), "{e}");
 
     // The smoke preset trains on two data-parallel workers; one worker computes the same
     // objective unsplit, so the curves agree to float rounding (and the split is not a no-op).

@@ -134,6 +134,12 @@ pub struct Stage2Loop {
     /// (`ProprioAugment`); 0: never.
     #[serde(default)]
     pub motion_dropout: f32,
+    /// The cap of the weights' moving average (`trainer::ema`, Diffusion Policy's warmup
+    /// `min(cap, 1 - (1 + k)^-0.75)`); 0: off. With it on, a checkpoint's weights are the
+    /// average (what every tool deploys and the held-out evaluation scores) and the trained
+    /// weights travel beside them for `--resume` (`files/raw_weights.safetensors`).
+    #[serde(default)]
+    pub ema_decay: f64,
 }
 
 /// A whole Stage 2 run.
@@ -210,6 +216,7 @@ impl Stage2Config {
                 precision: "auto".into(),
                 proprio_noise: 0.0,
                 motion_dropout: 0.0,
+                ema_decay: 0.0,
             },
             output_dir: "runs/stage2/{variant}".into(),
         }

@@ -15,7 +15,7 @@ use crate::precision::to_f32;
 use mot_generator::text::TextEncoder;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-use saf::network::SafDecoder;
+use saf::network::Reconstruct;
 
 use super::data::Stage2Batch;
 use policy::Stage2Variant;
@@ -108,7 +108,7 @@ fn keep_anchor<const D: usize>(clean: Tensor<D>, noisy: Tensor<D>, dim: usize) -
 /// The Stage 2 objective of one batch under `variant` (absent terms are `None`).
 pub fn stage2_loss(
     model: &Stage2Model,
-    decoder: &SafDecoder,
+    decoder: &dyn Reconstruct,
     batch: Stage2Batch,
     noise: Noise,
     variant: Stage2Variant,
@@ -185,7 +185,7 @@ pub fn stage2_loss(
             let idx: Vec<i64> = batch.decoded.iter().map(|&i| i as i64).collect();
             let idx = Tensor::<1, burn::tensor::Int>::from_data(TensorData::new(idx, [k]), &device);
             let x0_hat = predicted_x0(x_t, pred, sigma(&noise.t_tactile)).select(1, idx).reshape([b * k, d]);
-            let r = decoder.forward(x0_hat);
+            let r = decoder.reconstruct(x0_hat);
             let m = mse(r.force, batch.target_force.clone())
                 + mse(r.flow, batch.target_flow.clone())
                 + mse(r.wrench, batch.target_wrench.clone());

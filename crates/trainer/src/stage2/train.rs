@@ -14,7 +14,7 @@ use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
 use losses::objective::Stage2Weights;
 use mot_generator::config::MotConfig;
 use saf::appearance::PixelUnshuffleEncoder;
-use saf::network::SafDecoder;
+use saf::network::Reconstruct;
 use serde::{Deserialize, Serialize};
 use tactile_io::payload::ContactThreshold;
 
@@ -24,6 +24,7 @@ use super::config::Stage2Config;
 use super::data::{EpisodeLatents, ProprioAugment, Stage2Batch, Stage2Dataset};
 use super::encode::encode_episode;
 use super::objective::{Noise, Stage2Model, draw_noise, stage2_loss};
+use crate::ema::{Ema, RAW_WEIGHTS_FILE};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
@@ -89,7 +90,7 @@ fn row(step: u64, t: &Terms, extra: &[(&str, f64)]) -> Row {
 #[allow(clippy::too_many_arguments)]
 pub fn held_out_terms(
     model: &Stage2Model,
-    decoder: &SafDecoder,
+    decoder: &dyn Reconstruct,
     data: &Stage2Dataset,
     samples: &[usize],
     variant: Stage2Variant,
@@ -126,7 +127,7 @@ fn augment_rng(seed: u64, counter: u64) -> rand_chacha::ChaCha8Rng {
 pub fn batch_gradients(
     workers: &Workers,
     model: &Stage2Model,
-    decoder: &SafDecoder,
+    decoder: &dyn Reconstruct,
     batch: &Stage2Batch,
     noise: &Noise,
     variant: Stage2Variant,
@@ -197,8 +198,10 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let plain = opts.device.clone();
     let ad = plain.clone().autodiff();
     let saf = init::with_path_ids(s1.load_weights(s1_cfg.saf().init_autoencoder(&plain))?);
-    let decoder_eval = saf.decoder.clone();
-    let decoder_train = s1.load_weights(s1_cfg.saf().init_autoencoder(&ad))?.decoder.freeze();
+    // `R_tac` is frozen in Stage 2: its folded form computes the same function about three times
+    // cheaper (`SafDecoder::fold`).
+    let decoder_eval = saf.decoder.fold();
+    let decoder_train = s1.load_weights(s1_cfg.saf().init_autoencoder(&ad))?.decoder.freeze().fold();
     let stats = s1.stats.clone();
 
     // The latent cache.
@@ -312,6 +315,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     }
     let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
     let precision = Precision::resolve(&cfg.train.precision, &ad)?;
+    crate::ema::check_decay(cfg.train.ema_decay)?;
     // The inputs are read and valid: only now is an earlier run in the folder moved aside.
     claim_run_dir(&run_dir, opts)?;
     std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(crate::io(&run_dir, "writing config.toml"))?;
@@ -320,9 +324,26 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let mut model = init::seeded(Stage2Model::new(mot_cfg, variant, cfg.model.text_len, &ad), cfg.train.seed)?;
     let mut optim = cfg.optim.adamw();
     let mut step = 0u64;
+    // With the moving average on, a checkpoint's weights are the average and the trained ones
+    // ride along (`RAW_WEIGHTS_FILE`); a resume reads both, and starts the average at the
+    // checkpoint's weights where it has none.
+    let mut averaged = None;
     if let Some(dir) = &resume_from {
         (model, optim, step) = resume(dir, model, optim)?;
+        averaged = Some(model.valid());
+        if let Some(raw) = Checkpoint::open(dir)?.file(RAW_WEIGHTS_FILE) {
+            model = init::with_path_ids(checkpoint::load_weights_file(&raw, model)?);
+        }
     }
+    let mut ema = match cfg.train.ema_decay > 0.0 {
+        true => Some(Ema::new(averaged.unwrap_or_else(|| model.valid()), cfg.train.ema_decay)?),
+        false => None,
+    };
+    // The weights a checkpoint deploys and the held-out evaluation scores.
+    let policy = |model: &Stage2Model, ema: &Option<Ema<Stage2Model>>| match ema {
+        Some(e) => e.model().clone(),
+        None => model.valid(),
+    };
 
     let (bs, accum) = (cfg.train.batch_size, cfg.train.grad_accumulation);
     let per_step = bs * accum;
@@ -336,9 +357,9 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let mut train_log = MetricsLog::open(&run_dir, "train", &train_cols, resume_after)?;
     let mut eval_log = MetricsLog::open(&run_dir, "eval", &eval_cols, resume_after)?;
     let eval_now =
-        |model: &Stage2Model| held_out_terms(&model.valid(), &decoder_eval, &data, &eval_samples, variant, cfg, &plain);
+        |model: &Stage2Model| held_out_terms(model, &decoder_eval, &data, &eval_samples, variant, cfg, &plain);
     if step == 0 {
-        eval_log.write(&row(0, &eval_now(&model)?, &[]))?;
+        eval_log.write(&row(0, &eval_now(&policy(&model, &ema))?, &[]))?;
     }
     let policy_spec = PolicySpec {
         variant: variant.name().into(),
@@ -378,7 +399,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             detail: format!("changed while training started: its hash is not {}", s1.info.weights_fnv64),
         });
     }
-    let save = |model: &Stage2Model, optim: &ModuleOptimizer, step: u64| {
+    let save = |model: &Stage2Model, ema: &Option<Ema<Stage2Model>>, optim: &ModuleOptimizer, step: u64| {
         let mut info = CheckpointInfo::new("stage2", step, step / steps_per_epoch);
         info.extra = serde_json::json!({
             "variant": variant.name(),
@@ -387,19 +408,25 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             "total_steps": total,
             "data_dir": cfg.data.dir,
             "split": split,
+            "weights": if ema.is_some() { "moving average" } else { "trained" },
+            "ema_decay": cfg.train.ema_decay,
             policy::spec::EXTRA_KEY: policy_spec,
         });
         let bytes = optim.into_bytes().map_err(crate::caused("optimizer state"))?;
-        let files: [(&str, &[u8]); 1] = [(policy::spec::STAGE1_WEIGHTS_FILE, &s1_weights)];
-        Ok::<_, TrainError>(ckpts.save_with_files(
-            &info,
-            model,
-            &config_toml,
-            &stats,
-            Some(&bytes),
-            cfg.train.keep_checkpoints,
-            &files,
-        )?)
+        let raw = match ema {
+            Some(_) => checkpoint::weights_bytes(model, Path::new(RAW_WEIGHTS_FILE))?,
+            None => Vec::new(),
+        };
+        let mut files: Vec<(&str, &[u8])> = vec![(policy::spec::STAGE1_WEIGHTS_FILE, s1_weights.as_slice())];
+        let keep = cfg.train.keep_checkpoints;
+        let saved = match ema {
+            Some(avg) => {
+                files.push((RAW_WEIGHTS_FILE, raw.as_slice()));
+                ckpts.save_with_files(&info, avg.model(), &config_toml, &stats, Some(&bytes), keep, &files)?
+            }
+            None => ckpts.save_with_files(&info, model, &config_toml, &stats, Some(&bytes), keep, &files)?,
+        };
+        Ok::<_, TrainError>(saved)
     };
 
     let w = cfg.weights();
@@ -457,6 +484,9 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         let grad_norm = clip_global_norm(&model, &mut grads, cfg.optim.max_grad_norm);
         let lr = cfg.optim.lr_at(step, total);
         model = optim.step(lr, model, grads);
+        if let Some(e) = ema.as_mut() {
+            e.update(&model.valid(), step);
+        }
         let dt = t0.elapsed().as_secs_f64();
         step += 1;
         trained += n_step;
@@ -476,12 +506,12 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         ));
         let at_end = step == stop;
         if at_end || (cfg.train.eval_every > 0 && step.is_multiple_of(cfg.train.eval_every)) {
-            eval_log.write(&row(step, &eval_now(&model)?, &[]))?;
+            eval_log.write(&row(step, &eval_now(&policy(&model, &ema))?, &[]))?;
         }
         if at_end || (cfg.train.checkpoint_every > 0 && step.is_multiple_of(cfg.train.checkpoint_every)) {
             train_log.flush()?;
             eval_log.flush()?;
-            last_ckpt = Some(save(&model, &optim, step)?);
+            last_ckpt = Some(save(&model, &ema, &optim, step)?);
         }
     }
     bar.finish_and_clear();
@@ -489,7 +519,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     eval_log.flush()?;
     let last_ckpt = match last_ckpt {
         Some(c) => c,
-        None => save(&model, &optim, step)?,
+        None => save(&model, &ema, &optim, step)?,
     };
     let eval_rows = read_rows(&run_dir.join("eval.jsonl"))?;
     let to_terms = |r: &Row| -> Terms { r.iter().filter(|(k, _)| k != "step").cloned().collect() };
