@@ -409,6 +409,13 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         std::fs::write(args.out.join("force_rollouts.json"), json)?;
     }
     let wall = started.elapsed().as_secs_f64();
+    let mut sampling = String::new();
+    if args.samples > 1 {
+        sampling.push_str(&format!(", {} samples averaged per chunk", args.samples));
+    }
+    if args.trained_weights {
+        sampling.push_str(", the trained weights (not their moving average)");
+    }
     let header = format!(
         "Simulator, {} trials per task and method, condition seed {}{}, `n_action_steps` {}{}, virtual pacing{}. Wall time {:.0} s ({:.0} s of trials) on this machine.{}",
         args.trials,
@@ -419,11 +426,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
                 " (**the demonstrations' own seeds**: a memorization check, not a test)",
         },
         args.n_action_steps,
-        format!(
-            "{}{}",
-            if args.samples > 1 { format!(", {} samples averaged per chunk", args.samples) } else { String::new() },
-            if args.trained_weights { ", the trained weights (not their moving average)" } else { "" }
-        ),
+        sampling,
         args.deadline_ms.map(|d| format!(" with a {d} ms deadline")).unwrap_or_default(),
         wall,
         trials_s,
