@@ -6,10 +6,10 @@
 //! (about `k^0.75` steps: 1000 at step 10,000) until `max_decay` caps it.
 //!
 //! ```
-//! use trainer::ema::Ema;
-//! assert_eq!(Ema::decay_at(0.9999, 0), 0.0);
-//! assert!((Ema::decay_at(0.9999, 9_999) - 0.999).abs() < 1e-6);
-//! assert_eq!(Ema::decay_at(0.99, 1_000_000), 0.99);
+//! use trainer::ema::decay_at;
+//! assert_eq!(decay_at(0.9999, 0), 0.0);
+//! assert!((decay_at(0.9999, 9_999) - 0.999).abs() < 1e-6);
+//! assert_eq!(decay_at(0.99, 1_000_000), 0.99);
 //! ```
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
@@ -24,6 +24,11 @@ pub const POWER: f64 = 0.75;
 /// The attached file (`checkpoint::save_with_files`) that holds a Stage 2 checkpoint's trained
 /// weights when its main weights are the moving average.
 pub use policy::spec::RAW_WEIGHTS_FILE;
+
+/// The decay of update `k` (0 for the first) under the cap `max_decay`.
+pub fn decay_at(max_decay: f64, k: u64) -> f64 {
+    (1.0 - (1.0 + k as f64).powf(-POWER)).clamp(0.0, max_decay)
+}
 
 /// Refuses a decay cap outside `[0, 1)` (0 is off), naming `train.ema_decay`.
 pub fn check_decay(max_decay: f64) -> Result<(), TrainError> {
@@ -51,15 +56,10 @@ impl<M: Module> Ema<M> {
         Ok(Self { model, max_decay })
     }
 
-    /// The decay of update `k` (0 for the first).
-    pub fn decay_at(max_decay: f64, k: u64) -> f64 {
-        (1.0 - (1.0 + k as f64).powf(-POWER)).clamp(0.0, max_decay)
-    }
-
     /// Folds `current` (a plain copy of the trained model after optimizer step `k`, counted from
     /// 0) into the average. Parameters are matched by id; one the average lacks is left alone.
     pub fn update(&mut self, current: &M, k: u64) {
-        let decay = Self::decay_at(self.max_decay, k);
+        let decay = decay_at(self.max_decay, k);
         let mut store = GradientsParams::new();
         current.visit(&mut Collect { store: &mut store });
         let model = self.model.clone();
