@@ -6,7 +6,8 @@
 //! without the cache pays per sample), for `tacwam` and `fast_wam`; `wo_history` (the history
 //! encoder's price) and `vt_wam` (the tactile stream without the decoded term); `tacwam` with the
 //! frozen `R_tac` run as its modules instead of folded (`SafDecoder::fold`, what training runs);
-//! and `tacwam` and `fast_wam` with the `sim` preset's wider action expert.
+//! `tacwam` and `fast_wam` with the `sim` preset's wider action expert; and, at those widths, one
+//! action-only step (`train.action_steps`: the action term through the anchors' prefill).
 //!
 //! `cargo bench -p trainer --bench stage2_step`
 
@@ -24,12 +25,12 @@ use tactile_io::payload::{ContactThreshold, EpisodeOutcome};
 use tactile_io::stats::DatasetStats;
 use trainer::parallel::Workers;
 use trainer::precision::Precision;
-use trainer::stage2::batch_gradients;
 use trainer::stage2::chunk::ChunkGeometry;
 use trainer::stage2::data::{EpisodeLatents, Stage2Dataset};
 use trainer::stage2::encode::encode_episode;
 use trainer::stage2::objective::{Stage2Model, draw_noise};
 use trainer::stage2::{Stage2Config, Stage2Variant};
+use trainer::stage2::{action_gradients, batch_gradients};
 
 fn bench(c: &mut Criterion) {
     let tmp = tempfile::tempdir().expect("temp dir");
@@ -125,6 +126,28 @@ fn bench(c: &mut Criterion) {
                 g.bench_function(format!("{variant}_no_cache_workers{n_workers}"), |b| b.iter(|| run(true)));
             }
         }
+    }
+    // An action-only step (`train.action_steps`): the action term through the anchors' prefill.
+    for variant in [Stage2Variant::Tacwam, Stage2Variant::FastWam] {
+        let workers = Workers::new(2, 1).expect("workers");
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+        let mut model = Some(trainer::init::seeded(Stage2Model::new(sim_widths, variant, 16, &ad), 42).unwrap());
+        let mut optim = cfg.optim.adamw();
+        let mut step = 0u64;
+        g.bench_function(format!("{variant}_sim_widths_action_only_workers2_f32"), |b| {
+            b.iter(|| {
+                pool.install(|| {
+                    let batch = ds.batch(&idx, &ad);
+                    let noise = draw_noise(&batch, 42, step, &ad);
+                    step += 1;
+                    let m = model.take().expect("model");
+                    let (mut grads, _) =
+                        action_gradients(&workers, &m, &batch, &noise, variant, Precision::F32).expect("gradients");
+                    trainer::optim::clip_global_norm(&m, &mut grads, 1.0);
+                    model = Some(optim.step(1e-4, m, grads));
+                })
+            })
+        });
     }
     g.finish();
 }

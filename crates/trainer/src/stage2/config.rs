@@ -140,6 +140,11 @@ pub struct Stage2Loop {
     /// weights travel beside them for `--resume` (`files/raw_weights.safetensors`).
     #[serde(default)]
     pub ema_decay: f64,
+    /// Action-only optimizer steps after each joint step (`objective::action_only_loss`: the
+    /// action term through the anchors' prefill, as the fast path samples, on a batch of its
+    /// own), at the joint step's learning rate; 0: none (the paper's objective alone).
+    #[serde(default)]
+    pub action_steps: u32,
 }
 
 /// A whole Stage 2 run.
@@ -217,6 +222,7 @@ impl Stage2Config {
                 proprio_noise: 0.0,
                 motion_dropout: 0.0,
                 ema_decay: 0.0,
+                action_steps: 0,
             },
             output_dir: "runs/stage2/{variant}".into(),
         }

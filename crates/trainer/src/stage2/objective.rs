@@ -195,6 +195,40 @@ pub fn stage2_loss(
     Ok(Stage2Terms::combine(weights, video, action, tac_latent, tac_decoded, contact))
 }
 
+/// The action term alone, computed the way the fast path samples (SPEC 5): the anchors `V0`
+/// and `T0` prefilled once, then the action expert on the noised chunk. Under a mask where the
+/// actions read only the anchors and themselves (every variant with AGT) this is the joint
+/// pass's action term to rounding, at a fraction of its cost: no future video or tactile
+/// tokens, no history encoder, no `R_tac`. `train.action_steps` adds such steps between the
+/// joint ones. Refused (as the fast path is) for masks where actions read more.
+pub fn action_only_loss(
+    model: &Stage2Model,
+    batch: &Stage2Batch,
+    noise: &Noise,
+    variant: Stage2Variant,
+) -> Result<Tensor<1>, MotError> {
+    let device = batch.action.device();
+    let fm = FlowMatching::default();
+    let d = &noise.t_action;
+    let sigma = Tensor::<1>::from_floats(d.sigma.as_slice(), &device);
+    let weight = Tensor::<1>::from_floats(fm.weights(&d.t).as_slice(), &device);
+    let video0 = batch.video.clone().narrow(2, 0, 1);
+    let tactile0 = variant.has_tactile().then(|| batch.tactile.clone().narrow(1, 0, 1));
+    let prompts: Vec<&str> = batch.prompts.iter().map(String::as_str).collect();
+    let context = model.text.encode(&prompts, &device)?;
+    let mot = &model.mot;
+    let h = batch.action.dims()[1];
+    let cache = mot.prefill(video0, tactile0, context, batch.proprio.clone(), Mixing::new(variant.mask()), h)?;
+    let x_t = add_noise(batch.action.clone(), noise.action.clone(), sigma);
+    let v = mot.action_step(&cache, x_t, mot.action_t_mod(&d.t), &mot.action_rope(h));
+    Ok(action_flow_loss(
+        to_f32(v),
+        velocity_target(batch.action.clone(), noise.action.clone()),
+        weight,
+        Some(batch.action_is_pad.clone()),
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -298,6 +332,25 @@ mod tests {
         assert_eq!(GradientsParams::from_module(&mut grads, &decoder).len(), 0, "R_tac stays frozen");
         let g = GradientsParams::from_module(&mut grads, &model.mot.tactile.unwrap());
         assert!(!g.is_empty(), "the decoded term trains the tactile expert");
+    }
+
+    #[test]
+    fn the_action_only_step_is_the_joint_passs_action_term() {
+        let device = backend::cpu();
+        let ds = dataset();
+        let decoder = saf::network::SafConfig::paper().init_decoder(&device);
+        for v in Stage2Variant::ALL.into_iter().filter(|v| v.fast_path()) {
+            let model = crate::init::seeded(Stage2Model::new(tiny(), v, 16, &device), 9).unwrap();
+            let batch = ds.batch(&[3, 17, 31], &device);
+            let noise = draw_noise(&batch, 42, 4, &device);
+            let joint = stage2_loss(&model, &decoder, batch.clone(), noise.clone(), v, Stage2Weights::paper())
+                .unwrap()
+                .action
+                .into_scalar::<f32>();
+            let alone = action_only_loss(&model, &batch, &noise, v).unwrap().into_scalar::<f32>();
+            assert!(joint > 0.1, "{v}: a real loss ({joint})");
+            assert!((joint - alone).abs() <= 1e-5 * joint, "{v}: joint {joint}, action-only {alone}");
+        }
     }
 
     #[test]

@@ -23,7 +23,7 @@ use super::chunk::ChunkGeometry;
 use super::config::Stage2Config;
 use super::data::{EpisodeLatents, ProprioAugment, Stage2Batch, Stage2Dataset};
 use super::encode::encode_episode;
-use super::objective::{Noise, Stage2Model, draw_noise, stage2_loss};
+use super::objective::{Noise, Stage2Model, action_only_loss, draw_noise, stage2_loss};
 use crate::ema::{Ema, RAW_WEIGHTS_FILE};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
@@ -148,6 +148,37 @@ pub fn batch_gradients(
         add_terms(&mut sum, &named, share);
     }
     Ok((grads, sum))
+}
+
+/// The gradients of the action-only term ([`action_only_loss`]) of `batch`, over the shards
+/// of `workers`, and its sample-weighted value.
+pub fn action_gradients(
+    workers: &Workers,
+    model: &Stage2Model,
+    batch: &Stage2Batch,
+    noise: &Noise,
+    variant: Stage2Variant,
+    precision: Precision,
+) -> Result<(GradientsParams, f64), TrainError> {
+    let n = batch.len();
+    let (grads, shards) = workers.gradients(model, n, precision, |replica, rows| {
+        let share = rows.len() as f64 / n as f64;
+        let l = action_only_loss(replica, &batch.rows(rows.clone()), &noise.rows(rows), variant)
+            .map_err(crate::caused("stage 2 action-only step"))?;
+        let value = f64::from(l.clone().into_scalar::<f32>());
+        Ok::<_, TrainError>((l.mul_scalar(share), value * share))
+    })?;
+    Ok((grads, shards.into_iter().sum()))
+}
+
+/// The training chunks of action-only step `j` after joint step `step`: `n` drawn with
+/// replacement, a function of `(seed, step, j)` so a resumed run draws the same.
+fn action_step_samples(train: &[usize], n: usize, seed: u64, step: u64, j: u32) -> Vec<usize> {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(checkpoint::fnv64(
+        &[&seed.to_le_bytes()[..], &step.to_le_bytes(), &j.to_le_bytes(), b"actions!"].concat(),
+    ));
+    (0..n).map(|_| train[rng.random_range(0..train.len())]).collect()
 }
 
 /// Trains Stage 2 as `cfg` says.
@@ -316,6 +347,13 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
     let precision = Precision::resolve(&cfg.train.precision, &ad)?;
     crate::ema::check_decay(cfg.train.ema_decay)?;
+    let action_steps = cfg.train.action_steps;
+    if action_steps > 0 && !variant.fast_path() {
+        return Err(config::ConfigError::Invalid(format!(
+            "train.action_steps {action_steps}: {variant}'s actions read more than the anchors, so there is no action-only step; use 0"
+        ))
+        .into());
+    }
     // The inputs are read and valid: only now is an earlier run in the folder moved aside.
     claim_run_dir(&run_dir, opts)?;
     std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(crate::io(&run_dir, "writing config.toml"))?;
@@ -352,6 +390,9 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let resume_after = resume_from.as_ref().map(|_| step);
     let mut train_cols = vec!["step", "lr", "grad_norm", "samples_per_s"];
     train_cols.extend(TERMS);
+    if action_steps > 0 {
+        train_cols.push("action_only");
+    }
     let mut eval_cols = vec!["step"];
     eval_cols.extend(TERMS);
     let mut train_log = MetricsLog::open(&run_dir, "train", &train_cols, resume_after)?;
@@ -484,6 +525,24 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         let grad_norm = clip_global_norm(&model, &mut grads, cfg.optim.max_grad_norm);
         let lr = cfg.optim.lr_at(step, total);
         model = optim.step(lr, model, grads);
+        let mut action_only = 0.0;
+        for j in 0..action_steps {
+            let idx = action_step_samples(&train_samples, bs, cfg.train.seed, step, j);
+            let mut batch = data.batch(&idx, &ad);
+            let counter = (step * u64::from(action_steps) + u64::from(j)) | (1 << 63);
+            if !augment.is_off() {
+                let mut rng = augment_rng(cfg.train.seed, counter);
+                batch.proprio = augment.apply(batch.proprio, &mut rng);
+            }
+            let noise = draw_noise(&batch, cfg.train.seed, counter, &ad);
+            let (mut grads, value) = action_gradients(&workers, &model, &batch, &noise, variant, precision)?;
+            if !value.is_finite() {
+                return Err(TrainError::Diverged { step, loss: value as f32 });
+            }
+            action_only += value / f64::from(action_steps);
+            clip_global_norm(&model, &mut grads, cfg.optim.max_grad_norm);
+            model = optim.step(lr, model, grads);
+        }
         if let Some(e) = ema.as_mut() {
             e.update(&model.valid(), step);
         }
@@ -492,11 +551,11 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         trained += n_step;
         train_time += dt;
         let mean: Terms = sum.into_iter().map(|(k, v)| (k, v / n_step.max(1) as f64)).collect();
-        train_log.write(&row(
-            step,
-            &mean,
-            &[("lr", lr), ("grad_norm", f64::from(grad_norm)), ("samples_per_s", n_step as f64 / dt)],
-        ))?;
+        let mut extra = vec![("lr", lr), ("grad_norm", f64::from(grad_norm)), ("samples_per_s", n_step as f64 / dt)];
+        if action_steps > 0 {
+            extra.push(("action_only", action_only));
+        }
+        train_log.write(&row(step, &mean, &extra))?;
         bar.set_position(step);
         bar.set_message(format!(
             "loss {:.4} | action {:.4} | {:.1} samples/s",
