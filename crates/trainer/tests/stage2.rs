@@ -132,6 +132,30 @@ fn stage2_is_deterministic_resumable_and_cached() {
     let e = train(&m, &RunOptions { fresh: true, ..RunOptions::quiet_cpu() }).unwrap_err().to_string();
     assert!(e.contains("train.ema_decay"), "{e}");
 
+    // Action-only steps between the joint ones: the first joint step is the same, later ones
+    // start from weights the extra steps moved; each row logs the action-only term; a resume
+    // repeats the run exactly (their batches and noise are functions of the seed and step); and
+    // a variant whose actions read the tactile futures has no action-only step, so it is refused.
+    let mut s = config(&data, &s1, &a_root, "tacwam");
+    s.train.action_steps = 2;
+    s.output_dir = tmp.path().join("s/{variant}").display().to_string();
+    let rs = train(&s, &RunOptions::quiet_cpu()).unwrap();
+    let (with, without) = (totals(&rs.run_dir), totals(&ra.run_dir));
+    assert_eq!(with[0], without[0], "step 1 precedes every action-only step");
+    assert_ne!(with[1..], without[1..], "the action-only steps train");
+    let only = column(&read_rows(&rs.run_dir.join("train.jsonl")).unwrap(), "action_only");
+    assert_eq!(only.len(), 4);
+    assert!(only.iter().all(|p| p.1.is_finite() && p.1 > 0.0), "{only:?}");
+    s.output_dir = tmp.path().join("t/{variant}").display().to_string();
+    train(&s, &RunOptions { stop_after: Some(2), ..RunOptions::quiet_cpu() }).unwrap();
+    let rt = train(&s, &RunOptions { resume: true, ..RunOptions::quiet_cpu() }).unwrap();
+    assert_eq!(totals(&rt.run_dir), with);
+    assert_eq!(rt.last, rs.last);
+    let mut v = config(&data, &s1, &a_root, "vt_wam");
+    v.train.action_steps = 1;
+    let e = train(&v, &RunOptions::quiet_cpu()).unwrap_err().to_string();
+    assert!(e.contains("train.action_steps") && e.contains("vt_wam"), "{e}");
+
     // The smoke preset trains on two data-parallel workers; one worker computes the same
     // objective unsplit, so the curves agree to float rounding (and the split is not a no-op).
     assert_eq!(config(&data, &s1, &a_root, "tacwam").train.workers, 2);
