@@ -242,13 +242,22 @@ impl SafDecoder {
     /// # Shapes
     /// `z`: `[B, 128]`.
     pub fn forward(&self, z: Tensor<2>) -> SafReconstruction {
-        let h = silu(self.trunk2.forward(silu(self.trunk1.forward(z))));
-        SafReconstruction {
-            force: self.force.forward(h.clone()),
-            flow: self.flow.forward(h.clone()),
-            wrench: self.wrench.forward(h),
-        }
+        decode(&self.trunk1, &self.trunk2, &self.wrench, z, |h| self.force.forward(h), |h| self.flow.forward(h))
     }
+}
+
+/// `R_tac`'s shape, whatever form its field heads take: the two-layer SiLU trunk, then the
+/// force and flow heads and the wrench readout on the trunk's features.
+fn decode(
+    trunk1: &Linear,
+    trunk2: &Linear,
+    wrench: &Linear,
+    z: Tensor<2>,
+    force: impl FnOnce(Tensor<2>) -> Tensor<5>,
+    flow: impl FnOnce(Tensor<2>) -> Tensor<5>,
+) -> SafReconstruction {
+    let h = silu(trunk2.forward(silu(trunk1.forward(z))));
+    SafReconstruction { force: force(h.clone()), flow: flow(h.clone()), wrench: wrench.forward(h) }
 }
 
 /// Anything that maps `z_tac` latents `[B, 128]` to SAF reconstructions: `R_tac` itself, or its
@@ -306,12 +315,7 @@ pub struct FoldedDecoder {
 
 impl Reconstruct for FoldedDecoder {
     fn reconstruct(&self, z: Tensor<2>) -> SafReconstruction {
-        let h = silu(self.trunk2.forward(silu(self.trunk1.forward(z))));
-        SafReconstruction {
-            force: self.force.forward(h.clone()),
-            flow: self.flow.forward(h.clone()),
-            wrench: self.wrench.forward(h),
-        }
+        decode(&self.trunk1, &self.trunk2, &self.wrench, z, |h| self.force.forward(h), |h| self.flow.forward(h))
     }
 }
 
