@@ -258,13 +258,13 @@ impl Stage2Config {
     }
 
     /// The closed-loop recipe that fits the one-hour main job (`cargo xtask train`'s default;
-    /// `docs/policies.md`, rows 28, 36 and 37): `cpu` on the 100-per-task workspace-framed,
+    /// `docs/policies.md`, rows 28, 36, 37 and 43): `cpu` on the 100-per-task workspace-framed,
     /// noise-perturbed (DART) demos of `runs/demos-sim` with approach detours on the grasping
     /// tasks, one episode in ten held out; absolute arm targets with the companded relative
     /// gripper (`relative_gripper_log`), a proprio token that also reads the joints'
     /// displacement over the last 3 frames, the action expert widened to 128 / 256, the video
     /// latents normalized per channel, a chunk start at every frame of each episode's first 48
-    /// frames, and 8000 steps.
+    /// frames, and 3800 joint steps, each followed by 3 action-only steps (`train.action_steps`).
     pub fn sim() -> Self {
         let mut c = Self::cpu();
         c.preset = "sim".into();
@@ -278,7 +278,9 @@ impl Stage2Config {
         c.model.action_width = vec![128, 256];
         c.model.video_norm = "channel".into();
         c.train.epochs = 100;
-        c.train.max_steps = 8_000;
+        // Row 43 of docs/policies.md: 3800 joint steps, each followed by 3 action-only ones.
+        c.train.max_steps = 3_800;
+        c.train.action_steps = 3;
         c.train.eval_every = 500;
         c.train.checkpoint_every = 1000;
         c.output_dir = "runs/sim/{variant}".into();
