@@ -81,6 +81,7 @@ impl RecordingRig for ExpertRig {
             tactile: obs.tactile,
             joints: obs.joints,
             action,
+            missed_ticks: 0,
         };
         self.obs = Some(step.obs);
         self.last = Some(sample.clone());

@@ -70,6 +70,10 @@ pub struct RigSample {
     pub action: Action,
     /// When each stream's sample arrived (rig clock).
     pub stamps: StreamStamps,
+    /// Ticks before this one that the rig could not keep (its loop ran a whole period or more
+    /// late). They are absent from the recording, so the reader reports them as gaps, instead of
+    /// being crammed in with repeated samples.
+    pub missed_ticks: u32,
 }
 
 /// What the recorder records from.
@@ -102,6 +106,7 @@ pub struct Session {
     writer: Option<(EpisodeWriter<std::io::BufWriter<std::fs::File>>, PathBuf)>,
     start: Option<Timestamp>,
     frames: u32,
+    missed_ticks: u64,
     counters: [StreamCounter; 4],
     /// Episodes saved.
     pub saved: Vec<PathBuf>,
@@ -117,6 +122,7 @@ impl Session {
             writer: None,
             start: None,
             frames: 0,
+            missed_ticks: 0,
             counters: Default::default(),
             saved: Vec::new(),
             discarded: 0,
@@ -131,6 +137,12 @@ impl Session {
     /// Frames of the current episode.
     pub fn frames(&self) -> u32 {
         self.frames
+    }
+
+    /// Ticks of the current episode that the rig missed (see [`RigSample::missed_ticks`]): the
+    /// recording has a gap at each.
+    pub fn missed_ticks(&self) -> u64 {
+        self.missed_ticks
     }
 
     /// Per-stream counters of the current episode (cameras, tactile left, tactile right, joints).
@@ -156,6 +168,7 @@ impl Session {
         self.writer = Some((w, path.clone()));
         self.start = None;
         self.frames = 0;
+        self.missed_ticks = 0;
         self.counters = Default::default();
         Ok(path)
     }
@@ -164,6 +177,10 @@ impl Session {
     pub fn push(&mut self, s: &RigSample) -> Result<(), RecordError> {
         let Some((w, _)) = self.writer.as_mut() else { return Ok(()) };
         let start = *self.start.get_or_insert(s.time);
+        if self.frames > 0 {
+            // Ticks missed before the episode's first frame are not in it.
+            self.missed_ticks += u64::from(s.missed_ticks);
+        }
         for (c, (_, t)) in self.counters.iter_mut().zip(s.stamps.named()) {
             if c.last.is_some_and(|l| t <= l) {
                 c.dropped += 1;
@@ -173,7 +190,8 @@ impl Session {
             c.last = Some(t);
         }
         let frame = Frame {
-            index: self.frames,
+            // The slot: written frames plus the ticks missed between them.
+            index: u32::try_from(u64::from(self.frames) + self.missed_ticks).unwrap_or(u32::MAX),
             time: Timestamp(s.time.0.saturating_sub(start.0)),
             cameras: s.cameras.clone(),
             tactile: s.tactile.clone(),
@@ -208,10 +226,10 @@ impl Session {
         Ok(())
     }
 
-    /// One line for a terminal: frames, seconds, per-stream fresh rate and drops.
+    /// One line for a terminal: frames, seconds, missed ticks, per-stream fresh rate and drops.
     pub fn status_line(&self, fps: f64) -> String {
         let names = ["cam", "tac L", "tac R", "joints"];
-        let secs = f64::from(self.frames) / fps;
+        let secs = (f64::from(self.frames) + self.missed_ticks as f64) / fps;
         let streams: Vec<String> = self
             .counters
             .iter()
@@ -221,7 +239,11 @@ impl Session {
                 format!("{n} {:.1} Hz ({} dropped)", fps * c.fresh as f64 / total, c.dropped)
             })
             .collect();
-        format!("{} frames {:.1} s | {}", self.frames, secs, streams.join(" | "))
+        let missed = match self.missed_ticks {
+            0 => String::new(),
+            n => format!(" ({n} ticks missed: the loop ran late)"),
+        };
+        format!("{} frames {:.1} s{missed} | {}", self.frames, secs, streams.join(" | "))
     }
 }
 
@@ -349,9 +371,20 @@ impl RecordingRig for HardwareRig {
     }
 
     fn next(&mut self) -> Result<RigSample, RecordError> {
+        // Ticks lie on a fixed grid and each frame is stamped with its tick, so the file's frames
+        // fall on the reader's slots however the loop jitters within a period. A loop that is a
+        // whole period or more late skips the ticks it missed (they become gaps) rather than
+        // bursting through them with repeated samples.
         self.next_tick += self.period;
-        if let Some(wait) = self.next_tick.checked_duration_since(Instant::now()) {
-            std::thread::sleep(wait);
+        let now = Instant::now();
+        let mut missed_ticks = 0u32;
+        match self.next_tick.checked_duration_since(now) {
+            Some(wait) => std::thread::sleep(wait),
+            None => {
+                let behind = now.duration_since(self.next_tick).as_nanos() / self.period.as_nanos().max(1);
+                missed_ticks = u32::try_from(behind).unwrap_or(u32::MAX);
+                self.next_tick += self.period * missed_ticks;
+            }
         }
         let device = |stream: &str, detail: String| RecordError::Device { stream: stream.into(), detail };
         let (cameras, tactile, tc, tt) = self.hub.sample()?;
@@ -364,7 +397,8 @@ impl RecordingRig for HardwareRig {
         let joints = JointState::new(&f32s(t.follower)).map_err(stream("joints"))?;
         let action = Action::new(&f32s(t.leader)).map_err(stream("leader joints"))?;
         Ok(RigSample {
-            time: self.hub.stamp(Instant::now()),
+            time: self.hub.stamp(self.next_tick),
+            missed_ticks,
             cameras,
             tactile,
             joints,

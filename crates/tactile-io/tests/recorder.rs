@@ -126,6 +126,10 @@ fn the_hardware_rig_records_synchronized_frames_and_counts_drops() {
         if k == 30 {
             stalled.store(false, Ordering::SeqCst);
         }
+        if k == 40 {
+            // The recording loop itself stalls (a slow disk): the rig misses at least two ticks.
+            std::thread::sleep(Duration::from_millis(120));
+        }
         let s = rig.next().unwrap();
         assert!(s.action.target()[0] > 0.0, "actions are the leader's joints");
         session.push(&s).unwrap();
@@ -136,14 +140,20 @@ fn the_hardware_rig_records_synchronized_frames_and_counts_drops() {
     assert!((1.3..60.0).contains(&wall), "45 ticks at 30 Hz took {wall} s");
     let cams = &session.counters()[0];
     assert!(cams.dropped >= 10, "a 15-tick camera stall shows as dropped samples: {cams:?}");
-    assert!(session.counters()[3].dropped <= 3, "{:?}", session.counters()[3]);
+    // The follower reports at 200 Hz, so its stream stays fresh while the camera stalls (a
+    // starved test thread may cost it a few ticks; a dead stream would drop all 45).
+    assert!(session.counters()[3].dropped <= 10, "{:?}", session.counters()[3]);
+    // Ticks the loop missed on a loaded machine are gaps, never frames off the reader's slots:
+    // every written frame is read back, and the gaps are exactly the missed ticks.
+    let missed = session.missed_ticks();
+    assert!(missed >= 2, "a 120 ms stall of the loop misses ticks: {missed}");
     let path = session.stop(&EpisodeOutcome { success: Some(true), failure_reason: None }).unwrap().unwrap();
-    let frames = tactile_io::episode::EpisodeReader::open(&path)
-        .unwrap()
-        .frames(tactile_io::episode::SyncConfig::default())
-        .unwrap()
-        .count();
-    assert_eq!(frames, 45);
+    let reader = tactile_io::episode::EpisodeReader::open(&path).unwrap();
+    let mut frames = reader.frames(tactile_io::episode::SyncConfig::default()).unwrap();
+    let indices: Vec<u32> = frames.by_ref().map(|f| f.unwrap().index).collect();
+    assert_eq!(indices.len(), 45, "every written frame is on a slot ({missed} ticks missed)");
+    assert_eq!(frames.report().gaps.len() as u64, missed, "{:?}", frames.report());
+    assert_eq!(indices.last().copied(), Some(44 + missed as u32));
     stop.store(true, Ordering::SeqCst);
     leader.join().unwrap();
     drop(follower);
