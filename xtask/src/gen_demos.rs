@@ -6,6 +6,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressStyle};
 use sim::expert::Policy;
+use sim::tasks::TaskKind;
 use sim::trial::Tally;
 use tactile_io::episode::SyncConfig;
 use tactile_io::stats::DatasetStats;
@@ -48,12 +49,60 @@ pub(crate) struct Args {
     pub(crate) detour: f64,
     /// The demonstrator: `expert` (privileged: it switches its closing on the hidden chip
     /// thickness and aims at the hidden twirling band's centre) or `observable` (the same
-    /// motions with every switch on what the sensors show: see `sim::expert::Policy::Observable`).
+    /// motions with every switch on what the sensors show: see `sim::expert::Policy::Observable`),
+    /// for every task, or per task as `task=demonstrator` pairs, comma-separated (the tasks not
+    /// named get the expert): `chip=observable,cherry=observable`.
     #[arg(long, default_value = "expert")]
-    pub(crate) demonstrator: Policy,
+    pub(crate) demonstrator: Demonstrators,
     /// Episodes recorded at once (0 = one per core). The files do not depend on it.
     #[arg(long, default_value_t = 0)]
     pub(crate) threads: usize,
+}
+
+/// The demonstrator of each task (`--demonstrator`), in `TaskKind::ALL` order.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Demonstrators([Policy; TaskKind::ALL.len()]);
+
+impl Demonstrators {
+    /// `policy` for every task.
+    pub(crate) fn all(policy: Policy) -> Self {
+        Self([policy; TaskKind::ALL.len()])
+    }
+
+    /// The demonstrator of `task`.
+    pub(crate) fn of(&self, task: TaskKind) -> Policy {
+        let i = TaskKind::ALL.iter().position(|&t| t == task).unwrap_or_else(|| unreachable!("every task is in ALL"));
+        self.0[i]
+    }
+}
+
+impl std::str::FromStr for Demonstrators {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, Self::Err> {
+        let demonstrator = |name: &str| -> Result<Policy, String> {
+            match name.trim().parse::<Policy>().map_err(|e| e.to_string())? {
+                Policy::OpenLoop => Err(format!(
+                    "`{name}`: the open-loop baseline fails too often to demonstrate; expected expert or observable"
+                )),
+                p => Ok(p),
+            }
+        };
+        if !s.contains('=') {
+            return Ok(Self::all(demonstrator(s)?));
+        }
+        let mut out = Self::all(Policy::Expert);
+        for pair in s.split(',') {
+            let (task, policy) = pair
+                .split_once('=')
+                .ok_or_else(|| format!("`{pair}`: expected task=demonstrator (chip=observable)"))?;
+            let task: TaskKind = task.trim().parse().map_err(|e| format!("`{pair}`: {e}"))?;
+            let i =
+                TaskKind::ALL.iter().position(|&t| t == task).unwrap_or_else(|| unreachable!("every task is in ALL"));
+            out.0[i] = demonstrator(policy).map_err(|e| format!("`{pair}`: {e}"))?;
+        }
+        Ok(out)
+    }
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
@@ -68,10 +117,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         "--detour {}: expected a non-negative std in rad (0 = none)",
         args.detour
     );
-    anyhow::ensure!(
-        args.demonstrator != Policy::OpenLoop,
-        "--demonstrator open-loop: the open-loop baseline fails too often to demonstrate; expected expert or observable"
-    );
+
     let tasks = crate::sim_check::tasks(&args.task)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let total = tasks.len() as u64 * u64::from(args.episodes);
@@ -90,7 +136,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         let seed = args.seed + u64::from(i);
         let path = args.out.join(format!("{}_{seed:05}.mcap", task.name()));
         let noise = sim::trial::ActionNoise::scaled(args.noise).with_detour(args.detour);
-        let r = sim::demos::record_demo_perturbed(task, args.demonstrator, seed, config, noise, &path)
+        let r = sim::demos::record_demo_perturbed(task, args.demonstrator.of(task), seed, config, noise, &path)
             .with_context(|| format!("recording {} seed {seed}", task.name()))?;
         if r.outcome.is_err() {
             // A failed trial is not a demonstration: keep it aside, out of training's *.mcap.
@@ -171,13 +217,29 @@ mod tests {
             framing: Some(sim::rig::Framing::Workspace),
             noise: 1.0,
             detour: 0.0,
-            demonstrator: Policy::Expert,
+            demonstrator: Demonstrators::all(Policy::Expert),
             threads,
         }
     }
 
     /// Recording on several threads writes byte for byte the files and statistics that one
     /// thread writes.
+    #[test]
+    fn demonstrators_are_one_for_all_or_named_per_task() {
+        let all: Demonstrators = "observable".parse().unwrap();
+        assert!(TaskKind::ALL.iter().all(|&t| all.of(t) == Policy::Observable));
+        let some: Demonstrators = "chip=observable, cherry=observable".parse().unwrap();
+        assert_eq!(some.of(TaskKind::Chip), Policy::Observable);
+        assert_eq!(some.of(TaskKind::Cherry), Policy::Observable);
+        assert_eq!(some.of(TaskKind::Wiping), Policy::Expert);
+        assert_eq!(some.of(TaskKind::Twirling), Policy::Expert);
+        for bad in ["open-loop", "chip=open-loop", "chip", "plate=observable", "chip=oracle", "chip=observable,"] {
+            let e = bad.parse::<Demonstrators>().unwrap_err();
+            assert!(!e.is_empty(), "{bad}");
+        }
+        assert!("chip=open-loop".parse::<Demonstrators>().unwrap_err().contains("chip=open-loop"));
+    }
+
     #[test]
     fn episodes_do_not_depend_on_the_thread_count() {
         let root = std::env::temp_dir().join(format!("tacwam-gen-demos-{}", std::process::id()));

@@ -253,7 +253,7 @@ fn default_demos(dir: &Path) -> Option<crate::gen_demos::Args> {
         framing: Some(framing),
         noise,
         detour,
-        demonstrator: sim::expert::Policy::Expert,
+        demonstrator: crate::gen_demos::Demonstrators::all(sim::expert::Policy::Expert),
         threads: 0,
     })
 }

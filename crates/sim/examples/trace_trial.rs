@@ -1,4 +1,6 @@
-//! Prints a trial's state every few frames: `cargo run -p sim --example trace_trial -- chip 3 expert`.
+//! Prints a trial's state every few frames: `cargo run -p sim --example trace_trial -- chip 3 expert`;
+//! a fourth and fifth argument perturb the executed actions as `gen-demos --noise N --detour R`
+//! does (`-- chip 2005 observable 1 0.06`).
 
 use sim::env::{Env, EnvConfig};
 use sim::expert::{Policy, Scripted};
@@ -9,16 +11,19 @@ fn main() {
     let task: TaskKind = args.get(1).map_or("chip", String::as_str).parse().expect("task");
     let seed: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
     let policy: Policy = args.get(3).map_or("expert", String::as_str).parse().expect("policy");
+    let arg = |i: usize| args.get(i).and_then(|s| s.parse::<f64>().ok()).unwrap_or(0.0);
+    let noise = sim::trial::ActionNoise::scaled(arg(4)).with_detour(arg(5));
     let mut env = Env::new(task, EnvConfig::tiny());
     env.reset(seed);
     let mut ctrl = Scripted::new(policy, &env, seed);
+    let mut perturbation = sim::trial::Perturbation::new(task, seed, noise);
     println!("{:?}", env.trial().params);
     loop {
-        let a = ctrl.act(&env);
+        let a = perturbation.apply(ctrl.act(&env), env.frame()).expect("finite actions");
         let done = env.step_headless(&a).expect("step");
         let s = &env.trial().state;
         let tcp = sim::piper::tcp_pose(&env.rig().arm.arm()).translation.vector;
-        if env.frame().is_multiple_of(10) || done.is_some() {
+        if env.frame().is_multiple_of(10) || done.is_some() || s.grip.force_n > 0.0 {
             println!(
                 "f {:3} tcp ({:6.1} {:6.1} {:6.1}) open {:6.2} grip {:6.3} N board {:5.2} N obj {:?} twirl {:.2} cov {:.2}",
                 env.frame(),

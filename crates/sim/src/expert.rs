@@ -82,6 +82,10 @@ pub struct Scripted {
     q6_home: f64,
     vision_size_mm: f64,
     start: Point3<f64>,
+    /// The observable demonstrator's closing has felt the pads touch (latched: a frame without
+    /// touch, when the perturbed arm carries the pads off the object, does not resume the
+    /// steady closing).
+    touched: bool,
 }
 
 /// Std of the cherry size estimate from the 64 px wrist view, mm (about 3 mm per pixel at grasp
@@ -91,6 +95,10 @@ const CHERRY_SIZE_ERROR_MM: f64 = 2.5;
 /// Grip force at which the observable demonstrator takes the pads as touching, N (well above
 /// the tactile noise, well below every force target).
 const TOUCH_N: f64 = 0.05;
+
+/// How far the pads' centre may be from the object, in x-y, for the observable demonstrator to
+/// go on closing before touch, mm (the chip is 25-35 mm across, the cherry 18-26).
+const OFF_OBJECT_MM: f64 = 6.0;
 
 fn lerp(a: Point3<f64>, b: Point3<f64>, s: f64) -> Point3<f64> {
     let s = s.clamp(0.0, 1.0);
@@ -133,6 +141,7 @@ impl Scripted {
             q6_home: q[5],
             vision_size_mm,
             start: Point3::from(tcp_pose(&[q[0], q[1], q[2], q[3], q[4], q[5]]).translation.vector),
+            touched: false,
         }
     }
 
@@ -249,8 +258,16 @@ impl Scripted {
                                 } else {
                                     (self.vision_size_mm + 2.0 * CHERRY_SIZE_ERROR_MM + 1.0, 0.3)
                                 };
-                                if f > TOUCH_N {
+                                self.touched |= f > TOUCH_N;
+                                // Where the pads are: the wrist camera shows whether the object
+                                // is between them. Off it (the perturbed arm wandering), closing
+                                // waits, so the pads never close below the object beside it.
+                                let tcp = tcp_pose(&env.rig().arm.arm()).translation.vector;
+                                let off_mm = ((tcp.x - obj.x).powi(2) + (tcp.y - obj.y).powi(2)).sqrt();
+                                if self.touched {
                                     (o - fine).max(0.0)
+                                } else if off_mm > OFF_OBJECT_MM {
+                                    o
                                 } else if o > outside {
                                     (o - 1.5).max(outside)
                                 } else {

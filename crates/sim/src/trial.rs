@@ -122,6 +122,59 @@ impl ActionNoise {
     }
 }
 
+/// The perturbation of one trial's executed actions: the AR(1) offsets and the approach detour
+/// of `noise`, seeded by the trial's seed (the streams [`run_trial_perturbed`] uses).
+pub struct Perturbation {
+    noise: ActionNoise,
+    rng: rand_chacha::ChaCha8Rng,
+    sigma: [f64; 7],
+    offset: [f64; 7],
+    innovation: f64,
+    detour_draw: [f64; 3],
+}
+
+impl Perturbation {
+    /// The perturbation of trial `seed` of `task`.
+    pub fn new(task: TaskKind, seed: u64, noise: ActionNoise) -> Self {
+        use rand::SeedableRng;
+        let rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xDA27_0000_0000_0001);
+        let sigma: [f64; 7] = std::array::from_fn(|i| {
+            if i < 6 {
+                noise.joint_rad * ActionNoise::joint_factor(task)
+            } else {
+                noise.gripper_mm * 1e-3 * ActionNoise::gripper_factor(task)
+            }
+        });
+        let innovation = (1.0 - noise.rho * noise.rho).max(0.0).sqrt();
+        // The detour has its own stream, so trials without one are the same as before it existed.
+        let detour_sigma = noise.detour_rad * ActionNoise::detour_factor(task);
+        let detour_draw: [f64; 3] = if detour_sigma > 0.0 {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xDE70_0000_0000_0002);
+            std::array::from_fn(|_| detour_sigma * gaussian(&mut rng))
+        } else {
+            [0.0; 3]
+        };
+        Self { noise, rng, sigma, offset: [0.0; 7], innovation, detour_draw }
+    }
+
+    /// The action executed at `frame` for the commanded `action` (draws the next offsets).
+    pub fn apply(&mut self, action: Action, frame: u32) -> Result<Action, EnvError> {
+        if self.noise.is_none() {
+            return Ok(action);
+        }
+        for (o, s) in self.offset.iter_mut().zip(self.sigma) {
+            *o = self.noise.rho * *o + self.innovation * s * gaussian(&mut self.rng);
+        }
+        let detour = ActionNoise::detour(self.detour_draw, frame);
+        let t = action.target();
+        let v: [f32; 7] = std::array::from_fn(|i| {
+            let d = if i < 3 { detour[i] } else { 0.0 };
+            (f64::from(t[i]) + self.offset[i] + d) as f32
+        });
+        Action::new(&v).map_err(EnvError::Action)
+    }
+}
+
 /// [`run_trial`] with the executed actions perturbed by `noise` (the recorded ones are not).
 pub fn run_trial_perturbed(
     task: TaskKind,
@@ -131,45 +184,14 @@ pub fn run_trial_perturbed(
     noise: ActionNoise,
     mut record: impl FnMut(&Observation, &Action),
 ) -> Result<TrialResult, EnvError> {
-    use rand::SeedableRng;
     let mut env = Env::new(task, config);
     let mut obs = env.reset(seed);
     let mut ctrl = Scripted::new(policy, &env, seed);
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xDA27_0000_0000_0001);
-    let sigma: [f64; 7] = std::array::from_fn(|i| {
-        if i < 6 {
-            noise.joint_rad * ActionNoise::joint_factor(task)
-        } else {
-            noise.gripper_mm * 1e-3 * ActionNoise::gripper_factor(task)
-        }
-    });
-    let mut offset = [0f64; 7];
-    let innovation = (1.0 - noise.rho * noise.rho).max(0.0).sqrt();
-    // The detour has its own stream, so trials without one are the same as before it existed.
-    let detour_sigma = noise.detour_rad * ActionNoise::detour_factor(task);
-    let detour_draw: [f64; 3] = if detour_sigma > 0.0 {
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed ^ 0xDE70_0000_0000_0002);
-        std::array::from_fn(|_| detour_sigma * gaussian(&mut rng))
-    } else {
-        [0.0; 3]
-    };
+    let mut perturbation = Perturbation::new(task, seed, noise);
     loop {
         let action = ctrl.act(&env);
         record(&obs, &action);
-        let executed = if noise.is_none() {
-            action
-        } else {
-            for (o, s) in offset.iter_mut().zip(sigma) {
-                *o = noise.rho * *o + innovation * s * gaussian(&mut rng);
-            }
-            let detour = ActionNoise::detour(detour_draw, env.frame());
-            let t = action.target();
-            let v: [f32; 7] = std::array::from_fn(|i| {
-                let d = if i < 3 { detour[i] } else { 0.0 };
-                (f64::from(t[i]) + offset[i] + d) as f32
-            });
-            Action::new(&v).map_err(EnvError::Action)?
-        };
+        let executed = perturbation.apply(action, env.frame())?;
         let step = env.step(&executed)?;
         if let Some(outcome) = step.outcome {
             return Ok(TrialResult { task, seed, outcome, frames: env.frame() });

@@ -39,6 +39,34 @@ fn the_observable_demonstrator_succeeds_in_at_least_95_percent_of_40_seeds() {
     }
 }
 
+/// Under the demonstrations' perturbation (`gen-demos --noise 1 --detour 0.06`) the observable
+/// demonstrator's grasps must hold up too: before its closing waited for the pads to be over the
+/// object and latched the touch, the perturbed arm closed them beside the chip and broke it when
+/// it came back (43 of these 60 chips succeeded with the latch alone, 55 with both).
+#[test]
+fn the_observable_demonstrator_grasps_under_the_demonstrations_perturbation() {
+    use sim::expert::Scripted;
+    use sim::trial::{ActionNoise, Perturbation};
+    let noise = ActionNoise::scaled(1.0).with_detour(0.06);
+    for task in [TaskKind::Chip, TaskKind::Cherry] {
+        let mut t = Tally::default();
+        for seed in 2000..2060 {
+            let mut env = Env::new(task, EnvConfig::tiny());
+            env.reset(seed);
+            let mut ctrl = Scripted::new(Policy::Observable, &env, seed);
+            let mut perturbation = Perturbation::new(task, seed, noise);
+            let outcome = loop {
+                let a = perturbation.apply(ctrl.act(&env), env.frame()).unwrap();
+                if let Some(o) = env.step_headless(&a).unwrap() {
+                    break o;
+                }
+            };
+            t.add(&sim::trial::TrialResult { task, seed, outcome, frames: env.frame() });
+        }
+        assert!(t.rate() >= 0.85, "{task}: {}/{} ({:?})", t.successes, t.trials, t.failures);
+    }
+}
+
 #[test]
 fn open_loop_without_force_feedback_fails_measurably_more() {
     for task in [TaskKind::Chip, TaskKind::Cherry, TaskKind::Wiping] {
