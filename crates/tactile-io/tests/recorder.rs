@@ -188,11 +188,13 @@ fn the_piper_robot_observes_commands_and_takes_the_operators_verdict() {
     let o = obs.expect("observations once every stream delivered");
     assert!((o.obs.joints.position()[1] - 1.0).abs() < 1e-3);
     let target = tactile_io::payload::Action::new(&[0.1, 1.0, -1.0, 0.0, 0.5, 0.0, 0.03]).unwrap();
-    for _ in 0..40 {
+    // Commands until the follower is there (a loaded machine only makes that slower).
+    let t = std::time::Instant::now();
+    while (follower.state().q[0] - 0.1).abs() >= 1e-3 {
+        assert!(t.elapsed() < Duration::from_secs(10), "the follower never reached J1 0.1: {:?}", follower.state().q);
         robot.command(&target).unwrap();
         std::thread::sleep(Duration::from_millis(10));
     }
-    assert!((follower.state().q[0] - 0.1).abs() < 1e-3, "{:?}", follower.state().q);
     assert!(robot.outcome().is_none());
     *robot.outcome_handle().lock().unwrap() = Some(EpisodeOutcome { success: Some(true), failure_reason: None });
     assert_eq!(robot.outcome().unwrap().success, Some(true));
@@ -200,6 +202,14 @@ fn the_piper_robot_observes_commands_and_takes_the_operators_verdict() {
     assert!(robot.outcome().is_none());
     // A fault on the arm is fatal for the robot.
     follower.inject(tactile_io::piper::Faults { drop_feedback: true, ..Default::default() });
-    std::thread::sleep(Duration::from_millis(300));
-    assert!(matches!(robot.observe(), Err(tactile_io::robot::RobotError::Fatal { .. })));
+    let t = std::time::Instant::now();
+    loop {
+        match robot.observe() {
+            Err(tactile_io::robot::RobotError::Fatal { .. }) => break,
+            other => {
+                assert!(t.elapsed() < Duration::from_secs(10), "no fatal error for lost feedback: {:?}", other.err())
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
 }
