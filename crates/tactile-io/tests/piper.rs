@@ -29,7 +29,8 @@ fn commands_match_the_documented_bytes() {
         set_zero: false,
     };
     assert_eq!(hex(&g.encode().unwrap()), "159#000088B803E80100");
-    let z = Command::Gripper { stroke: Stroke(0), effort: EffortCommand(0), code: GripperCode::Keep, set_zero: true };
+    let z =
+        Command::Gripper { stroke: Stroke(0), effort: EffortCommand(0), code: GripperCode::Disable, set_zero: true };
     assert_eq!(hex(&z.encode().unwrap()), "159#00000000000000AE");
     assert_eq!(hex(&Command::Enable { motor: 7, enable: true }.encode().unwrap()), "471#0702000000000000");
     assert_eq!(hex(&Command::Enable { motor: 7, enable: false }.encode().unwrap()), "471#0701000000000000");
@@ -99,8 +100,12 @@ fn malformed_frames_are_errors_that_name_the_frame() {
     assert!(Angle::from_si(f64::NAN).is_err());
     assert!(Angle::from_si(1e9).is_err());
     assert!(EffortCommand::from_si(-1.0).is_err());
-    let big =
-        Command::Gripper { stroke: Stroke(0), effort: EffortCommand(6000), code: GripperCode::Keep, set_zero: false };
+    let big = Command::Gripper {
+        stroke: Stroke(0),
+        effort: EffortCommand(6000),
+        code: GripperCode::Disable,
+        set_zero: false,
+    };
     assert!(big.encode().is_err());
     assert!(Command::JointTargets { first: 2, angles: [Angle(0); 2] }.encode().is_err());
 }
@@ -120,12 +125,12 @@ fn command() -> impl Strategy<Value = Command> {
         (any::<i32>(), 0u16..=5000, 0u8..4, any::<bool>()).prop_map(|(s, e, c, z)| Command::Gripper {
             stroke: Stroke(s),
             effort: EffortCommand(e),
-            code: [GripperCode::Keep, GripperCode::Enable, GripperCode::DisableClear, GripperCode::EnableClear]
+            code: [GripperCode::Disable, GripperCode::Enable, GripperCode::DisableClear, GripperCode::EnableClear]
                 [usize::from(c)],
             set_zero: z
         }),
         Just(Command::SetFollower),
-        (1u8..=7, any::<bool>()).prop_map(|(motor, enable)| Command::Enable { motor, enable }),
+        (prop_oneof![1u8..=7, Just(0xFF)], any::<bool>()).prop_map(|(motor, enable)| Command::Enable { motor, enable }),
     ]
 }
 
@@ -140,9 +145,10 @@ fn feedback() -> impl Strategy<Value = Feedback> {
                 comm_error: e,
             }
         }),
-        (prop_oneof![Just(1u8), Just(3), Just(5)], any::<i32>(), any::<i32>())
+        // Feedback round-trips inside the plausible range; beyond it the decoder rejects the frame.
+        (prop_oneof![Just(1u8), Just(3), Just(5)], -3_000_000i32..=3_000_000, -3_000_000i32..=3_000_000)
             .prop_map(|(first, a, b)| Feedback::Joints { first, angles: [Angle(a), Angle(b)] }),
-        (any::<i32>(), any::<i16>(), any::<u8>()).prop_map(|(s, e, st)| Feedback::Gripper {
+        (-150_000i32..=150_000, any::<i16>(), any::<u8>()).prop_map(|(s, e, st)| Feedback::Gripper {
             stroke: Stroke(s),
             effort: Effort(e),
             status: st
@@ -231,6 +237,9 @@ fn the_driver_enables_follows_targets_and_disables_on_drop() {
     let target = [0.2, 1.1, -0.9, 0.1, 0.4, -0.1, 0.05];
     arm.set_target(target).unwrap();
     wait_for("the arm to reach the target", || arm.state().q.iter().zip(&target).all(|(a, b)| (a - b).abs() < 2e-3));
+    // The cycle keeps the gripper enabled (its code 0 would disable it every period).
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(peer.state().gripper_enabled && arm.state().gripper_enabled, "the cycle disabled the gripper");
     assert!(peer.state().speed_percent == 50);
     // A target outside the limits is refused and names the joint.
     let e = arm.set_target([0.0, -0.2, -1.0, 0.0, 0.0, 0.0, 0.0]).unwrap_err().to_string();
@@ -287,6 +296,99 @@ fn enable_times_out_with_the_reason() {
             .unwrap();
     let e = lonely.enable().unwrap_err().to_string();
     assert!(e.contains("no feedback"), "{e}");
+}
+
+/// piper_sdk's order: drivers enabled, then the gripper's disable+clear and enable frames,
+/// then the control cycle; never a cycle (joint targets, a stroke) before the gripper's enable.
+#[test]
+fn the_gripper_is_enabled_before_the_first_cycle() {
+    for _ in 0..5 {
+        let (arm, peer) = connected();
+        arm.enable().unwrap();
+        wait_for("the first control cycle", || peer.state().can_mode);
+        let log = peer.state().first_commands;
+        let at = |p: &dyn Fn(&Command) -> bool| log.iter().position(p);
+        let clear =
+            at(&|c| matches!(c, Command::Gripper { code: GripperCode::DisableClear, .. })).expect("disable+clear");
+        let enable = at(&|c| matches!(c, Command::Gripper { code: GripperCode::Enable, .. })).expect("enable");
+        let first_target = at(&|c| matches!(c, Command::JointTargets { .. } | Command::MotionControl { .. }))
+            .expect("a control cycle");
+        assert!(clear < enable && enable < first_target, "{log:?}");
+    }
+}
+
+/// Frames beyond what piper_sdk accepts are corrupt, not readings: never stored, counted as
+/// malformed, and (with no valid J1/J2 frame left) the feedback goes stale.
+#[test]
+fn implausible_feedback_is_rejected_and_goes_stale() {
+    let e = Feedback::decode(&CanFrame::new(0x2A5, &[0x00, 0x3D, 0x09, 0x00, 0, 0, 0, 0]).unwrap()).unwrap_err();
+    assert!(e.to_string().contains("0x2A5") && e.to_string().contains("4000.000 deg"), "{e}");
+    let e = Feedback::decode(&CanFrame::new(0x2A8, &[0x00, 0x02, 0x49, 0xF1, 0, 0, 0, 0]).unwrap()).unwrap_err();
+    assert!(e.to_string().contains("150.001 mm"), "{e}");
+    assert!(
+        Feedback::decode(&CanFrame::new(0x2A5, &[0x00, 0x2D, 0xC6, 0xC0, 0, 0, 0, 0]).unwrap()).is_ok(),
+        "3000 deg"
+    );
+    let (arm, peer) = connected();
+    arm.enable().unwrap();
+    let before = arm.state().frames[1];
+    peer.inject(Faults { corrupt_joints: true, ..Faults::default() });
+    wait_for("the stale fault", || arm.fault().is_some());
+    assert!(matches!(arm.fault(), Some(ArmFault::Stale(_))), "{:?}", arm.fault());
+    let st = arm.state();
+    assert!(st.q[0].abs() < 1.0, "a corrupted J1 was stored: {}", st.q[0]);
+    assert!(st.frames[1] > before, "rejected frames are counted");
+}
+
+/// Disable repeats 0x471 [07 01] until every driver reports disabled, and says which did not.
+#[test]
+fn disable_is_repeated_until_every_driver_confirms() {
+    let (arm, peer) = connected();
+    arm.enable().unwrap();
+    arm.disable().unwrap();
+    assert!(arm.state().enabled.iter().all(|e| !e) && peer.state().enabled.iter().all(|e| !e));
+    let (arm, peer) = connected();
+    arm.enable().unwrap();
+    peer.inject(Faults { ignore_disable: true, ..Faults::default() });
+    let sent_before = peer.state().commands;
+    let e = arm.disable().unwrap_err();
+    assert!(matches!(e, ArmError::DisableUnconfirmed { .. }), "{e}");
+    assert!(e.to_string().contains("J1") && e.to_string().contains("J6"), "{e}");
+    // Every 10 ms for the 500 ms timeout, not once.
+    assert!(peer.state().commands - sent_before >= 10, "{}", peer.state().commands - sent_before);
+    peer.inject(Faults::default());
+}
+
+/// Every arm status piper_sdk names, and which of them stop the driver.
+#[test]
+fn arm_statuses_are_classified_as_piper_sdk_names_them() {
+    let fatal = [1u8, 5, 7, 8, 9, 0x0A, 0x0B, 0x0C, 0x0D, 0x0E, 0x0F];
+    for code in 0u8..=0x10 {
+        let s = ArmStatus::from_code(code);
+        assert_eq!(s.code(), code);
+        assert_eq!(s.is_fatal(), fatal.contains(&code), "{s:?}");
+        assert_eq!(matches!(s, ArmStatus::Other(_)), code == 0x10, "{s:?}");
+    }
+    assert_eq!(ArmStatus::from_code(0x0E), ArmStatus::ControllerOverTemperature);
+    // A teach mode reported while commanding latches a fault, as a collision does.
+    let (arm, peer) = connected();
+    arm.enable().unwrap();
+    peer.inject(Faults { status: Some(ArmStatus::TeachingRecord), ..Faults::default() });
+    wait_for("the teach-mode fault", || arm.fault().is_some());
+    assert!(matches!(arm.fault(), Some(ArmFault::Status(ArmStatus::TeachingRecord))), "{:?}", arm.fault());
+}
+
+/// 0x471 with motor 0xFF, as piper_sdk sends "all", is understood.
+#[test]
+fn enable_frames_for_all_motors_as_the_sdk_sends_them_decode() {
+    let c = Command::decode(&CanFrame::new(0x471, &[0xFF, 0x01, 0, 0, 0, 0, 0, 0]).unwrap()).unwrap();
+    assert_eq!(c, Command::Enable { motor: 0xFF, enable: false });
+    let (mut host, device) = MemoryBus::pair();
+    let peer = SimulatedPiper::spawn(device, HOME);
+    host.send(&Command::Enable { motor: 0xFF, enable: true }.encode().unwrap()).unwrap();
+    wait_for("the drivers to enable", || peer.state().enabled.iter().all(|e| *e));
+    host.send(&Command::Enable { motor: 0xFF, enable: false }.encode().unwrap()).unwrap();
+    wait_for("the drivers to disable", || peer.state().enabled.iter().all(|e| !e));
 }
 
 #[test]

@@ -1,8 +1,12 @@
 //! [`PiperArm`]: the driver. One I/O thread owns the bus: it decodes every feedback frame into
 //! a state cache with the time each group last arrived, sends queued one-off commands at once,
 //! and, once the arm is enabled and a target is set, sends the control cycle (0x151, 0x155-0x157,
-//! 0x159) at 200 Hz. A fatal arm status or stale feedback while commanding latches a fault and
-//! sends the e-stop frame; dropping the driver disables the arm.
+//! 0x159 with the gripper's enable code) at 200 Hz, after any queued command (so the gripper's
+//! enable frames precede the first cycle). Feedback beyond what piper_sdk accepts (joints past
+//! +-3000 deg, the gripper past 150 mm) is rejected as corrupt and so counts toward staleness. A
+//! fatal arm status or stale feedback while commanding latches a fault and sends the e-stop
+//! frame; dropping the driver disables the arm, repeating the disable frame until every driver
+//! reports disabled, as piper_sdk does.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, mpsc};
@@ -32,6 +36,9 @@ pub struct ArmConfig {
     pub gripper_effort_nm: f64,
     /// Send 0x470 FC first (make the arm a follower).
     pub set_follower: bool,
+    /// How long [`PiperArm::disable`] repeats the disable frame waiting for every driver to
+    /// report disabled.
+    pub disable_timeout: Duration,
 }
 
 impl Default for ArmConfig {
@@ -43,6 +50,7 @@ impl Default for ArmConfig {
             stale_after: Duration::from_millis(100),
             gripper_effort_nm: 1.0,
             set_follower: false,
+            disable_timeout: Duration::from_millis(500),
         }
     }
 }
@@ -66,6 +74,8 @@ pub struct ArmState {
     pub comm_error: u8,
     /// Driver enabled bits from the low-speed frames.
     pub enabled: [bool; 6],
+    /// When each driver's low-speed frame (its enabled bit) last arrived.
+    pub low_speed_at: [Option<Instant>; 6],
     /// Gripper enabled.
     pub gripper_enabled: bool,
     /// When all three joint frames last arrived.
@@ -98,6 +108,14 @@ pub enum ArmError {
         /// How long it tried.
         after: Duration,
         /// What was missing.
+        detail: String,
+    },
+    /// The disable frame went out but not every driver reported disabled in time.
+    #[error("disable not confirmed after {after:?}: {detail}")]
+    DisableUnconfirmed {
+        /// How long it tried.
+        after: Duration,
+        /// The drivers that did not confirm.
         detail: String,
     },
     /// A target outside the joint limits.
@@ -285,18 +303,39 @@ impl PiperArm {
         ArmStopper { shared: self.shared.clone(), tx: self.tx.clone() }
     }
 
-    /// Stops commanding and disables every driver.
+    /// Stops commanding and disables every driver: 0x471 [07 01] every 10 ms until each of the
+    /// six drivers has reported disabled since the request (piper_sdk's `DisableArm` loop), for
+    /// at most `disable_timeout`; an error names the drivers that never confirmed.
     pub fn disable(&self) -> Result<(), ArmError> {
         self.shared.commanding.store(false, Ordering::SeqCst);
-        self.send(Command::Enable { motor: 7, enable: false })
+        let asked = Instant::now();
+        loop {
+            self.send(Command::Enable { motor: 7, enable: false })?;
+            std::thread::sleep(Duration::from_millis(10));
+            let st = self.state();
+            let confirmed = |i: usize| st.low_speed_at[i].is_some_and(|t| t > asked) && !st.enabled[i];
+            if (0..6).all(confirmed) {
+                return Ok(());
+            }
+            if asked.elapsed() >= self.config.disable_timeout {
+                let missing: Vec<String> = (0..6).filter(|&i| !confirmed(i)).map(|i| format!("J{}", i + 1)).collect();
+                let detail = if st.frames[0] == 0 {
+                    "no feedback at all".to_string()
+                } else {
+                    format!("no disabled report from {}", missing.join(", "))
+                };
+                return Err(ArmError::DisableUnconfirmed { after: asked.elapsed(), detail });
+            }
+        }
     }
 }
 
 impl Drop for PiperArm {
     fn drop(&mut self) {
-        let _ = self.disable();
-        // Give the I/O thread a moment to send the disable frame.
-        std::thread::sleep(Duration::from_millis(20));
+        if let Err(e) = self.disable() {
+            // Nothing to return an error to: say it where the operator sees it.
+            eprintln!("piper: {e}");
+        }
         self.shared.stop.store(true, Ordering::SeqCst);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
@@ -340,7 +379,11 @@ fn absorb(st: &mut ArmState, fb: Feedback, seen: &mut [bool; 3]) {
             st.speed[i] = speed.si();
             st.torque[i] = current.torque_nm(joint);
         }
-        Feedback::LowSpeed { joint, status, .. } => st.enabled[usize::from(joint) - 1] = status & ENABLED_BIT != 0,
+        Feedback::LowSpeed { joint, status, .. } => {
+            let i = usize::from(joint) - 1;
+            st.enabled[i] = status & ENABLED_BIT != 0;
+            st.low_speed_at[i] = Some(now);
+        }
     }
 }
 
@@ -354,30 +397,37 @@ fn cycle(q: &[f64; 7], config: &ArmConfig) -> Result<Vec<Command>, ProtocolError
     out.push(Command::Gripper {
         stroke: Stroke::from_si(q[6])?,
         effort: EffortCommand::from_si(config.gripper_effort_nm)?,
-        code: GripperCode::Keep,
+        // 0 would disable the gripper (piper_sdk's status codes): every cycle re-states enable.
+        code: GripperCode::Enable,
         set_zero: false,
     });
     Ok(out)
 }
 
-fn io_thread(mut bus: impl CanBus, s: &Shared, rx: &mpsc::Receiver<Command>, config: ArmConfig) {
+fn io_thread<B: CanBus>(mut bus: B, s: &Shared, rx: &mpsc::Receiver<Command>, config: ArmConfig) {
     let period = Duration::from_secs_f64(1.0 / config.command_rate_hz.max(1.0));
     let mut next = Instant::now();
     let mut seen = [false; 3];
     let fail = |why: ArmFault| latch(s, why);
     let bus_failed = |e: BusError| latch(s, ArmFault::Bus(Arc::new(e)));
-    while !s.stop.load(Ordering::SeqCst) {
-        // One-off commands first.
+    // One-off commands, in the order they were queued; `false` when the bus failed.
+    let drain = |bus: &mut B| -> bool {
         while let Ok(c) = rx.try_recv() {
             match c.encode() {
                 Ok(f) => {
                     if let Err(e) = bus.send(&f) {
                         bus_failed(e);
-                        return;
+                        return false;
                     }
                 }
                 Err(e) => fail(ArmFault::Encode(e)),
             }
+        }
+        true
+    };
+    while !s.stop.load(Ordering::SeqCst) {
+        if !drain(&mut bus) {
+            return;
         }
         // Feedback until the next cycle.
         loop {
@@ -426,6 +476,10 @@ fn io_thread(mut bus: impl CanBus, s: &Shared, rx: &mpsc::Receiver<Command>, con
                 let _ = bus.send(&f);
             }
             continue;
+        }
+        // What was queued while waiting (the gripper's enable frames) goes before the cycle.
+        if !drain(&mut bus) {
+            return;
         }
         let Some(q) = *lock(&s.target) else { continue };
         match cycle(&q, &config) {

@@ -27,6 +27,10 @@ pub struct Faults {
     pub status: Option<ArmStatus>,
     /// Never enable (a brake that does not release).
     pub refuse_enable: bool,
+    /// Send J1 at 4000 deg in every 0x2A5 frame (a corrupted frame piper_sdk would drop).
+    pub corrupt_joints: bool,
+    /// Ignore disable frames (drivers that never confirm).
+    pub ignore_disable: bool,
 }
 
 /// What the peer has seen and done.
@@ -52,7 +56,13 @@ pub struct PeerState {
     pub commands: u64,
     /// Frames that failed to decode.
     pub malformed: u64,
+    /// The first commands decoded, in order (at most [`COMMAND_LOG`]): what the start-up sequence
+    /// sent.
+    pub first_commands: Vec<Command>,
 }
+
+/// How many commands [`PeerState::first_commands`] keeps.
+pub const COMMAND_LOG: usize = 64;
 
 struct Shared {
     state: Mutex<PeerState>,
@@ -92,7 +102,14 @@ impl SimulatedPiper {
                             match Command::decode(&frame) {
                                 Ok(c) => {
                                     st.commands += 1;
-                                    apply(&mut st, c, &mut enable_asked);
+                                    if st.first_commands.len() < COMMAND_LOG {
+                                        st.first_commands.push(c);
+                                    }
+                                    let ignored = matches!(c, Command::Enable { enable: false, .. })
+                                        && lock(&s.faults).ignore_disable;
+                                    if !ignored {
+                                        apply(&mut st, c, &mut enable_asked);
+                                    }
                                 }
                                 Err(_) => st.malformed += 1,
                             }
@@ -165,10 +182,10 @@ fn apply(st: &mut PeerState, c: Command, enable_asked: &mut Option<Instant>) {
             st.target[i + 1] = angles[1].si();
         }
         Command::Gripper { stroke, code, .. } => {
+            // As piper_sdk documents the codes: 0 disables (there is no "no change").
             match code {
                 GripperCode::Enable | GripperCode::EnableClear => st.gripper_enabled = true,
-                GripperCode::DisableClear => st.gripper_enabled = false,
-                GripperCode::Keep => {}
+                GripperCode::Disable | GripperCode::DisableClear => st.gripper_enabled = false,
             }
             st.target[6] = stroke.si();
         }
@@ -180,7 +197,7 @@ fn apply(st: &mut PeerState, c: Command, enable_asked: &mut Option<Instant>) {
                 }
             } else {
                 *enable_asked = None;
-                if motor == 7 {
+                if motor == 7 || motor == 0xFF {
                     st.enabled = [false; 6];
                 } else if let Some(e) = st.enabled.get_mut(usize::from(motor) - 1) {
                     *e = false;
@@ -217,7 +234,8 @@ fn report(st: &PeerState, faults: &Faults, tick: u64) -> Vec<super::protocol::Ca
     let angle = |v: f64| Angle::from_si(v).unwrap_or_default();
     for first in [1u8, 3, 5] {
         let i = usize::from(first) - 1;
-        fb.push(Feedback::Joints { first, angles: [angle(st.q[i]), angle(st.q[i + 1])] });
+        let a = if first == 1 && faults.corrupt_joints { Angle(4_000_000) } else { angle(st.q[i]) };
+        fb.push(Feedback::Joints { first, angles: [a, angle(st.q[i + 1])] });
     }
     fb.push(Feedback::Gripper {
         stroke: Stroke::from_si(st.q[6]).unwrap_or_default(),

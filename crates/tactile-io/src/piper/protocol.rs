@@ -161,11 +161,12 @@ pub enum EStop {
     Resume,
 }
 
-/// Gripper control code (0x159 B6).
+/// Gripper control code (0x159 B6), as piper_sdk's `GripperCtrl` `status_code` defines it.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum GripperCode {
-    /// 0: no change of state.
-    Keep,
+    /// 0: disable (not "no change": a control cycle that sends it disables the gripper every
+    /// period). The SDK sends it with the set-zero flag to zero the stroke.
+    Disable,
     /// 1: enable.
     Enable,
     /// 2: disable and clear errors.
@@ -193,7 +194,23 @@ pub enum ArmStatus {
     BrakeNotReleased,
     /// 7.
     Collision,
-    /// Any other code (teach modes, over-temperature, ...).
+    /// 8: overspeed while dragged in teach mode.
+    DragOverspeed,
+    /// 9: a joint reports an abnormal state.
+    JointStatusError,
+    /// 0x0A: another error.
+    OtherError,
+    /// 0x0B: recording a taught trajectory.
+    TeachingRecord,
+    /// 0x0C: replaying a taught trajectory.
+    TeachingExecution,
+    /// 0x0D: a replay paused.
+    TeachingPause,
+    /// 0x0E: the main controller's NTC reads over-temperature.
+    ControllerOverTemperature,
+    /// 0x0F: the release resistor's NTC reads over-temperature.
+    ResistorOverTemperature,
+    /// A code piper_sdk does not name.
     Other(u8),
 }
 
@@ -209,6 +226,14 @@ impl ArmStatus {
             ArmStatus::JointCommError => 5,
             ArmStatus::BrakeNotReleased => 6,
             ArmStatus::Collision => 7,
+            ArmStatus::DragOverspeed => 8,
+            ArmStatus::JointStatusError => 9,
+            ArmStatus::OtherError => 0x0A,
+            ArmStatus::TeachingRecord => 0x0B,
+            ArmStatus::TeachingExecution => 0x0C,
+            ArmStatus::TeachingPause => 0x0D,
+            ArmStatus::ControllerOverTemperature => 0x0E,
+            ArmStatus::ResistorOverTemperature => 0x0F,
             ArmStatus::Other(c) => c,
         }
     }
@@ -224,13 +249,38 @@ impl ArmStatus {
             5 => ArmStatus::JointCommError,
             6 => ArmStatus::BrakeNotReleased,
             7 => ArmStatus::Collision,
+            8 => ArmStatus::DragOverspeed,
+            9 => ArmStatus::JointStatusError,
+            0x0A => ArmStatus::OtherError,
+            0x0B => ArmStatus::TeachingRecord,
+            0x0C => ArmStatus::TeachingExecution,
+            0x0D => ArmStatus::TeachingPause,
+            0x0E => ArmStatus::ControllerOverTemperature,
+            0x0F => ArmStatus::ResistorOverTemperature,
             c => ArmStatus::Other(c),
         }
     }
 
-    /// Whether the arm cannot go on: e-stop, joint communication error, collision.
+    /// Whether the driver must stop commanding: the e-stop, a collision, any joint or controller
+    /// error (communication, joint state, "other", either over-temperature), and the teach
+    /// modes, in which the arm follows the operator's hands, not the bus. No solution, a
+    /// singularity, a target beyond a limit and an unreleased brake refuse one target and are
+    /// not fatal; nor is a code piper_sdk does not name.
     pub fn is_fatal(self) -> bool {
-        matches!(self, ArmStatus::EmergencyStop | ArmStatus::JointCommError | ArmStatus::Collision)
+        matches!(
+            self,
+            ArmStatus::EmergencyStop
+                | ArmStatus::JointCommError
+                | ArmStatus::Collision
+                | ArmStatus::DragOverspeed
+                | ArmStatus::JointStatusError
+                | ArmStatus::OtherError
+                | ArmStatus::TeachingRecord
+                | ArmStatus::TeachingExecution
+                | ArmStatus::TeachingPause
+                | ArmStatus::ControllerOverTemperature
+                | ArmStatus::ResistorOverTemperature
+        )
     }
 }
 
@@ -270,7 +320,8 @@ pub enum Command {
     },
     /// 0x470 FC: make this arm a follower.
     SetFollower,
-    /// 0x471: enable (`true`) or disable motor `motor` (1..=6, 7 = all).
+    /// 0x471: enable (`true`) or disable motor `motor` (1..=6; 7 and 0xFF, which piper_sdk
+    /// sends, both mean all).
     Enable {
         /// Motor number.
         motor: u8,
@@ -395,7 +446,7 @@ impl Command {
                 d[..4].copy_from_slice(&stroke.0.to_be_bytes());
                 d[4..6].copy_from_slice(&effort.0.to_be_bytes());
                 d[6] = match code {
-                    GripperCode::Keep => 0,
+                    GripperCode::Disable => 0,
                     GripperCode::Enable => 1,
                     GripperCode::DisableClear => 2,
                     GripperCode::EnableClear => 3,
@@ -405,11 +456,11 @@ impl Command {
             }
             Command::SetFollower => CanFrame::full(0x470, [0xFC, 0, 0, 0, 0, 0, 0, 0]),
             Command::Enable { motor, enable } => {
-                if !(1..=7).contains(&motor) {
+                if !is_motor(motor) {
                     return Err(ProtocolError::Range {
                         what: "motor number",
                         value: f64::from(motor),
-                        detail: "must be 1..=7 (7 = all)",
+                        detail: "must be 1..=7 or 0xFF (7 and 0xFF = all)",
                     });
                 }
                 CanFrame::full(0x471, [motor, if enable { 0x02 } else { 0x01 }, 0, 0, 0, 0, 0, 0])
@@ -446,7 +497,7 @@ impl Command {
                 stroke: Stroke(be_i32(&d[0..4])),
                 effort: EffortCommand(u16::from_be_bytes([d[4], d[5]])),
                 code: match d[6] {
-                    0 => GripperCode::Keep,
+                    0 => GripperCode::Disable,
                     1 => GripperCode::Enable,
                     2 => GripperCode::DisableClear,
                     3 => GripperCode::EnableClear,
@@ -457,7 +508,11 @@ impl Command {
             0x470 if d[0] == 0xFC => Command::SetFollower,
             0x470 => return Err(field(0, format!("0x{:02X}: expected 0xFC", d[0]))),
             0x471 => Command::Enable {
-                motor: if (1..=7).contains(&d[0]) { d[0] } else { return Err(field(0, format!("motor {}", d[0]))) },
+                motor: if is_motor(d[0]) {
+                    d[0]
+                } else {
+                    return Err(field(0, format!("motor {}: expected 1..=7 or 0xFF", d[0])));
+                },
                 enable: match d[1] {
                     0x02 => true,
                     0x01 => false,
@@ -468,6 +523,19 @@ impl Command {
         })
     }
 }
+
+/// Motor numbers of 0x471: one driver (1..=6), or all (7, and 0xFF as piper_sdk sends it).
+fn is_motor(m: u8) -> bool {
+    (1..=7).contains(&m) || m == 0xFF
+}
+
+/// The largest joint angle feedback can plausibly carry, 0.001 deg (piper_sdk drops joint
+/// frames beyond +-3000 deg: a corrupted frame, not a reading).
+pub const MAX_PLAUSIBLE_ANGLE: i32 = 3_000_000;
+
+/// The largest gripper stroke feedback can plausibly carry, 0.001 mm (piper_sdk drops gripper
+/// frames beyond 150 mm).
+pub const MAX_PLAUSIBLE_STROKE: i32 = 150_000;
 
 fn be_i32(b: &[u8]) -> i32 {
     i32::from_be_bytes([b[0], b[1], b[2], b[3]])
@@ -540,12 +608,36 @@ impl Feedback {
                 angle_limit: d[6],
                 comm_error: d[7],
             },
-            0x2A5..=0x2A7 => Feedback::Joints {
-                first: 1 + 2 * (id - 0x2A5) as u8,
-                angles: [Angle(be_i32(&d[0..4])), Angle(be_i32(&d[4..8]))],
-            },
+            0x2A5..=0x2A7 => {
+                let angles = [Angle(be_i32(&d[0..4])), Angle(be_i32(&d[4..8]))];
+                for (k, a) in angles.iter().enumerate() {
+                    if a.0.unsigned_abs() > MAX_PLAUSIBLE_ANGLE.unsigned_abs() {
+                        return Err(ProtocolError::Field {
+                            id,
+                            byte: 4 * k,
+                            detail: format!(
+                                "joint angle {:.3} deg beyond +-3000 deg: a corrupted frame",
+                                f64::from(a.0) / 1e3
+                            ),
+                        });
+                    }
+                }
+                Feedback::Joints { first: 1 + 2 * (id - 0x2A5) as u8, angles }
+            }
             0x2A8 => Feedback::Gripper {
-                stroke: Stroke(be_i32(&d[0..4])),
+                stroke: match be_i32(&d[0..4]) {
+                    s if s.unsigned_abs() > MAX_PLAUSIBLE_STROKE.unsigned_abs() => {
+                        return Err(ProtocolError::Field {
+                            id,
+                            byte: 0,
+                            detail: format!(
+                                "gripper stroke {:.3} mm beyond 150 mm: a corrupted frame",
+                                f64::from(s) / 1e3
+                            ),
+                        });
+                    }
+                    s => Stroke(s),
+                },
                 effort: Effort(i16::from_be_bytes([d[4], d[5]])),
                 status: d[6],
             },
