@@ -54,8 +54,9 @@ pub(crate) struct Args {
     /// Which trials get an MCAP record: all, failures, none.
     #[arg(long, default_value = "all")]
     record: String,
-    /// Actions executed per chunk before the next inference.
-    #[arg(long, default_value_t = 32)]
+    /// Actions executed per chunk before the next inference (20: chosen by measurement on the
+    /// main job's policy, row 46 of docs/policies.md, over 32 = H, the whole chunk).
+    #[arg(long, default_value_t = 20)]
     n_action_steps: usize,
     /// Action chunks sampled from independent noise and averaged per inference (1: one sample,
     /// the paper's sampler; the default 4 beat 1 on every recipe measured, rows 14, 16 and 37 of
