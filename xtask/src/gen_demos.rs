@@ -71,8 +71,11 @@ impl Demonstrators {
 
     /// The demonstrator of `task`.
     pub(crate) fn of(&self, task: TaskKind) -> Policy {
-        let i = TaskKind::ALL.iter().position(|&t| t == task).unwrap_or_else(|| unreachable!("every task is in ALL"));
-        self.0[i]
+        self.0[Self::index(task)]
+    }
+
+    fn index(task: TaskKind) -> usize {
+        TaskKind::ALL.iter().position(|&t| t == task).unwrap_or_else(|| unreachable!("every task is in ALL"))
     }
 }
 
@@ -97,9 +100,7 @@ impl std::str::FromStr for Demonstrators {
                 .split_once('=')
                 .ok_or_else(|| format!("`{pair}`: expected task=demonstrator (chip=observable)"))?;
             let task: TaskKind = task.trim().parse().map_err(|e| format!("`{pair}`: {e}"))?;
-            let i =
-                TaskKind::ALL.iter().position(|&t| t == task).unwrap_or_else(|| unreachable!("every task is in ALL"));
-            out.0[i] = demonstrator(policy).map_err(|e| format!("`{pair}`: {e}"))?;
+            out.0[Self::index(task)] = demonstrator(policy).map_err(|e| format!("`{pair}`: {e}"))?;
         }
         Ok(out)
     }

@@ -11,7 +11,7 @@ fn main() {
     let task: TaskKind = args.get(1).map_or("chip", String::as_str).parse().expect("task");
     let seed: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
     let policy: Policy = args.get(3).map_or("expert", String::as_str).parse().expect("policy");
-    let arg = |i: usize| args.get(i).and_then(|s| s.parse::<f64>().ok()).unwrap_or(0.0);
+    let arg = |i: usize| args.get(i).map_or(0.0, |s| s.parse::<f64>().expect("noise and detour: numbers"));
     let noise = sim::trial::ActionNoise::scaled(arg(4)).with_detour(arg(5));
     let mut env = Env::new(task, EnvConfig::tiny());
     env.reset(seed);

@@ -1,5 +1,5 @@
 //! [`PiperArm`]: the driver. One I/O thread owns the bus: it decodes every feedback frame into
-//! a state cache with the time each group last arrived, sends queued one-off commands at once,
+//! a state cache with the time each group last arrived, sends queued one-off commands once a period,
 //! and, once the arm is enabled and a target is set, sends the control cycle (0x151, 0x155-0x157,
 //! 0x159 with the gripper's enable code) at 200 Hz, after any queued command (so the gripper's
 //! enable frames precede the first cycle). Feedback beyond what piper_sdk accepts (joints past
@@ -426,9 +426,6 @@ fn io_thread<B: CanBus>(mut bus: B, s: &Shared, rx: &mpsc::Receiver<Command>, co
         true
     };
     while !s.stop.load(Ordering::SeqCst) {
-        if !drain(&mut bus) {
-            return;
-        }
         // Feedback until the next cycle.
         loop {
             let wait = next.saturating_duration_since(Instant::now()).min(Duration::from_millis(1));
@@ -456,6 +453,11 @@ fn io_thread<B: CanBus>(mut bus: B, s: &Shared, rx: &mpsc::Receiver<Command>, co
             }
         }
         next += period;
+        // Queued commands (the gripper's enable frames, disable, e-stop) go out once a period,
+        // before the cycle.
+        if !drain(&mut bus) {
+            return;
+        }
         if !s.commanding.load(Ordering::SeqCst) {
             continue;
         }
@@ -476,10 +478,6 @@ fn io_thread<B: CanBus>(mut bus: B, s: &Shared, rx: &mpsc::Receiver<Command>, co
                 let _ = bus.send(&f);
             }
             continue;
-        }
-        // What was queued while waiting (the gripper's enable frames) goes before the cycle.
-        if !drain(&mut bus) {
-            return;
         }
         let Some(q) = *lock(&s.target) else { continue };
         match cycle(&q, &config) {
