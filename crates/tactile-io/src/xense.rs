@@ -2,25 +2,31 @@
 //! so a small sidecar (`tools/xense_bridge.py`) calls it and serves frames over a local Unix
 //! socket; [`XenseBridge`] is the Rust end, a [`TactileSource`] like the synthetic pad.
 //!
-//! Bridge protocol, version 1 (one socket per sensor):
-//! 1. the client sends one JSON line: `{"version": 1, "image_height": H, "image_width": W}`;
-//! 2. the sidecar answers one JSON line: `{"version": 1, "sensor": "<serial>", "fps": 30}`
-//!    (or `{"error": "..."}` and closes);
-//! 3. then frames, each a 32-byte little-endian header and a payload:
+//! Bridge protocol, version 2 (one socket per sensor):
+//! 1. the client sends one JSON line: `{"version": 2, "image_height": H, "image_width": W}`;
+//! 2. the sidecar answers one JSON line: `{"version": 2, "sensor": "<serial>", "fps": 30,
+//!    "units": "..."}` (or `{"error": "..."}` and closes: a serial that is not connected, an
+//!    image size the sensor was not opened with);
+//! 3. then frames, each a 32-byte little-endian header and a payload;
+//! 4. at any time the client may send `{"command": "rezero"}` (one line): the sidecar takes a
+//!    new zero (the gel must be free) and flags the next frame ([`FLAG_REZEROED`]).
 //!
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 4 | magic `XBF1` |
 //! | 4 | 2 | header length (32) |
-//! | 6 | 2 | flags (0) |
-//! | 8 | 8 | sequence number (+1 per frame the SDK produced) |
-//! | 16 | 8 | sensor time stamp, ns (monotonic) |
+//! | 6 | 2 | flags ([`FLAG_REZEROED`]) |
+//! | 8 | 8 | sequence number: the frame's slot on the sidecar's `fps` grid of capture times (a gap is a slot the sensor produced no frame for) |
+//! | 16 | 8 | capture time stamp, ns, on the sidecar's monotonic clock |
 //! | 24 | 2 | image height |
 //! | 26 | 2 | image width |
 //! | 28 | 4 | payload length = `H*W*3 + 4206*4` |
 //!
 //! Payload: the rectified image (RGB, row-major, u8), then force `35x20x3`, mesh flow
-//! `35x20x3` and the resultant `[Fx, Fy, Fz, Tx, Ty, Tz]`, all f32 little-endian.
+//! `35x20x3` and the resultant `[Fx, Fy, Fz, Tx, Ty, Tz]`, all f32 little-endian, in the
+//! payload conventions (`crate::payload`): forces in N with pressing as +z, flow in mm, torques
+//! in N m about the pad centre. The sidecar converts the SDK's (pressing as -z, Mesh3DFlow in
+//! cm; `docs/hardware.md`).
 //!
 //! Every frame is validated (magic, version, sizes, finiteness, strictly increasing time);
 //! sequence gaps are counted as dropped frames; a broken link is reconnected once per read.
@@ -36,7 +42,9 @@ use crate::source::{TactileSource, TactileSourceError};
 /// Frame magic.
 pub const MAGIC: &[u8; 4] = b"XBF1";
 /// Protocol version.
-pub const VERSION: u32 = 1;
+pub const VERSION: u32 = 2;
+/// Header flag: the first frame after a re-zero ([`XenseBridge::rezero`]).
+pub const FLAG_REZEROED: u16 = 1;
 /// Header bytes.
 pub const HEADER_LEN: usize = 32;
 const FLOATS: usize = 2 * GRID_LEN + 6;
@@ -45,6 +53,8 @@ const MAX_PAYLOAD: usize = 64 << 20;
 /// A parsed frame header.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct FrameHeader {
+    /// Flags ([`FLAG_REZEROED`]).
+    pub flags: u16,
     /// Sequence number.
     pub seq: u64,
     /// Sensor time, ns.
@@ -133,7 +143,7 @@ impl FrameHeader {
         if len != expected || len > MAX_PAYLOAD {
             return Err(FrameError::PayloadLen { seq, got: len, expected, h, w });
         }
-        Ok(Self { seq, t_ns, image_hw: (h, w), payload_len: len })
+        Ok(Self { flags: u16_at(6), seq, t_ns, image_hw: (h, w), payload_len: len })
     }
 
     /// The reading in `payload` (which must be `payload_len` bytes), for a stream of
@@ -179,6 +189,7 @@ pub struct XenseBridge {
     last_t: Option<u64>,
     dropped: u64,
     reconnects: u64,
+    rezeroes: u64,
 }
 
 impl XenseBridge {
@@ -192,6 +203,7 @@ impl XenseBridge {
             last_t: None,
             dropped: 0,
             reconnects: 0,
+            rezeroes: 0,
         };
         b.open()?;
         Ok(b)
@@ -205,6 +217,24 @@ impl XenseBridge {
     /// Reconnections so far.
     pub fn reconnects(&self) -> u64 {
         self.reconnects
+    }
+
+    /// Asks the sidecar to take a new zero (the gel must be free: the SDK's `calibrateSensor`);
+    /// the first frame after it carries [`FLAG_REZEROED`] ([`XenseBridge::rezeroes`]).
+    pub fn rezero(&mut self) -> Result<(), TactileSourceError> {
+        let sensor = self.name.clone();
+        let Some(reader) = self.reader.as_mut() else { return Err(self.err("not connected")) };
+        let mut stream: &UnixStream = reader.get_ref();
+        stream.write_all(b"{\"command\": \"rezero\"}\n").map_err(|source| TactileSourceError::Link {
+            sensor,
+            what: "sending the re-zero request".into(),
+            source,
+        })
+    }
+
+    /// Frames so far that arrived flagged as the first after a re-zero.
+    pub fn rezeroes(&self) -> u64 {
+        self.rezeroes
     }
 
     fn err(&self, detail: impl Into<String>) -> TactileSourceError {
@@ -244,7 +274,7 @@ impl XenseBridge {
         Ok(())
     }
 
-    fn read_frame(&mut self) -> Result<(u64, u64, SensorReading), TactileSourceError> {
+    fn read_frame(&mut self) -> Result<(FrameHeader, SensorReading), TactileSourceError> {
         let name = self.name.clone();
         let Some(reader) = self.reader.as_mut() else { return Err(self.err("not connected")) };
         let io = |what: &str, e: std::io::Error| {
@@ -268,7 +298,7 @@ impl XenseBridge {
             FrameError::Invalid(source) => TactileSourceError::InvalidFrame { sensor: self.name.clone(), source },
             layout => TactileSourceError::Frame { sensor: self.name.clone(), source: layout },
         })?;
-        Ok((head.seq, head.t_ns, reading))
+        Ok((head, reading))
     }
 }
 
@@ -295,7 +325,11 @@ impl TactileSource for XenseBridge {
             }
             other => other,
         };
-        let (seq, t_ns, reading) = r?;
+        let (head, reading) = r?;
+        let (seq, t_ns) = (head.seq, head.t_ns);
+        if head.flags & FLAG_REZEROED != 0 {
+            self.rezeroes += 1;
+        }
         if let Some(prev) = self.last_t
             && t_ns <= prev
         {
