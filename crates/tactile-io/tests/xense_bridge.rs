@@ -2,50 +2,22 @@
 //! process): synthetic frames, every kind of malformed frame, dropped frames, reconnection.
 #![cfg(unix)]
 
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use tactile_io::payload::{Side, Timestamp};
 use tactile_io::source::{TactileSource, TactileSourceError};
 use tactile_io::xense::{BridgeConfig, XenseBridge};
 
-struct Sidecar {
-    child: Child,
-    socket: PathBuf,
-    _dir: tempfile::TempDir,
-}
-
-impl Drop for Sidecar {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+mod common;
+use common::Sidecar;
 
 fn sidecar(mode: &str, frames: u32, once: bool) -> Sidecar {
-    let dir = tempfile::tempdir().unwrap();
-    let socket = dir.path().join("x.sock");
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tools/xense_bridge.py");
-    let mut cmd = Command::new("python3");
-    cmd.arg(&script).arg("--socket").arg(&socket).args([
-        "--fake",
-        mode,
-        "--frames",
-        &frames.to_string(),
-        "--fps",
-        "200",
-    ]);
+    let frames = frames.to_string();
+    let mut args = vec!["--fake", mode, "--frames", &frames, "--fps", "200"];
     if once {
-        cmd.arg("--once");
+        args.push("--once");
     }
-    let child = cmd.stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("python3 runs tools/xense_bridge.py");
-    let t = Instant::now();
-    while !socket.exists() {
-        assert!(t.elapsed() < Duration::from_secs(10), "the sidecar did not start");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    Sidecar { child, socket, _dir: dir }
+    common::start(&args, |_| {}, "")
 }
 
 fn bridge(s: &Sidecar) -> XenseBridge {

@@ -5,52 +5,34 @@
 //! Needs python3 with numpy (`.ci/run` installs it).
 #![cfg(unix)]
 
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use tactile_io::payload::{GRID_COLS, GRID_ROWS, SensorReading, Side, Timestamp};
 use tactile_io::source::TactileSource;
 use tactile_io::xense::{BridgeConfig, XenseBridge};
 
-struct Sidecar {
-    child: Child,
-    socket: PathBuf,
-    _dir: tempfile::TempDir,
-}
-
-impl Drop for Sidecar {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
-    }
-}
+mod common;
+use common::Sidecar;
 
 const HW: (u32, u32) = (28, 16);
 
 /// The sidecar in SDK mode for `serial`, the fake SDK configured by `env` (`FAKE_XENSE_*`).
 fn sdk_sidecar(serial: &str, fps: f64, env: &[(&str, &str)]) -> Sidecar {
-    let dir = tempfile::tempdir().unwrap();
-    let socket = dir.path().join("x.sock");
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let mut cmd = Command::new("python3");
-    cmd.arg(root.join("tools/xense_bridge.py"))
-        .arg("--socket")
-        .arg(&socket)
-        .args(["--serial", serial, "--image-size", &format!("{}x{}", HW.0, HW.1), "--fps", &fps.to_string()])
-        .env("PYTHONPATH", root.join("tools/fake_xensesdk"))
-        .env("FAKE_XENSE_SERIALS", "OG000101,OG000102")
-        .env("FAKE_XENSE_CREATE_S", "0.6");
-    for (k, v) in env {
-        cmd.env(format!("FAKE_XENSE_{k}"), v);
-    }
-    let child = cmd.stdout(Stdio::null()).stderr(Stdio::null()).spawn().expect("python3 runs tools/xense_bridge.py");
-    let t = Instant::now();
-    while !socket.exists() {
-        assert!(t.elapsed() < Duration::from_secs(20), "the sidecar did not start (is numpy installed?)");
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    Sidecar { child, socket, _dir: dir }
+    let size = format!("{}x{}", HW.0, HW.1);
+    let fps = fps.to_string();
+    let args = ["--serial", serial, "--image-size", &size, "--fps", &fps];
+    common::start(
+        &args,
+        |cmd| {
+            cmd.env("PYTHONPATH", common::root().join("tools/fake_xensesdk"))
+                .env("FAKE_XENSE_SERIALS", "OG000101,OG000102")
+                .env("FAKE_XENSE_CREATE_S", "0.6");
+            for (k, v) in env {
+                cmd.env(format!("FAKE_XENSE_{k}"), v);
+            }
+        },
+        " (is numpy installed?)",
+    )
 }
 
 /// Connects with the rig's 200 ms read timeout.
@@ -80,7 +62,8 @@ fn readings_arrive_in_the_payload_units_and_signs() {
     let mut b = connect(&s).expect("the hello comes once the sensor is ready");
     assert!(b.name().contains("OG000101"), "{}", b.name());
     let frames = read(&mut b, 40);
-    let pressed = frames.iter().map(|(_, r)| r).max_by(|a, b| a.wrench.values()[2].total_cmp(&b.wrench.values()[2])).unwrap();
+    let pressed =
+        frames.iter().map(|(_, r)| r).max_by(|a, b| a.wrench.values()[2].total_cmp(&b.wrench.values()[2])).unwrap();
     let w = pressed.wrench.values();
     assert!(w[2] > 1.0, "pressing reads as +Fz: {w:?}");
     let (force, flow) = (pressed.force.as_slice(), pressed.flow.as_slice());
