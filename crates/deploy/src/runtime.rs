@@ -19,7 +19,7 @@ use policy::spec::STAGE1_WEIGHTS_FILE;
 use policy::{ChunkGeometry, PolicySpec, Stage2Model, Stage2Variant};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use saf::appearance::{AppearanceEncoder, PixelUnshuffleEncoder};
+use saf::appearance::{AppearanceEncoder, PixelUnshuffleEncoder, PooledUnshuffle};
 use saf::network::{SafDecoder, SafEncoder};
 use tactile_io::payload::{Action, N_JOINTS, Observation, Timestamp};
 use tactile_io::stats::{DatasetStats, Quantity};
@@ -117,6 +117,8 @@ pub struct PolicyRuntime {
     encoder: SafEncoder,
     decoder: SafDecoder,
     appearance: PixelUnshuffleEncoder,
+    /// The camera pair's encoder (`PolicySpec::video_pool`).
+    video_encoder: PooledUnshuffle,
     stats: DatasetStats,
     geometry: ChunkGeometry,
     schedule: Schedule,
@@ -154,6 +156,7 @@ impl PolicyRuntime {
         let variant: Stage2Variant =
             spec.variant.parse().map_err(|source| DeployError::Variant { path: info.clone(), source })?;
         let mot = spec.mot_config().map_err(spec_err)?;
+        let video_encoder = spec.video_encoder().map_err(spec_err)?;
         if spec.appearance != "pixel_unshuffle" {
             return Err(bad(
                 &dir,
@@ -242,6 +245,7 @@ impl PolicyRuntime {
             encoder: saf.encoder,
             decoder: saf.decoder,
             appearance: PixelUnshuffleEncoder,
+            video_encoder,
             stats: ck.stats,
             geometry,
             schedule: FlowMatching::default().inference_schedule(options.n_steps.max(1)),
@@ -460,7 +464,7 @@ impl PolicyRuntime {
             .map_err(|e| DeployError::Input { what: "cameras".into(), source: e.into() })?;
         // The encoder compresses by its factor in both directions; any other size would fail
         // inside its reshape.
-        let f = self.appearance.factor();
+        let f = self.video_encoder.factor();
         if !h.is_multiple_of(f) || !w.is_multiple_of(f) {
             return Err(DeployError::Input {
                 what: "cameras".into(),
@@ -471,7 +475,7 @@ impl PolicyRuntime {
                 .into(),
             });
         }
-        let v0 = self.appearance.encode(Tensor::<4>::from_data(TensorData::new(pixels, [1, 3, h, w]), &self.device));
+        let v0 = self.video_encoder.encode(Tensor::<4>::from_data(TensorData::new(pixels, [1, 3, h, w]), &self.device));
         let [_, c, lh, lw] = v0.dims();
         if let Some(want) = self.spec.video_latent
             && want != [c, lh, lw]

@@ -45,6 +45,7 @@ pub fn write_untrained_policy(
         action_width: None,
         video_norm: policy::VideoNorm::identity(),
         geometry: policy::ChunkGeometry::paper(),
+        video_pool: 4,
     };
     let model = Stage2Model::new(mot, variant, spec.text_len, device);
     let mut info = CheckpointInfo::new("stage2", 0, 0);

@@ -106,6 +106,16 @@ pub struct PolicySpec {
     /// horizons, history window); the paper's in checkpoints written before it was recorded.
     #[serde(default = "crate::ChunkGeometry::paper")]
     pub geometry: crate::ChunkGeometry,
+    /// The average pool of the camera pair's appearance encoder
+    /// ([`saf::appearance::PooledUnshuffle`]: 4, SPEC 4.1(b)'s 48 channels; 2: 192; 1: 768, lossless);
+    /// 4 in checkpoints written before it was recorded. The tactile appearance branch keeps
+    /// Stage 1's encoder whatever this is.
+    #[serde(default = "default_video_pool")]
+    pub video_pool: usize,
+}
+
+fn default_video_pool() -> usize {
+    4
 }
 
 impl PolicySpec {
@@ -127,8 +137,14 @@ impl PolicySpec {
             cfg.action.ffn = ffn;
         }
         cfg.proprio_dim = self.proprio.dim();
+        cfg.video.io_dim = saf::appearance::AppearanceEncoder::channels(&self.video_encoder()?);
         cfg.validate()?;
         Ok(cfg)
+    }
+
+    /// The camera pair's appearance encoder ([`PolicySpec::video_pool`]).
+    pub fn video_encoder(&self) -> Result<saf::appearance::PooledUnshuffle, SpecError> {
+        saf::appearance::PooledUnshuffle::new(self.video_pool).ok_or(SpecError::VideoPool(self.video_pool))
     }
 
     /// The spec inside a checkpoint's `extra` object, or why it is not there.
@@ -162,6 +178,9 @@ pub enum SpecError {
     /// The recorded proprio encoding does not fit the history window.
     #[error("proprio: {0}")]
     Proprio(#[from] crate::proprio::ProprioError),
+    /// The recorded video pool is not one the appearance encoder has.
+    #[error("video_pool {0}: expected 1, 2 or 4")]
+    VideoPool(usize),
 }
 
 #[cfg(test)]
@@ -187,6 +206,7 @@ mod tests {
             action_width: Some([128, 256]),
             video_norm: crate::VideoNorm { mean: vec![0.4; 48], std: vec![0.2; 48] },
             geometry: crate::ChunkGeometry { action_horizon: 16, ..crate::ChunkGeometry::paper() },
+            video_pool: 2,
         };
         let extra = serde_json::json!({ "variant": "tacwam", EXTRA_KEY: spec });
         assert_eq!(PolicySpec::from_extra(&extra).unwrap(), spec);
@@ -198,6 +218,7 @@ mod tests {
         old.as_object_mut().unwrap().remove("action_width");
         old.as_object_mut().unwrap().remove("video_norm");
         old.as_object_mut().unwrap().remove("geometry");
+        old.as_object_mut().unwrap().remove("video_pool");
         let old = PolicySpec::from_extra(&serde_json::json!({ EXTRA_KEY: old })).unwrap();
         assert_eq!(old.video_latent, None);
         assert!(old.video_norm.is_identity(), "no recorded normalization: the latents as encoded");
@@ -205,6 +226,8 @@ mod tests {
         assert_eq!(old.actions, crate::ActionEncoding::Absolute);
         assert_eq!(old.proprio, crate::ProprioEncoding::position());
         assert_eq!(old.mot_config().unwrap().action.hidden, 64, "no recorded widths: the preset's");
+        assert_eq!(old.mot_config().unwrap().video.io_dim, 48, "no recorded pool: SPEC 4.1(b)'s 48 channels");
+        assert_eq!(spec.mot_config().unwrap().video.io_dim, 192, "a 2 x 2 pool: 192 channels");
         assert_eq!(spec.mot_config().unwrap().proprio_dim, 14);
         let action = spec.mot_config().unwrap().action;
         assert_eq!(

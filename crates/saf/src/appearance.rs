@@ -18,7 +18,8 @@ pub trait AppearanceEncoder {
 
 /// SPEC 4.1 (b): a 4 x 4 average pool, then 4 x 4 space-to-depth: 3 x 16 = 48 channels at 16x.
 /// Output channel `c * 16 + dy * 4 + dx` holds colour `c` of the pooled pixel at offset
-/// (`dy`, `dx`) inside each 4 x 4 block of pooled pixels.
+/// (`dy`, `dx`) inside each 4 x 4 block of pooled pixels. [`PooledUnshuffle`] is the same with
+/// a finer pool.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct PixelUnshuffleEncoder;
 
@@ -32,19 +33,119 @@ impl AppearanceEncoder for PixelUnshuffleEncoder {
     }
 
     fn encode(&self, image: Tensor<4>) -> Tensor<4> {
+        PooledUnshuffle::SPEC.encode(image)
+    }
+}
+
+/// The pixel-unshuffle encoder with another average pool before its space-to-depth: a `pool`
+/// x `pool` average (1, 2 or 4), then `16 / pool` space-to-depth, so that the latent grid stays
+/// at 16x compression and keeps `3 (16 / pool)^2` channels: 48 at `pool` 4 (SPEC 4.1(b),
+/// [`PixelUnshuffleEncoder`]), 192 at 2, 768 at 1 (lossless). A finer pool keeps the detail
+/// the 4 x 4 average blurs (a thin object a few pixels across) at the same token count.
+///
+/// ```
+/// use saf::appearance::{AppearanceEncoder, PooledUnshuffle};
+/// let enc = PooledUnshuffle::new(2).unwrap();
+/// assert_eq!((enc.channels(), enc.factor()), (192, 16));
+/// assert!(PooledUnshuffle::new(3).is_none(), "16 is not a multiple of 3");
+/// ```
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct PooledUnshuffle {
+    pool: usize,
+}
+
+impl PooledUnshuffle {
+    /// SPEC 4.1(b)'s 4 x 4 pool.
+    pub const SPEC: Self = Self { pool: 4 };
+
+    /// The encoder for `pool` (1, 2 or 4); `None` for any other.
+    pub fn new(pool: usize) -> Option<Self> {
+        matches!(pool, 1 | 2 | 4).then_some(Self { pool })
+    }
+
+    /// The average pool's side, px.
+    pub fn pool(&self) -> usize {
+        self.pool
+    }
+}
+
+impl AppearanceEncoder for PooledUnshuffle {
+    fn channels(&self) -> usize {
+        let s = 16 / self.pool;
+        3 * s * s
+    }
+
+    fn factor(&self) -> usize {
+        16
+    }
+
+    fn encode(&self, image: Tensor<4>) -> Tensor<4> {
         let [b, c, h, w] = image.dims();
-        let options = AvgPoolOptions {
-            kernel_size: [4, 4],
-            stride: [4, 4],
-            padding: [(0, 0), (0, 0)],
-            count_include_pad: true,
-            ceil_mode: false,
+        let pooled = if self.pool == 1 {
+            image
+        } else {
+            let options = AvgPoolOptions {
+                kernel_size: [self.pool, self.pool],
+                stride: [self.pool, self.pool],
+                padding: [(0, 0), (0, 0)],
+                count_include_pad: true,
+                ceil_mode: false,
+            };
+            avg_pool2d(image, options) // [B, 3, H/p, W/p]
         };
-        let pooled = avg_pool2d(image, options); // [B, 3, H/4, W/4]
+        let s = 16 / self.pool;
         let (hp, wp) = (h / 16, w / 16);
         pooled
-            .reshape([b, c, hp, 4, wp, 4]) // [B, C, H/16, dy, W/16, dx]
+            .reshape([b, c, hp, s, wp, s]) // [B, C, H/16, dy, W/16, dx]
             .permute([0, 1, 3, 5, 2, 4]) // [B, C, dy, dx, H/16, W/16]
-            .reshape([b, c * 16, hp, wp])
+            .reshape([b, c * s * s, hp, wp])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::TensorData;
+
+    fn image(b: usize, h: usize, w: usize) -> Tensor<4> {
+        let n = b * 3 * h * w;
+        let v: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 1000.0).collect();
+        Tensor::<4>::from_data(TensorData::new(v, [b, 3, h, w]), &burn::tensor::Device::flex())
+    }
+
+    fn values(t: Tensor<4>) -> Vec<f32> {
+        t.into_data().try_to_vec::<f32>().unwrap()
+    }
+
+    #[test]
+    fn the_spec_pool_is_the_pixel_unshuffle_encoder() {
+        let x = image(2, 32, 64);
+        assert_eq!(values(PooledUnshuffle::SPEC.encode(x.clone())), values(PixelUnshuffleEncoder.encode(x)));
+    }
+
+    #[test]
+    fn a_finer_pool_keeps_more_of_the_image_on_the_same_grid() {
+        let x = image(1, 32, 64);
+        let input = values(x.clone());
+        for (pool, channels) in [(4, 48), (2, 192), (1, 768)] {
+            let enc = PooledUnshuffle::new(pool).unwrap();
+            let z = enc.encode(x.clone());
+            assert_eq!(z.dims(), [1, channels, 2, 4], "pool {pool}");
+            assert_eq!(enc.channels(), channels);
+        }
+        // Pool 1 is lossless: every pixel lands in exactly one cell, at the channel its offset
+        // inside its 16 x 16 block names.
+        let z = values(PooledUnshuffle::new(1).unwrap().encode(x));
+        let (h, w) = (32, 64);
+        for c in 0..3 {
+            for y in 0..h {
+                for xx in 0..w {
+                    let ch = c * 256 + (y % 16) * 16 + xx % 16;
+                    let cell = (y / 16) * (w / 16) + xx / 16;
+                    assert_eq!(z[ch * 8 + cell], input[(c * h + y) * w + xx], "pixel ({c}, {y}, {xx})");
+                }
+            }
+        }
+        assert!(PooledUnshuffle::new(8).is_none() && PooledUnshuffle::new(0).is_none());
     }
 }

@@ -49,8 +49,17 @@ fn bench(c: &mut Criterion) {
     // Frozen, as Stage 2 trains it, and folded, as Stage 2 runs it.
     let decoder = saf.init_decoder(&ad).freeze();
     let folded = decoder.fold();
-    let encode =
-        || encode_episode(&path, &stats, &encoder, &PixelUnshuffleEncoder, ContactThreshold::default(), &plain);
+    let encode = || {
+        encode_episode(
+            &path,
+            &stats,
+            &encoder,
+            &PixelUnshuffleEncoder,
+            &PixelUnshuffleEncoder,
+            ContactThreshold::default(),
+            &plain,
+        )
+    };
     let shard = encode().expect("encode");
     let cfg = Stage2Config::cpu();
     let ds =

@@ -54,6 +54,9 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     c.model.actions = "relative".into();
     c.model.proprio_lags = vec![3, 9];
     c.model.video_norm = "channel".into();
+    // A finer pool than SPEC 4.1(b)'s (the same code path, 192 channels): the runtime must
+    // build its anchor with the pool the policy records.
+    c.model.video_pool = 2;
     c.train.max_steps = 1;
     c.output_dir = tmp.path().join("runs/{variant}").display().to_string();
     let report = train(&c, &RunOptions::quiet_cpu()).unwrap();
@@ -63,10 +66,12 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     assert_eq!(rt.spec().actions.name(), "relative");
     assert_eq!(rt.spec().proprio.lags, [3, 9]);
     let norm = rt.spec().video_norm.clone();
-    assert_eq!((norm.mean.len(), norm.std.len()), (48, 48), "a per-channel normalization was recorded");
+    assert_eq!(rt.spec().video_pool, 2);
+    assert_eq!((norm.mean.len(), norm.std.len()), (192, 192), "a per-channel normalization was recorded");
     let s1_ck = checkpoint::Checkpoint::open(&rt.spec().stage1_checkpoint).unwrap();
     let mut cache =
-        LatentCache::open(&c.data.cache_dir, &format!("{}-pixel_unshuffle-v1", s1_ck.info.weights_fnv64)).unwrap();
+        LatentCache::open(&c.data.cache_dir, &format!("{}-pixel_unshuffle-v1-video-pool2", s1_ck.info.weights_fnv64))
+            .unwrap();
     let path = &paths[0];
     let (shard, _) = cache.get_or_build(path, || panic!("training cached every episode")).unwrap();
     let (_, video) = shard.get("video").unwrap().clone();

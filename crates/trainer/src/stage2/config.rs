@@ -58,6 +58,16 @@ pub struct Stage2Model {
     /// (per-channel z-score over the training frames, `policy::VideoNorm`).
     #[serde(default = "no_video_norm")]
     pub video_norm: String,
+    /// The average pool of the camera pair's appearance encoder before its space-to-depth
+    /// (`saf::appearance::PooledUnshuffle`): 4 (SPEC 4.1(b), 48 channels), 2 (192) or 1 (768,
+    /// lossless); the latent grid, and so the token count, is the same for all three. Recorded
+    /// in the checkpoint's `PolicySpec`.
+    #[serde(default = "spec_video_pool")]
+    pub video_pool: usize,
+}
+
+fn spec_video_pool() -> usize {
+    4
 }
 
 fn default_gripper_knee_mm() -> f32 {
@@ -197,6 +207,7 @@ impl Stage2Config {
                 proprio_lags: Vec::new(),
                 action_width: Vec::new(),
                 video_norm: no_video_norm(),
+                video_pool: spec_video_pool(),
             },
             loss: Stage2Loss {
                 video: 1.0,
@@ -242,6 +253,7 @@ impl Stage2Config {
             proprio_lags: Vec::new(),
             action_width: Vec::new(),
             video_norm: no_video_norm(),
+            video_pool: spec_video_pool(),
         };
         c.data.chunk_stride = 4;
         c.loss.decoded_steps = 4;

@@ -1,5 +1,6 @@
 //! Builds an episode's latent-cache shard with the frozen Stage 1 modules: per frame, the video
-//! latent of the two camera views side by side (the appearance encoder, 48 channels at 16x),
+//! latent of the two camera views side by side (the video appearance encoder: 48 channels at 16x
+//! with SPEC 4.1(b)'s pool),
 //! `z_tac` from `E_SAF`, the normalized Stage 1 targets (for the decoded consistency term), the
 //! normalized joints and actions, and the contact flag.
 
@@ -20,7 +21,8 @@ use crate::{TrainError, host_values};
 /// Frames encoded per forward call.
 const CHUNK: usize = 64;
 
-/// Encodes one episode into a shard: tensors `video` `[n, 48, H/16, 2W/16]`, `z_tac` `[n, 128]`,
+/// Encodes one episode into a shard: tensors `video` `[n, C, H/16, 2W/16]` (`C` the video
+/// encoder's channels), `appearance` the tactile appearance branch's encoder, `z_tac` `[n, 128]`,
 /// `force`/`flow` `[n, 2, 3, 35, 20]`, `wrench` `[n, 12]`, `joints`/`actions` `[n, 7]`
 /// (normalized), `contact` `[n]` (0/1); metadata `task`, `prompt`, `frames`.
 pub fn encode_episode(
@@ -28,6 +30,7 @@ pub fn encode_episode(
     stats: &DatasetStats,
     encoder: &SafEncoder,
     appearance: &dyn AppearanceEncoder,
+    video_encoder: &dyn AppearanceEncoder,
     contact: ContactThreshold,
     device: &Device,
 ) -> Result<Shard, TrainError> {
@@ -44,7 +47,7 @@ pub fn encode_episode(
             return Ok(());
         }
         let x = Tensor::<4>::from_data(TensorData::new(std::mem::take(pending), [k, 3, size[0], size[1]]), device);
-        let z = appearance.encode(x);
+        let z = video_encoder.encode(x);
         let [_, c, h, w] = z.dims();
         latent_dims = [c, h, w];
         video.extend(host_values(z, "the video latents")?);
@@ -133,8 +136,16 @@ mod tests {
         let stats = DatasetStats::compute(&[&path], SyncConfig::default(), 5.0).unwrap();
         let device = backend::cpu();
         let enc = saf::network::SafConfig::paper().init_encoder(&device);
-        let s =
-            encode_episode(&path, &stats, &enc, &PixelUnshuffleEncoder, ContactThreshold::default(), &device).unwrap();
+        let s = encode_episode(
+            &path,
+            &stats,
+            &enc,
+            &PixelUnshuffleEncoder,
+            &PixelUnshuffleEncoder,
+            ContactThreshold::default(),
+            &device,
+        )
+        .unwrap();
         assert_eq!(s.get("video").unwrap().0, [70, 48, 4, 8], "64 x 64 views side by side -> 48 x 4 x 8");
         assert_eq!(s.get("z_tac").unwrap().0, [70, 128]);
         assert_eq!(s.get("force").unwrap().0, [70, 2, 3, 35, 20]);

@@ -13,7 +13,7 @@ use burn::tensor::Device;
 use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
 use losses::objective::Stage2Weights;
 use mot_generator::config::MotConfig;
-use saf::appearance::PixelUnshuffleEncoder;
+use saf::appearance::{AppearanceEncoder, PixelUnshuffleEncoder, PooledUnshuffle};
 use saf::network::Reconstruct;
 use serde::{Deserialize, Serialize};
 use tactile_io::payload::ContactThreshold;
@@ -237,7 +237,14 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
 
     // The latent cache.
     let episodes = episode_files(Path::new(&cfg.data.dir))?;
-    let key = format!("{}-pixel_unshuffle-v1", s1.info.weights_fnv64);
+    let video_encoder = PooledUnshuffle::new(cfg.model.video_pool).ok_or_else(|| {
+        config::ConfigError::Invalid(format!("model.video_pool {}: expected 1, 2 or 4", cfg.model.video_pool))
+    })?;
+    // SPEC 4.1(b)'s pool keeps the key caches were written under.
+    let key = match video_encoder.pool() {
+        4 => format!("{}-pixel_unshuffle-v1", s1.info.weights_fnv64),
+        p => format!("{}-pixel_unshuffle-v1-video-pool{p}", s1.info.weights_fnv64),
+    };
     let mut cache = LatentCache::open(&cfg.data.cache_dir, &key)?;
     let contact = ContactThreshold { force_n: cfg.data.contact_threshold_n };
     let bar = progress_bar(opts.progress, episodes.len() as u64, "latent cache");
@@ -247,7 +254,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let shards = cache.get_or_build_all(
         &episodes,
         threads,
-        |path| encode_episode(path, &stats, &saf.encoder, &PixelUnshuffleEncoder, contact, &plain),
+        |path| encode_episode(path, &stats, &saf.encoder, &PixelUnshuffleEncoder, &video_encoder, contact, &plain),
         |status| {
             match status {
                 CacheStatus::Hit => hits += 1,
@@ -321,6 +328,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let data = data.with_video_norm(video_norm.clone())?;
     let mut mot_cfg = mot_cfg;
     mot_cfg.proprio_dim = proprio.dim();
+    mot_cfg.video.io_dim = video_encoder.channels();
     let action_width = match cfg.model.action_width[..] {
         [] => None,
         [hidden, ffn] if hidden > 0 && ffn > 0 => Some([hidden, ffn]),
@@ -418,6 +426,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         action_width,
         video_norm,
         geometry: data.geometry,
+        video_pool: video_encoder.pool(),
         recorded_on: match episodes.first() {
             Some(p) => Some(
                 tactile_io::episode::EpisodeReader::open(p)
