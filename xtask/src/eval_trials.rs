@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 use backend::DeviceChoice;
-use deploy::{LoopConfig, Pacing};
+use deploy::{LoopConfig, Pacing, TouchReplan};
 use eval::run::{EvalConfig, Method, MethodSource, RecordMode};
 use sim::tasks::TaskKind;
 
@@ -54,10 +54,28 @@ pub(crate) struct Args {
     /// Which trials get an MCAP record: all, failures, none.
     #[arg(long, default_value = "all")]
     record: String,
-    /// Actions executed per chunk before the next inference (20: chosen by measurement on the
-    /// main job's policy, row 46 of docs/policies.md, over 32 = H, the whole chunk).
-    #[arg(long, default_value_t = 20)]
+    /// Actions executed per chunk before the next inference (10, with the chunks' overlap
+    /// ensembled: chosen by measurement on the main job's policy, row 48 of docs/policies.md;
+    /// without ensembling 20 did best, row 46; 32 = H is the whole chunk).
+    #[arg(long, default_value_t = 10)]
     n_action_steps: usize,
+    /// Touch-triggered replanning: cut a chunk short and infer the next as soon as either
+    /// sensor's resultant force has moved by more than this many N from the observation the
+    /// chunk was planned from (`deploy::TouchReplan`); default: off, a new chunk only after
+    /// --n-action-steps.
+    #[arg(long, value_parser = positive_newtons)]
+    touch_replan: Option<f32>,
+    /// Temporal ensembling (ACT): each tick runs the weighted mean of what every live chunk
+    /// planned for it, the oldest weighted 1 and the i-th newer exp(-K i) (ACT's K = 0.01);
+    /// chunks overlap when --n-action-steps is below their 32 actions. `off`: each tick runs
+    /// the newest chunk alone (the paper's loop; then 20 actions per chunk did best, row 46).
+    /// The default, 0.01 with 10 actions per chunk, was chosen by measurement (row 48 of
+    /// docs/policies.md).
+    #[arg(long, default_value = "0.01", value_parser = ensemble_k)]
+    temporal_ensemble: EnsembleK,
+    /// With --touch-replan: actions of a chunk that always run before a cut.
+    #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..))]
+    touch_min_steps: u64,
     /// Action chunks sampled from independent noise and averaged per inference (1: one sample,
     /// the paper's sampler; the default 4 beat 1 on every recipe measured, rows 14, 16 and 37 of
     /// docs/policies.md).
@@ -87,6 +105,31 @@ pub(crate) struct Args {
     /// The real rig's devices (with `--robot piper`).
     #[command(flatten)]
     hardware: crate::hardware::HardwareArgs,
+}
+
+/// Steps of touch each force-rollout prediction covers: the chunk's whole horizon H (the
+/// paper's figure), whatever the deployment's `--n-action-steps`.
+const ROLLOUT_HORIZON: usize = 32;
+
+fn positive_newtons(s: &str) -> Result<f32, String> {
+    match s.parse::<f32>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("`{s}`: expected a force change in N, a finite number above 0")),
+    }
+}
+
+/// `--temporal-ensemble`: ACT's weight exponent, or `off`.
+#[derive(Clone, Copy, Debug)]
+struct EnsembleK(Option<f32>);
+
+fn ensemble_k(s: &str) -> Result<EnsembleK, String> {
+    if s == "off" {
+        return Ok(EnsembleK(None));
+    }
+    match s.parse::<f32>() {
+        Ok(v) if v.is_finite() && v >= 0.0 => Ok(EnsembleK(Some(v))),
+        _ => Err(format!("`{s}`: expected `off` or a finite number, 0 or above")),
+    }
 }
 
 fn parse_tasks(s: &str) -> anyhow::Result<Vec<TaskKind>> {
@@ -348,6 +391,10 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         threads: args.threads,
         loop_config: LoopConfig {
             n_action_steps: args.n_action_steps,
+            touch_replan: args
+                .touch_replan
+                .map(|force_delta_n| TouchReplan { force_delta_n, min_steps: args.touch_min_steps as usize }),
+            temporal_ensemble: args.temporal_ensemble.0,
             pacing: Pacing::Virtual,
             deadline_s: args.deadline_ms.map(|ms| ms / 1e3),
             ..LoopConfig::default()
@@ -399,7 +446,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         let mut summary = Vec::new();
         for task in [TaskKind::Wiping, TaskKind::Twirling].into_iter().filter(|t| tasks.contains(t)) {
             let seed = eval::conditions::condition_set(args.conditions, &[task], 1, args.seed)[0].seed;
-            let r = eval::rollout::force_rollout(task, seed, cfg.env, &learned, args.n_action_steps, &device)?;
+            let r = eval::rollout::force_rollout(task, seed, cfg.env, &learned, ROLLOUT_HORIZON, &device)?;
             r.save_figure(&args.out)?;
             for c in &r.curves {
                 rollout_note.push_str(&format!("- {} on {}: MAE {:.3} N\n", c.method, task.name(), c.mae_n));
@@ -416,6 +463,15 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     if args.trained_weights {
         sampling.push_str(", the trained weights (not their moving average)");
+    }
+    if let Some(n) = args.touch_replan {
+        sampling.push_str(&format!(
+            ", a chunk cut short when a sensor's force moves by more than {n} N (after at least {} actions)",
+            args.touch_min_steps
+        ));
+    }
+    if let Some(k) = args.temporal_ensemble.0 {
+        sampling.push_str(&format!(", overlapping chunks ensembled (k = {k})"));
     }
     let header = format!(
         "Simulator, {} trials per task and method, condition seed {}{}, `n_action_steps` {}{}, virtual pacing{}. Wall time {:.0} s ({:.0} s of trials) on this machine.{}",

@@ -76,6 +76,46 @@ pub struct LoopConfig {
     pub seed: u64,
     /// Consecutive failed inference calls before the loop gives up.
     pub max_policy_errors: u32,
+    /// Replan before the chunk's `n_action_steps` have run when the touch changes (`None`: the
+    /// paper's loop, a new chunk only after `n_action_steps`).
+    pub touch_replan: Option<TouchReplan>,
+    /// Temporal ensembling (ACT, Zhao et al. 2023): each tick's command is the weighted mean of
+    /// the action every live chunk planned for that tick, the oldest weighted 1 and the `i`-th
+    /// newer `exp(-k i)` (ACT's `k` = 0.01); a chunk lives until its last action's tick, so with
+    /// `n_action_steps` below the chunk's length consecutive chunks overlap. `None`: each tick
+    /// runs the newest chunk's action alone (the paper's loop).
+    pub temporal_ensemble: Option<f32>,
+}
+
+/// Touch-triggered replanning: the running chunk is cut short, and the next one inferred, as
+/// soon as either sensor's resultant force has moved by more than `force_delta_n` from what it
+/// was in the observation the chunk was planned from, once at least `min_steps` of its actions
+/// have run. A chunk planned before a contact began (or ended, or a grip or a board force
+/// changed) stops there, instead of running blind for the rest of its `n_action_steps`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct TouchReplan {
+    /// Change of either sensor's resultant force vector (its L2 norm, N) that cuts the chunk.
+    pub force_delta_n: f32,
+    /// Actions of a chunk that always run before a cut (at least 1).
+    pub min_steps: usize,
+}
+
+impl TouchReplan {
+    /// Whether the touch in `now` has moved from `reference` (the planning observation's
+    /// per-sensor forces, [`sensor_forces`]) by more than the threshold.
+    pub fn fires(&self, reference: &[[f32; 3]; 2], now: &[[f32; 3]; 2]) -> bool {
+        reference.iter().zip(now).any(|(a, b)| {
+            let d2: f32 = a.iter().zip(b).map(|(x, y)| (x - y) * (x - y)).sum();
+            d2.sqrt() > self.force_delta_n
+        })
+    }
+}
+
+/// Each sensor's resultant force `(Fx, Fy, Fz)`, N, left first.
+pub fn sensor_forces(obs: &Observation) -> [[f32; 3]; 2] {
+    let w = obs.tactile.bilateral_wrench();
+    let half = w.len() / 2;
+    [[w[0], w[1], w[2]], [w[half], w[half + 1], w[half + 2]]]
 }
 
 impl Default for LoopConfig {
@@ -89,6 +129,8 @@ impl Default for LoopConfig {
             max_ticks: 100_000,
             seed: 0,
             max_policy_errors: 30,
+            touch_replan: None,
+            temporal_ensemble: None,
         }
     }
 }
@@ -159,6 +201,8 @@ pub struct LoopReport {
     pub chunks: Vec<ChunkRecord>,
     /// Every command sent, in tick order.
     pub commands: Vec<Action>,
+    /// Chunks cut short by [`LoopConfig::touch_replan`].
+    pub touch_replans: u64,
 }
 
 enum Request {
@@ -194,6 +238,8 @@ fn chunk_seed(seed: u64, k: u64) -> u64 {
 struct Plan {
     actions: Vec<Action>,
     start_tick: u64,
+    /// The touch it was planned from ([`sensor_forces`]).
+    forces: [[f32; 3]; 2],
 }
 
 /// Drives `robot` with `policy` until the robot ends the episode (or `max_ticks`). The policy
@@ -239,7 +285,11 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
     };
     let deadline = config.deadline_s;
     let mut plan: Option<Plan> = None;
+    // Earlier chunks still covering ticks ahead (temporal ensembling only), oldest first.
+    let mut older: Vec<Plan> = Vec::new();
     let mut pending: Option<u64> = None;
+    // The touch of the observation the pending request was made from.
+    let mut pending_forces = [[0.0f32; 3]; 2];
     let mut n_chunks = 0u64;
     let mut policy_errors = 0u32;
     let mut report = LoopReport {
@@ -249,6 +299,7 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
         interventions: Vec::new(),
         chunks: Vec::new(),
         commands: Vec::new(),
+        touch_replans: 0,
     };
     let started = Instant::now();
     let mut failure: Option<DeployError> = None;
@@ -291,17 +342,32 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
         } else {
             // Whatever was planned from before the stall is stale too.
             plan = None;
+            older.clear();
         }
 
         // A new chunk is due when the plan has run its n_action_steps (or there is none).
-        let exhausted = plan.as_ref().is_none_or(|p| tick - p.start_tick >= n_steps as u64);
-        if exhausted {
-            plan = None;
+        let mut exhausted = plan.as_ref().is_none_or(|p| tick - p.start_tick >= n_steps as u64);
+        if !exhausted
+            && !stalled
+            && let (Some(trigger), Some(p)) = (config.touch_replan, plan.as_ref())
+            && tick - p.start_tick >= trigger.min_steps.max(1) as u64
+            && trigger.fires(&p.forces, &sensor_forces(&ro.obs))
+        {
+            exhausted = true;
+            report.touch_replans += 1;
         }
+        if exhausted
+            && let Some(p) = plan.take()
+            && config.temporal_ensemble.is_some()
+        {
+            older.push(p);
+        }
+        older.retain(|p| ((tick - p.start_tick) as usize) < p.actions.len());
         if exhausted && pending.is_none() && !stalled {
             let seed = chunk_seed(config.seed, n_chunks);
             n_chunks += 1;
             pending = Some(tick);
+            pending_forces = sensor_forces(&ro.obs);
             match &mut worker {
                 Worker::Inline { policy, ready } => {
                     let t = Instant::now();
@@ -374,7 +440,8 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
                         };
                         // A chunk computed from before a stall began is dropped.
                         if !stalled {
-                            plan = Some(Plan { actions: chunk.actions, start_tick: answer.tick });
+                            plan =
+                                Some(Plan { actions: chunk.actions, start_tick: answer.tick, forces: pending_forces });
                         }
                         adopted = Some(record);
                     }
@@ -399,7 +466,10 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
         } else {
             let index = plan.as_ref().map(|p| (tick - p.start_tick) as usize);
             match (plan.as_ref(), index) {
-                (Some(p), Some(i)) if i < p.actions.len().min(n_steps) => safety.filter(tick, &p.actions[i], measured),
+                (Some(p), Some(i)) if i < p.actions.len().min(n_steps) => match config.temporal_ensemble {
+                    Some(k) => safety.filter(tick, &ensemble(&older, p, tick, k), measured),
+                    None => safety.filter(tick, &p.actions[i], measured),
+                },
                 _ => safety.hold(tick, InterventionKind::LateChunk, "no action ready".into(), measured),
             }
         };
@@ -455,6 +525,25 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
     report.counts = safety.counts();
     report.interventions = safety.log().to_vec();
     Ok((report, policy))
+}
+
+/// Temporal ensembling's command for `tick`: the mean of what `older` (oldest first) and
+/// `newest` planned for it, weighted `exp(-k i)` from the oldest (`i` = 0) on.
+fn ensemble(older: &[Plan], newest: &Plan, tick: u64, k: f32) -> Action {
+    let mut sum = [0.0f64; tactile_io::payload::N_JOINTS];
+    let mut total = 0.0f64;
+    let live =
+        older.iter().chain(std::iter::once(newest)).filter_map(|p| p.actions.get((tick - p.start_tick) as usize));
+    for (i, a) in live.enumerate() {
+        let w = f64::from(-k * i as f32).exp();
+        for (s, v) in sum.iter_mut().zip(a.target()) {
+            *s += w * f64::from(v);
+        }
+        total += w;
+    }
+    let mean: Vec<f32> = sum.iter().map(|s| (s / total) as f32).collect();
+    // A mean of finite targets is finite, and so a valid action.
+    Action::new(&mean).unwrap_or_else(|e| unreachable!("the mean of valid actions: {e}"))
 }
 
 /// The inference thread's next reply: waiting up to `wait` (`None`: not at all). A chunk, or

@@ -42,7 +42,7 @@ pub mod safety;
 pub mod scripted;
 pub mod testing;
 
-pub use control::{ChunkPolicy, LoopConfig, LoopReport, Pacing, run_loop};
+pub use control::{ChunkPolicy, LoopConfig, LoopReport, Pacing, TouchReplan, run_loop};
 pub use runtime::{AnchorInputs, Chunk, PolicyRuntime, RuntimeOptions, Sampler, TactilePrediction};
 pub use safety::{Intervention, InterventionKind, SafetyLayer};
 

@@ -255,3 +255,107 @@ fn a_sink_failure_stops_the_loop_and_joins_the_inference_thread() {
     // the simulator stepped 22 frames.
     assert_eq!(robot.env().frame(), 22);
 }
+
+/// Keeps each tick's per-sensor forces.
+struct Forces(Vec<[[f32; 3]; 2]>);
+
+impl deploy::control::TickSink for Forces {
+    fn tick(&mut self, record: &deploy::control::TickRecord<'_>) -> Result<(), deploy::DeployError> {
+        self.0.push(deploy::control::sensor_forces(&record.observation.obs));
+        Ok(())
+    }
+}
+
+#[test]
+fn touch_triggered_replanning_cuts_a_chunk_where_the_touch_changes_and_only_there() {
+    use deploy::TouchReplan;
+    let trigger = TouchReplan { force_delta_n: 0.2, min_steps: 2 };
+    for (task, seed) in [(TaskKind::Chip, 0), (TaskKind::Wiping, 1)] {
+        let (actions, expert) = expert_actions(task, seed);
+        let config = LoopConfig { touch_replan: Some(trigger), ..LoopConfig::default() };
+        let mut robot = SimRobot::new(task, seed, EnvConfig::tiny());
+        let policy = ScriptedChunks::new(actions, 32, 30.0);
+        let mut forces = Forces(Vec::new());
+        let (report, _) = run_loop(&mut robot, policy, task.prompt(), &config, &mut forces).unwrap();
+        // The expert's script is indexed by tick, so cutting its chunks changes nothing it does.
+        assert_eq!(robot.task_outcome(), Some(expert.outcome), "{task:?} seed {seed}");
+        assert!(report.touch_replans > 0, "{task:?}: the grasp (or the board) changes the touch");
+        assert!(report.chunks.len() as u64 > report.ticks.div_ceil(32), "{task:?}: more chunks than every 32 ticks");
+        let mut cuts = 0;
+        for pair in report.chunks.windows(2) {
+            let (from, at) = (pair[0].requested_tick as usize, pair[1].requested_tick as usize);
+            let ran = at - from;
+            assert!(ran >= trigger.min_steps && ran <= 32, "{task:?}: a chunk ran {ran} actions");
+            let moved = |t: usize| trigger.fires(&forces.0[from], &forces.0[t]);
+            if ran < 32 {
+                cuts += 1;
+                assert!(moved(at), "{task:?}: cut at tick {at} without a touch change since tick {from}");
+            }
+            // No change went unanswered: every tick before the cut (past the minimum) is unmoved.
+            for t in from + trigger.min_steps..at {
+                assert!(!moved(t), "{task:?}: the touch moved at tick {t} and the chunk of tick {from} ran on");
+            }
+        }
+        assert_eq!(cuts, report.touch_replans, "{task:?}: every cut is counted");
+    }
+}
+
+/// A policy whose `n`-th chunk (from 0) asks every joint for `base + n` rad (the gripper for
+/// `n` mm): the chunks disagree, so what a tick runs shows which chunks it averaged.
+struct Counting {
+    calls: u32,
+    base: [f32; 7],
+}
+
+impl deploy::ChunkPolicy for Counting {
+    fn reset(&mut self, _: &str) -> Result<(), deploy::DeployError> {
+        Ok(())
+    }
+
+    fn observe(&mut self, _: &tactile_io::payload::Observation) -> Result<(), deploy::DeployError> {
+        Ok(())
+    }
+
+    fn infer(&mut self, _: &tactile_io::payload::Observation, _: u64) -> Result<deploy::Chunk, deploy::DeployError> {
+        let n = self.calls as f32;
+        self.calls += 1;
+        let mut t = self.base;
+        for v in &mut t[..6] {
+            *v += 0.01 * n;
+        }
+        t[6] = (0.02 + 0.001 * n).min(0.035);
+        let a = Action::new(&t).unwrap();
+        Ok(deploy::Chunk { actions: vec![a; 32], prediction: None, sampler: deploy::Sampler::Fast, compute_s: 0.0 })
+    }
+}
+
+#[test]
+fn temporal_ensembling_averages_the_overlapping_chunks_with_acts_weights() {
+    let task = TaskKind::Wiping;
+    let k = 0.5f32;
+    let mut robot = SimRobot::new(task, 3, EnvConfig::tiny());
+    let base = tactile_io::robot::Robot::observe(&mut robot).unwrap().obs.joints.position();
+    // A new chunk every 10 ticks, each 32 long: tick t is covered by the chunks of the last
+    // ceil(32 / 10) periods that reach it.
+    let config = LoopConfig { n_action_steps: 10, temporal_ensemble: Some(k), max_ticks: 60, ..LoopConfig::default() };
+    let (report, _) = run_loop(&mut robot, Counting { calls: 0, base }, task.prompt(), &config, &mut NoSink).unwrap();
+    assert_eq!(report.chunks.len(), 6, "a chunk every 10 ticks");
+    assert_eq!(report.counts["speed"], 0, "steps of 0.01 rad stay under every speed limit");
+    for (t, c) in report.commands.iter().enumerate() {
+        let newest = t / 10;
+        // Chunk n starts at tick 10 n and covers 32 ticks: the live ones, oldest first.
+        let live: Vec<usize> = (0..=newest).filter(|n| t < 10 * n + 32).collect();
+        let w: Vec<f64> = (0..live.len()).map(|i| f64::from(-k * i as f32).exp()).collect();
+        let mean = live.iter().zip(&w).map(|(&n, w)| w * n as f64).sum::<f64>() / w.iter().sum::<f64>();
+        let want = f64::from(base[0]) + 0.01 * mean;
+        assert!((f64::from(c.target()[0]) - want).abs() < 1e-5, "tick {t}: J1 {} against {want}", c.target()[0]);
+    }
+    // Without it, a tick runs its newest chunk alone.
+    let mut robot = SimRobot::new(task, 3, EnvConfig::tiny());
+    let config = LoopConfig { n_action_steps: 10, max_ticks: 60, ..LoopConfig::default() };
+    let (report, _) = run_loop(&mut robot, Counting { calls: 0, base }, task.prompt(), &config, &mut NoSink).unwrap();
+    for (t, c) in report.commands.iter().enumerate() {
+        let want = base[0] + 0.01 * (t / 10) as f32;
+        assert!((c.target()[0] - want).abs() < 1e-5, "tick {t}");
+    }
+}

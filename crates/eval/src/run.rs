@@ -132,6 +132,10 @@ pub struct TrialRow {
     pub ticks: u64,
     /// Interventions by kind.
     pub interventions: BTreeMap<String, u64>,
+    /// Inference calls (0 for a scripted controller).
+    pub chunks: u64,
+    /// Chunks cut short by touch-triggered replanning ([`deploy::TouchReplan`]).
+    pub touch_replans: u64,
     /// Inference latency.
     pub latency: LatencyStats,
     /// Wall time of the trial, s.
@@ -159,6 +163,8 @@ fn scripted_trial(method: &Method, policy: Scripted, c: Condition, env: EnvConfi
         failure_reason: r.outcome.err().map(|f| f.name().to_string()),
         ticks: u64::from(r.frames),
         interventions: BTreeMap::new(),
+        chunks: 0,
+        touch_replans: 0,
         latency: LatencyStats::default(),
         wall_s: t.elapsed().as_secs_f64(),
         record: None,
@@ -222,6 +228,8 @@ pub fn robot_trial(
         failure_reason,
         ticks: report.ticks,
         interventions: report.counts.iter().map(|(k, v)| (k.to_string(), *v)).collect(),
+        chunks: report.chunks.len() as u64,
+        touch_replans: report.touch_replans,
         latency: LatencyStats::of(&latencies),
         wall_s: t.elapsed().as_secs_f64(),
         record,
