@@ -64,6 +64,7 @@ enum Key {
     Success,
     Failure,
     Discard,
+    Rezero,
     Quit,
 }
 
@@ -75,6 +76,7 @@ fn key() -> anyhow::Result<Option<Key>> {
                 KeyCode::Char('s') => Some(Key::Success),
                 KeyCode::Char('f') => Some(Key::Failure),
                 KeyCode::Char('d') => Some(Key::Discard),
+                KeyCode::Char('z') => Some(Key::Rezero),
                 KeyCode::Char('q') | KeyCode::Esc => Some(Key::Quit),
                 KeyCode::Char('c') if modifiers.contains(KeyModifiers::CONTROL) => Some(Key::Quit),
                 _ => None,
@@ -120,7 +122,9 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         return Ok(());
     }
     println!("recording {} from {} into {}", args.task, rig.name(), args.out.display());
-    println!("keys: space start / stop (unjudged), s stop as success, f stop as failure, d discard, q quit\r");
+    println!(
+        "keys: space start / stop (unjudged), s stop as success, f stop as failure, d discard, z re-zero the tactile sensors (pads free, between episodes), q quit\r"
+    );
     let _raw = crate::hardware::RawMode::on()?;
     let period = Duration::from_secs_f64(1.0 / 30.0);
     let mut next = Instant::now();
@@ -143,6 +147,15 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             Some(Key::Success) => stop(&mut session, Some(true))?,
             Some(Key::Failure) => stop(&mut session, Some(false))?,
             Some(Key::Discard) => session.discard()?,
+            // A zero step inside an episode would be recorded as a force change.
+            Some(Key::Rezero) if session.recording() => {
+                write!(out.lock(), "\r\x1b[2Kre-zero: stop the episode first (the pads must be free)\r\n")?
+            }
+            Some(Key::Rezero) => {
+                let what =
+                    if rig.rezero() { "re-zero requested: keep the pads free" } else { "nothing to re-zero here" };
+                write!(out.lock(), "\r\x1b[2K{what}\r\n")?
+            }
             Some(Key::Quit) => {
                 session.discard()?;
                 break;

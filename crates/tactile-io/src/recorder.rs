@@ -88,6 +88,12 @@ pub trait RecordingRig {
     fn finished(&self) -> Option<EpisodeOutcome> {
         None
     }
+
+    /// Asks the tactile sensors to take a new zero (the pads must be free); `false`: this rig
+    /// has none to take (the default; the simulator).
+    fn rezero(&mut self) -> bool {
+        false
+    }
 }
 
 /// Counters of one stream.
@@ -294,6 +300,8 @@ impl<T: Clone + Send + 'static> Latest<T> {
 pub struct SensorHub {
     cameras: [Latest<crate::payload::RgbImage>; 2],
     tactile: [Latest<crate::payload::SensorReading>; 2],
+    /// Re-zero requests to the tactile threads (left, right).
+    rezero: [std::sync::mpsc::Sender<()>; 2],
     epoch: Instant,
 }
 
@@ -304,8 +312,30 @@ impl SensorHub {
     /// Starts every source.
     pub fn new(cameras: [Box<dyn CameraSource>; 2], tactile: [Box<dyn TactileSource + Send>; 2]) -> Self {
         let cameras = cameras.map(|mut c| Latest::spawn(move || c.next_image().map(|(_, img)| img)));
-        let tactile = tactile.map(|mut t| Latest::spawn(move || t.next_reading(Timestamp(0)).map(|(_, r)| r)));
-        Self { cameras, tactile, epoch: Instant::now() }
+        let [left, right] = tactile;
+        let spawn = |mut t: Box<dyn TactileSource + Send>| {
+            let (tx, rx) = std::sync::mpsc::channel::<()>();
+            // A request is served between two readings, on the thread that owns the source.
+            let latest = Latest::spawn(move || {
+                while rx.try_recv().is_ok() {
+                    t.rezero()?;
+                }
+                t.next_reading(Timestamp(0)).map(|(_, r)| r)
+            });
+            (latest, tx)
+        };
+        let ((l, ltx), (r, rtx)) = (spawn(left), spawn(right));
+        Self { cameras, tactile: [l, r], rezero: [ltx, rtx], epoch: Instant::now() }
+    }
+
+    /// Asks both tactile sources to take a new zero (the pads must be free), each between two
+    /// of its readings. A source whose thread has stopped reports its error at the next
+    /// [`SensorHub::sample`].
+    pub fn rezero_tactile(&self) {
+        for tx in &self.rezero {
+            // A stopped thread keeps its error for `sample`.
+            let _ = tx.send(());
+        }
     }
 
     /// `t` on the hub's clock (ns since it started).
@@ -368,6 +398,11 @@ impl RecordingRig for HardwareRig {
 
     fn begin(&mut self, _index: u32) -> Result<EpisodeMeta, RecordError> {
         Ok(self.meta.clone())
+    }
+
+    fn rezero(&mut self) -> bool {
+        self.hub.rezero_tactile();
+        true
     }
 
     fn next(&mut self) -> Result<RigSample, RecordError> {

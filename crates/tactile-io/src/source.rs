@@ -63,4 +63,10 @@ pub trait TactileSource {
 
     /// The next reading, stamped with its sample time.
     fn next_reading(&mut self, now: Timestamp) -> Result<(Timestamp, SensorReading), TactileSourceError>;
+
+    /// Takes a new zero (the gel must be free). `Ok(false)`: this source has no zero to take
+    /// (the default; a synthetic pad reads its model exactly).
+    fn rezero(&mut self) -> Result<bool, TactileSourceError> {
+        Ok(false)
+    }
 }

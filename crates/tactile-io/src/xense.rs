@@ -43,7 +43,7 @@ use crate::source::{TactileSource, TactileSourceError};
 pub const MAGIC: &[u8; 4] = b"XBF1";
 /// Protocol version.
 pub const VERSION: u32 = 2;
-/// Header flag: the first frame after a re-zero ([`XenseBridge::rezero`]).
+/// Header flag: the first frame after a re-zero (`TactileSource::rezero`).
 pub const FLAG_REZEROED: u16 = 1;
 /// Header bytes.
 pub const HEADER_LEN: usize = 32;
@@ -219,19 +219,6 @@ impl XenseBridge {
         self.reconnects
     }
 
-    /// Asks the sidecar to take a new zero (the gel must be free: the SDK's `calibrateSensor`);
-    /// the first frame after it carries [`FLAG_REZEROED`] ([`XenseBridge::rezeroes`]).
-    pub fn rezero(&mut self) -> Result<(), TactileSourceError> {
-        let sensor = self.name.clone();
-        let Some(reader) = self.reader.as_mut() else { return Err(self.err("not connected")) };
-        let mut stream: &UnixStream = reader.get_ref();
-        stream.write_all(b"{\"command\": \"rezero\"}\n").map_err(|source| TactileSourceError::Link {
-            sensor,
-            what: "sending the re-zero request".into(),
-            source,
-        })
-    }
-
     /// Frames so far that arrived flagged as the first after a re-zero.
     pub fn rezeroes(&self) -> u64 {
         self.rezeroes
@@ -309,6 +296,20 @@ impl TactileSource for XenseBridge {
 
     fn name(&self) -> &str {
         &self.name
+    }
+
+    /// Asks the sidecar to take a new zero (the gel must be free: the SDK's `calibrateSensor`);
+    /// the first frame after it carries [`FLAG_REZEROED`] ([`XenseBridge::rezeroes`]).
+    fn rezero(&mut self) -> Result<bool, TactileSourceError> {
+        let sensor = self.name.clone();
+        let Some(reader) = self.reader.as_mut() else { return Err(self.err("not connected")) };
+        let mut stream: &UnixStream = reader.get_ref();
+        stream.write_all(b"{\"command\": \"rezero\"}\n").map_err(|source| TactileSourceError::Link {
+            sensor,
+            what: "sending the re-zero request".into(),
+            source,
+        })?;
+        Ok(true)
     }
 
     fn next_reading(&mut self, _now: Timestamp) -> Result<(Timestamp, SensorReading), TactileSourceError> {

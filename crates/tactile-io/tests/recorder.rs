@@ -213,3 +213,53 @@ fn the_piper_robot_observes_commands_and_takes_the_operators_verdict() {
         std::thread::sleep(Duration::from_millis(10));
     }
 }
+
+/// A pad that counts its re-zero requests.
+struct Zeroable(Paced, Arc<std::sync::atomic::AtomicU32>);
+
+impl tactile_io::source::TactileSource for Zeroable {
+    fn side(&self) -> Side {
+        self.0.side()
+    }
+    fn name(&self) -> &str {
+        self.0.name()
+    }
+    fn next_reading(
+        &mut self,
+        now: Timestamp,
+    ) -> Result<(Timestamp, tactile_io::payload::SensorReading), tactile_io::source::TactileSourceError> {
+        self.0.next_reading(now)
+    }
+    fn rezero(&mut self) -> Result<bool, tactile_io::source::TactileSourceError> {
+        self.1.fetch_add(1, Ordering::SeqCst);
+        Ok(true)
+    }
+}
+
+#[test]
+fn a_rezero_request_reaches_both_tactile_sources_on_their_threads() {
+    use tactile_io::recorder::SensorHub;
+    let stalled = Arc::new(AtomicBool::new(false));
+    let cam = |n: &str| -> Box<dyn CameraSource> { Box::new(FakeCamera { name: n.into(), stalled: stalled.clone() }) };
+    let counts = [Arc::new(std::sync::atomic::AtomicU32::new(0)), Arc::new(std::sync::atomic::AtomicU32::new(0))];
+    let pad = |side, n: &Arc<std::sync::atomic::AtomicU32>| -> Box<dyn tactile_io::source::TactileSource + Send> {
+        let s = SyntheticSensor::new(side, PadParams::default(), OpticsParams::default(), (64, 112), 1);
+        Box::new(Zeroable(Paced(s), n.clone()))
+    };
+    let hub =
+        SensorHub::new([cam("overhead"), cam("wrist")], [pad(Side::Left, &counts[0]), pad(Side::Right, &counts[1])]);
+    hub.rezero_tactile();
+    let t = std::time::Instant::now();
+    while counts.iter().any(|c| c.load(Ordering::SeqCst) == 0) {
+        assert!(t.elapsed() < Duration::from_secs(10), "re-zero requests not served: {counts:?}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // Served once each, and the streams go on.
+    std::thread::sleep(Duration::from_millis(100));
+    assert_eq!(counts.iter().map(|c| c.load(Ordering::SeqCst)).collect::<Vec<_>>(), [1, 1]);
+    let t = std::time::Instant::now();
+    while hub.sample().is_err() {
+        assert!(t.elapsed() < Duration::from_secs(10), "no sample after the re-zero");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
