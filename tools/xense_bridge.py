@@ -96,16 +96,21 @@ SDK_TORQUE_CENTER_CM = (0.0, 1.557, 0.0)
 FLAG_REZEROED = 1
 
 
-def to_project(np, force, flow, resultant, mesh_init):
+def pad_lever(np, mesh_init):
+    """Each node's in-plane offset from the pad centre, m, from the SDK's Mesh3DInit (cm)."""
+    lever = (np.asarray(mesh_init, dtype=np.float64).reshape(35, 20, 3) - np.asarray(SDK_TORQUE_CENTER_CM)) * 0.01
+    lever[..., 2] = 0.0
+    return lever
+
+
+def to_project(np, force, flow, resultant, lever):
     """SDK readings -> the project's: force z negated, flow cm -> mm, the wrench's forces from
     the SDK's resultant (z negated) and its torques r x F about the pad centre over the nodes,
-    in metres (the SDK's own torques are about the same centre in its units and signs)."""
+    in metres (`lever`, [`pad_lever`]; the SDK's own torques are about the same centre in its units and signs)."""
     f = np.asarray(force, dtype=np.float64).reshape(35, 20, 3).copy()
     f[..., 2] *= -1.0
     m = np.asarray(flow, dtype=np.float64).reshape(35, 20, 3) * 10.0
     r = np.asarray(resultant, dtype=np.float64).reshape(6)
-    lever = (np.asarray(mesh_init, dtype=np.float64).reshape(35, 20, 3) - np.asarray(SDK_TORQUE_CENTER_CM)) * 0.01
-    lever[..., 2] = 0.0
     torque = np.cross(lever, f).reshape(-1, 3).sum(axis=0)
     wrench = np.array([r[0], r[1], -r[2], torque[0], torque[1], torque[2]])
     return f.astype(np.float32).reshape(-1), m.astype(np.float32).reshape(-1), wrench.astype(np.float32)
@@ -130,7 +135,8 @@ class RealSensor:  # pragma: no cover - the SDK (or tools/fake_xensesdk) provide
                 serial, e, ", ".join(serials) if serials else "none")
             return
         self.sensor.calibrateSensor()
-        (self.mesh_init,) = self.sensor.selectSensorInfo(Sensor.OutputType.Mesh3DInit)
+        (mesh_init,) = self.sensor.selectSensorInfo(Sensor.OutputType.Mesh3DInit)
+        self.lever = pad_lever(np, mesh_init)
 
     def rezero(self):
         self.sensor.calibrateSensor()
@@ -143,7 +149,7 @@ class RealSensor:  # pragma: no cover - the SDK (or tools/fake_xensesdk) provide
         if rect is None or force is None or flow is None or resultant is None or cap is None:
             return None
         rgb = self.np.ascontiguousarray(rect[..., ::-1], dtype=self.np.uint8)
-        f, m, r = to_project(self.np, force, flow, resultant, self.mesh_init)
+        f, m, r = to_project(self.np, force, flow, resultant, self.lever)
         return float(cap), rgb, f, m, r
 
     def release(self):

@@ -113,9 +113,10 @@ impl TouchReplan {
 
 /// Each sensor's resultant force `(Fx, Fy, Fz)`, N, left first.
 pub fn sensor_forces(obs: &Observation) -> [[f32; 3]; 2] {
-    let w = obs.tactile.bilateral_wrench();
-    let half = w.len() / 2;
-    [[w[0], w[1], w[2]], [w[half], w[half + 1], w[half + 2]]]
+    obs.tactile.sensors().each_ref().map(|s| {
+        let w = s.wrench.values();
+        [w[0], w[1], w[2]]
+    })
 }
 
 impl Default for LoopConfig {
@@ -541,7 +542,7 @@ fn ensemble(older: &[Plan], newest: &Plan, tick: u64, k: f32) -> Action {
         }
         total += w;
     }
-    let mean: Vec<f32> = sum.iter().map(|s| (s / total) as f32).collect();
+    let mean = sum.map(|s| (s / total) as f32);
     // A mean of finite targets is finite, and so a valid action.
     Action::new(&mean).unwrap_or_else(|e| unreachable!("the mean of valid actions: {e}"))
 }

@@ -33,8 +33,9 @@ impl CameraSource for FakeCamera {
     }
 }
 
-/// Paces a synthetic pad at 30 Hz, as a sensor would.
-struct Paced(SyntheticSensor);
+/// Paces a synthetic pad at 30 Hz, as a sensor would; counts its re-zero requests when given
+/// a counter.
+struct Paced(SyntheticSensor, Option<Arc<std::sync::atomic::AtomicU32>>);
 
 impl tactile_io::source::TactileSource for Paced {
     fn side(&self) -> Side {
@@ -49,6 +50,11 @@ impl tactile_io::source::TactileSource for Paced {
     ) -> Result<(Timestamp, tactile_io::payload::SensorReading), tactile_io::source::TactileSourceError> {
         std::thread::sleep(Duration::from_millis(33));
         self.0.next_reading(now)
+    }
+    fn rezero(&mut self) -> Result<bool, tactile_io::source::TactileSourceError> {
+        let Some(n) = &self.1 else { return Ok(false) };
+        n.fetch_add(1, Ordering::SeqCst);
+        Ok(true)
     }
 }
 
@@ -93,7 +99,7 @@ fn the_hardware_rig_records_synchronized_frames_and_counts_drops() {
     let stalled = Arc::new(AtomicBool::new(false));
     let cam = |n: &str| -> Box<dyn CameraSource> { Box::new(FakeCamera { name: n.into(), stalled: stalled.clone() }) };
     let pad = |side| -> Box<dyn tactile_io::source::TactileSource + Send> {
-        Box::new(Paced(SyntheticSensor::new(side, PadParams::default(), OpticsParams::default(), (64, 112), 1)))
+        Box::new(Paced(SyntheticSensor::new(side, PadParams::default(), OpticsParams::default(), (64, 112), 1), None))
     };
     let meta = EpisodeMeta {
         task: "chip".into(),
@@ -173,7 +179,7 @@ fn the_piper_robot_observes_commands_and_takes_the_operators_verdict() {
     let stalled = Arc::new(AtomicBool::new(false));
     let cam = |n: &str| -> Box<dyn CameraSource> { Box::new(FakeCamera { name: n.into(), stalled: stalled.clone() }) };
     let pad = |side| -> Box<dyn tactile_io::source::TactileSource + Send> {
-        Box::new(Paced(SyntheticSensor::new(side, PadParams::default(), OpticsParams::default(), (64, 112), 1)))
+        Box::new(Paced(SyntheticSensor::new(side, PadParams::default(), OpticsParams::default(), (64, 112), 1), None))
     };
     let hub = SensorHub::new([cam("overhead"), cam("wrist")], [pad(Side::Left), pad(Side::Right)]);
     let mut robot = PiperRobot::new("piper@memory", arm, hub);
@@ -214,28 +220,6 @@ fn the_piper_robot_observes_commands_and_takes_the_operators_verdict() {
     }
 }
 
-/// A pad that counts its re-zero requests.
-struct Zeroable(Paced, Arc<std::sync::atomic::AtomicU32>);
-
-impl tactile_io::source::TactileSource for Zeroable {
-    fn side(&self) -> Side {
-        self.0.side()
-    }
-    fn name(&self) -> &str {
-        self.0.name()
-    }
-    fn next_reading(
-        &mut self,
-        now: Timestamp,
-    ) -> Result<(Timestamp, tactile_io::payload::SensorReading), tactile_io::source::TactileSourceError> {
-        self.0.next_reading(now)
-    }
-    fn rezero(&mut self) -> Result<bool, tactile_io::source::TactileSourceError> {
-        self.1.fetch_add(1, Ordering::SeqCst);
-        Ok(true)
-    }
-}
-
 #[test]
 fn a_rezero_request_reaches_both_tactile_sources_on_their_threads() {
     use tactile_io::recorder::SensorHub;
@@ -244,7 +228,7 @@ fn a_rezero_request_reaches_both_tactile_sources_on_their_threads() {
     let counts = [Arc::new(std::sync::atomic::AtomicU32::new(0)), Arc::new(std::sync::atomic::AtomicU32::new(0))];
     let pad = |side, n: &Arc<std::sync::atomic::AtomicU32>| -> Box<dyn tactile_io::source::TactileSource + Send> {
         let s = SyntheticSensor::new(side, PadParams::default(), OpticsParams::default(), (64, 112), 1);
-        Box::new(Zeroable(Paced(s), n.clone()))
+        Box::new(Paced(s, Some(n.clone())))
     };
     let hub =
         SensorHub::new([cam("overhead"), cam("wrist")], [pad(Side::Left, &counts[0]), pad(Side::Right, &counts[1])]);
