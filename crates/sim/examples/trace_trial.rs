@@ -6,21 +6,24 @@ use sim::env::{Env, EnvConfig};
 use sim::expert::{Policy, Scripted};
 use sim::tasks::TaskKind;
 
-fn main() {
+fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args: Vec<String> = std::env::args().collect();
-    let task: TaskKind = args.get(1).map_or("chip", String::as_str).parse().expect("task");
-    let seed: u64 = args.get(2).and_then(|s| s.parse().ok()).unwrap_or(0);
-    let policy: Policy = args.get(3).map_or("expert", String::as_str).parse().expect("policy");
-    let arg = |i: usize| args.get(i).map_or(0.0, |s| s.parse::<f64>().expect("noise and detour: numbers"));
-    let noise = sim::trial::ActionNoise::scaled(arg(4)).with_detour(arg(5));
+    let usage = "usage: trace_trial [task] [seed] [policy] [noise] [detour]";
+    let task: TaskKind = args.get(1).map_or("chip", String::as_str).parse()?;
+    let seed: u64 = args.get(2).map_or(Ok(0), |s| s.parse()).map_err(|e| format!("seed: {e} ({usage})"))?;
+    let policy: Policy = args.get(3).map_or("expert", String::as_str).parse()?;
+    let arg = |i: usize, what: &str| -> Result<f64, String> {
+        args.get(i).map_or(Ok(0.0), |s| s.parse::<f64>().map_err(|e| format!("{what} {s:?}: {e} ({usage})")))
+    };
+    let noise = sim::trial::ActionNoise::scaled(arg(4, "noise")?).with_detour(arg(5, "detour")?);
     let mut env = Env::new(task, EnvConfig::tiny());
     env.reset(seed);
     let mut ctrl = Scripted::new(policy, &env, seed);
     let mut perturbation = sim::trial::Perturbation::new(task, seed, noise);
     println!("{:?}", env.trial().params);
     loop {
-        let a = perturbation.apply(ctrl.act(&env), env.frame()).expect("finite actions");
-        let done = env.step_headless(&a).expect("step");
+        let a = perturbation.apply(ctrl.act(&env), env.frame())?;
+        let done = env.step_headless(&a)?;
         let s = &env.trial().state;
         let tcp = sim::piper::tcp_pose(&env.rig().arm.arm()).translation.vector;
         if env.frame().is_multiple_of(10) || done.is_some() || s.grip.force_n > 0.0 {
@@ -40,7 +43,7 @@ fn main() {
         }
         if let Some(o) = done {
             println!("outcome {o:?}");
-            break;
+            return Ok(());
         }
     }
 }
