@@ -66,7 +66,7 @@ pub(crate) struct Args {
     #[arg(long, value_parser = positive_newtons)]
     touch_replan: Option<f32>,
     /// Temporal ensembling (ACT): each tick runs the weighted mean of what every live chunk
-    /// planned for it, the oldest weighted 1 and the i-th newer exp(-K i) (ACT's K = 0.01);
+    /// planned for it, the oldest weighted 1 and the i-th newer exp(-K i) (ACT's K = 0.01; a negative K weighs the newer chunks more);
     /// chunks overlap when --n-action-steps is below their 32 actions. `off`: each tick runs
     /// the newest chunk alone (the paper's loop; then 20 actions per chunk did best, row 46).
     /// The default, 0.01 with 10 actions per chunk, was chosen by measurement (row 48 of
@@ -127,12 +127,12 @@ fn ensemble_k(s: &str) -> Result<EnsembleK, String> {
         return Ok(EnsembleK(None));
     }
     match s.parse::<f32>() {
-        Ok(v) if v.is_finite() && v >= 0.0 => Ok(EnsembleK(Some(v))),
-        _ => Err(format!("`{s}`: expected `off` or a finite number, 0 or above")),
+        Ok(v) if v.is_finite() => Ok(EnsembleK(Some(v))),
+        _ => Err(format!("`{s}`: expected `off` or a finite number")),
     }
 }
 
-fn parse_tasks(s: &str) -> anyhow::Result<Vec<TaskKind>> {
+pub(crate) fn parse_tasks(s: &str) -> anyhow::Result<Vec<TaskKind>> {
     if s == "all" {
         return Ok(TaskKind::ALL.to_vec());
     }
@@ -197,7 +197,7 @@ fn recorded_setup(specs: &[(PathBuf, policy::PolicySpec)]) -> anyhow::Result<Opt
 }
 
 /// The `PolicySpec` of the checkpoint at `path` (a checkpoint or run folder).
-fn policy_spec(path: &Path) -> anyhow::Result<policy::PolicySpec> {
+pub(crate) fn policy_spec(path: &Path) -> anyhow::Result<policy::PolicySpec> {
     let dir =
         checkpoint::resolve(path)?.with_context(|| format!("{}: not a checkpoint or run folder", path.display()))?;
     let ck = checkpoint::Checkpoint::open(&dir)?;

@@ -3,6 +3,7 @@
 
 mod check_parity;
 mod ci;
+mod dagger;
 mod demo_episode;
 mod eval_stage1;
 mod eval_trials;
@@ -34,6 +35,9 @@ enum Command {
     CheckParity(check_parity::Args),
     /// Format check, clippy with warnings denied, and the full test suite (what CI runs).
     Ci(ci::Args),
+    /// One round of DAgger on the simulator: a policy's trials taken over by the expert at a
+    /// seeded frame, the expert's frames from the policy's states saved as new episodes.
+    Dagger(dagger::Args),
     /// Write a procedurally generated demo episode to MCAP, read it back, print its index,
     /// synchronization report and statistics.
     DemoEpisode(demo_episode::Args),
@@ -71,6 +75,7 @@ fn main() -> anyhow::Result<()> {
     match Cli::parse().command {
         Command::Ci(args) => ci::run(&args),
         Command::CheckParity(args) => check_parity::run(&args),
+        Command::Dagger(args) => dagger::run(&args),
         Command::DemoEpisode(args) => demo_episode::run(&args),
         Command::GenBrokenCorpus(args) => gen_broken_corpus::run(&args),
         Command::GenDemos(args) => gen_demos::run(&args),

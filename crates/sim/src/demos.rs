@@ -3,12 +3,12 @@
 use std::path::Path;
 
 use tactile_io::episode::{EpisodeError, EpisodeWriter, WriterConfig};
-use tactile_io::payload::{EpisodeMeta, EpisodeOutcome, Frame};
+use tactile_io::payload::{Action, EpisodeMeta, EpisodeOutcome, Frame, Observation};
 
 use crate::env::{EnvConfig, EnvError};
 use crate::expert::Policy;
 use crate::rig::Framing;
-use crate::tasks::TaskKind;
+use crate::tasks::{FailureReason, TaskKind};
 use crate::trial::{ActionNoise, TrialResult, run_trial_perturbed};
 
 /// Why a demonstration could not be recorded.
@@ -90,14 +90,7 @@ pub fn record_demo_perturbed(
         if write_err.is_some() {
             return;
         }
-        let frame = Frame {
-            index,
-            time: obs.time,
-            cameras: obs.cameras.clone(),
-            tactile: obs.tactile.clone(),
-            joints: obs.joints,
-            action: *action,
-        };
+        let frame = frame(index, obs, action);
         index += 1;
         if let Err(e) = writer.write_frame(&frame) {
             write_err = Some(e);
@@ -106,10 +99,39 @@ pub fn record_demo_perturbed(
     if let Some(e) = write_err {
         return Err(e.into());
     }
-    let outcome = EpisodeOutcome {
-        success: Some(result.outcome.is_ok()),
-        failure_reason: result.outcome.err().map(|r| r.name().to_string()),
-    };
-    writer.finish(&outcome)?;
+    writer.finish(&episode_outcome(result.outcome))?;
     Ok(result)
+}
+
+/// Writes `frames` (each observation with the action taken from it), numbered from 0, as an
+/// episode of `config`'s rig: how [`crate::takeover`]'s expert frames are saved.
+pub fn write_episode(
+    path: &Path,
+    meta: EpisodeMeta,
+    config: &EnvConfig,
+    frames: &[(Observation, Action)],
+    outcome: Result<(), FailureReason>,
+) -> Result<(), DemoError> {
+    let meta = EpisodeMeta { robot: robot_description(config), ..meta };
+    let mut writer = EpisodeWriter::create(path, meta, &WriterConfig::default())?;
+    for (index, (obs, action)) in (0u32..).zip(frames) {
+        writer.write_frame(&frame(index, obs, action))?;
+    }
+    writer.finish(&episode_outcome(outcome))?;
+    Ok(())
+}
+
+fn frame(index: u32, obs: &Observation, action: &Action) -> Frame {
+    Frame {
+        index,
+        time: obs.time,
+        cameras: obs.cameras.clone(),
+        tactile: obs.tactile.clone(),
+        joints: obs.joints,
+        action: *action,
+    }
+}
+
+fn episode_outcome(outcome: Result<(), FailureReason>) -> EpisodeOutcome {
+    EpisodeOutcome { success: Some(outcome.is_ok()), failure_reason: outcome.err().map(|r| r.name().to_string()) }
 }

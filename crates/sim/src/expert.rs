@@ -82,11 +82,26 @@ pub struct Scripted {
     q6_home: f64,
     vision_size_mm: f64,
     start: Point3<f64>,
+    /// Frames (at speed 1) of the approach and of the descent: 60 and 40 for a trial's own
+    /// plan, shorter for the way left after a take-over ([`Scripted::take_over`]).
+    approach_frames: f64,
+    descend_frames: f64,
+    /// Where the descent starts: the hover point above the object, or the gripper's pose where
+    /// a take-over found it already over the object.
+    descend_from: Option<Point3<f64>>,
     /// The observable demonstrator's closing has felt the pads touch (latched: a frame without
     /// touch, when the perturbed arm carries the pads off the object, does not resume the
     /// steady closing).
     touched: bool,
 }
+
+/// How far in x-y from the object a gripper below the hover height may be for a take-over to
+/// go on down from where it is, mm (the pads close 12 mm apart on the chip, 45 on the cherry).
+pub const ALIGNED_MM: f64 = 3.0;
+
+/// The approach's pace for a take-over's way to the hover point, mm per frame at speed 1 (the
+/// plan's own approach from home covers 50 to 90 mm in its 60 frames).
+const APPROACH_MM_PER_FRAME: f64 = 1.0;
 
 /// Std of the cherry size estimate from the 64 px wrist view, mm (about 3 mm per pixel at grasp
 /// distance).
@@ -142,7 +157,50 @@ impl Scripted {
             vision_size_mm,
             start: Point3::from(tcp_pose(&[q[0], q[1], q[2], q[3], q[4], q[5]]).translation.vector),
             touched: false,
+            approach_frames: 60.0,
+            descend_frames: 40.0,
+            descend_from: None,
         }
+    }
+
+    /// A controller that takes over a trial in progress (DAgger's labeller: Ross et al., 2011):
+    /// from the state `env` is in now, whoever moved the arm there. Its plan starts here. In
+    /// the grasping tasks the gripper opens, and a gripper already below the hover height within
+    /// [`ALIGNED_MM`] of the object in x-y goes on down from where it is (the rest of the
+    /// descent's 40 frames, in proportion to the height left); anywhere else the approach runs
+    /// from the present pose to the hover point, at about the plan's pace (1 mm a frame at
+    /// speed 1, 10 to 60 frames), so an aligned gripper is never sent back up and a misplaced
+    /// one is. The wiping height loop starts from the eraser's present height (so a pass in
+    /// progress goes on pressing instead of rising to the start height). `None` for twirling: its wrist
+    /// oscillates on a clock about the home angle of the trial's first frame, which a state in
+    /// mid-trial does not tell. Everything seeded (speed, hover height, force target) is what
+    /// [`Scripted::new`] draws for `seed`.
+    pub fn take_over(policy: Policy, env: &Env, seed: u64) -> Option<Self> {
+        let mut s = Self::new(policy, env, seed);
+        s.phase_start = env.frame();
+        match s.task {
+            TaskKind::Twirling => return None,
+            TaskKind::Wiping => {
+                let tcp = tcp_pose(&env.rig().arm.arm()).translation.vector;
+                s.z_cmd = tcp.z - (tasks::BOARD_Z_MM + tasks::ERASER_REACH_MM + 25.0);
+            }
+            TaskKind::Chip | TaskKind::Cherry => {
+                let (obj, _, _, open_mm) = grasp_target(env);
+                let above = obj + nalgebra::Vector3::z() * s.hover_mm;
+                let tcp = Point3::from(tcp_pose(&env.rig().arm.arm()).translation.vector);
+                let off_mm = ((tcp.x - obj.x).powi(2) + (tcp.y - obj.y).powi(2)).sqrt();
+                s.opening_mm = open_mm;
+                if tcp.z < above.z && off_mm <= ALIGNED_MM {
+                    s.phase = Phase::Descend;
+                    s.descend_from = Some(tcp);
+                    s.descend_frames = 40.0 * ((tcp.z - obj.z) / s.hover_mm).clamp(0.05, 1.0);
+                } else {
+                    s.start = tcp;
+                    s.approach_frames = ((tcp - above).norm() / APPROACH_MM_PER_FRAME).clamp(10.0, 60.0);
+                }
+            }
+        }
+        Some(s)
     }
 
     fn frames(&self, n: f64) -> u32 {
@@ -200,15 +258,7 @@ impl Scripted {
         let frame = env.frame();
         let t = f64::from(frame - self.phase_start);
         let trial = env.trial();
-        let (obj, yaw, width, open_mm) = match &trial.params {
-            TaskParams::Chip { xy, yaw, thickness_mm, .. } => {
-                (Point3::new(xy[0], xy[1], CHIP_CENTER_Z_MM), *yaw, *thickness_mm, 12.0)
-            }
-            TaskParams::Cherry { xy, diameter_mm, .. } => {
-                (Point3::new(xy[0], xy[1], diameter_mm / 2.0), 0.0, *diameter_mm, 45.0)
-            }
-            _ => unreachable!("pick_place runs only chip and cherry"),
-        };
+        let (obj, yaw, width, open_mm) = grasp_target(env);
         let above = obj + nalgebra::Vector3::z() * self.hover_mm;
         let (pc, _, top) = PLATE;
         let drop_at = Point3::new(pc[0], pc[1], obj.z + top + 2.0);
@@ -216,18 +266,18 @@ impl Scripted {
         let p = match self.phase {
             Phase::Approach => {
                 self.opening_mm = open_mm;
-                let n = self.frames(60.0);
+                let n = self.frames(self.approach_frames);
                 if frame - self.phase_start >= n {
                     self.next_phase(Phase::Descend, frame);
                 }
                 lerp(self.start, above, t / f64::from(n))
             }
             Phase::Descend => {
-                let n = self.frames(40.0);
+                let n = self.frames(self.descend_frames);
                 if frame - self.phase_start >= n + 5 {
                     self.next_phase(Phase::Close, frame);
                 }
-                lerp(above, obj, t / f64::from(n))
+                lerp(self.descend_from.unwrap_or(above), obj, t / f64::from(n))
             }
             Phase::Close => {
                 match self.policy {
@@ -395,6 +445,20 @@ impl Scripted {
         let w = std::f64::consts::TAU * 0.75 * self.speed;
         q[5] = self.q6_home + if frame > 30.0 { 0.6 * (w * (frame - 30.0) / 30.0).sin() } else { 0.0 };
         self.action(q)
+    }
+}
+
+/// The grasping tasks' object: its grasp point, yaw, width across the pads and the gripper's
+/// opening for the approach, mm.
+fn grasp_target(env: &Env) -> (Point3<f64>, f64, f64, f64) {
+    match &env.trial().params {
+        TaskParams::Chip { xy, yaw, thickness_mm, .. } => {
+            (Point3::new(xy[0], xy[1], CHIP_CENTER_Z_MM), *yaw, *thickness_mm, 12.0)
+        }
+        TaskParams::Cherry { xy, diameter_mm, .. } => {
+            (Point3::new(xy[0], xy[1], diameter_mm / 2.0), 0.0, *diameter_mm, 45.0)
+        }
+        _ => unreachable!("pick_place runs only chip and cherry"),
     }
 }
 

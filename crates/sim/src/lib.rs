@@ -26,6 +26,7 @@ pub mod render;
 pub mod rig;
 pub mod robot;
 pub mod snapshot;
+pub mod takeover;
 pub mod tasks;
 pub mod teleop;
 pub mod trial;

@@ -1,6 +1,6 @@
 //! Stage 2 end to end on small procedural episodes: the latent cache is reused, runs are
 //! deterministic, resume is exact (with the weights' moving average too), and a variant without
-//! touch trains too.
+//! touch trains too; a run can start from another run's weights (fine-tuning).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -194,6 +194,43 @@ fn stage2_is_deterministic_resumable_and_cached() {
 
     // fast_wam has no tactile terms.
     let rf = train(&config(&data, &s1, &a_root, "fast_wam"), &RunOptions::quiet_cpu()).unwrap();
+
+    // Fine-tuning (`train.init_from`): the run starts from the named checkpoint's weights, not
+    // the seeded ones (at a zero learning rate it ends on them exactly), and keeps the
+    // normalizations those weights were trained in even where its own data would refit them;
+    // a checkpoint of another variant, or no checkpoint, is refused under the key.
+    let spec = |ck: &Path| {
+        let info = checkpoint::Checkpoint::open(ck).unwrap().info;
+        policy::PolicySpec::from_extra(&info.extra).unwrap()
+    };
+    let mut base = config(&data, &s1, &a_root, "tacwam");
+    base.model.actions = "relative".into();
+    base.model.video_norm = "channel".into();
+    base.output_dir = tmp.path().join("e/{variant}").display().to_string();
+    let re = train(&base, &RunOptions::quiet_cpu()).unwrap();
+    let mut f = base.clone();
+    f.train.init_from = re.run_dir.display().to_string();
+    f.optim.lr = 0.0;
+    f.data.held_out_fraction = 0.0;
+    f.output_dir = tmp.path().join("f/{variant}").display().to_string();
+    let rfi = train(&f, &RunOptions::quiet_cpu()).unwrap();
+    let init = weights(re.checkpoint.join("model.safetensors"));
+    assert_eq!(weights(rfi.checkpoint.join("model.safetensors")), init, "the init's weights, unmoved");
+    let mut seeded = f.clone();
+    seeded.train.init_from.clear();
+    seeded.output_dir = tmp.path().join("g/{variant}").display().to_string();
+    let rg = train(&seeded, &RunOptions::quiet_cpu()).unwrap();
+    assert_ne!(weights(rg.checkpoint.join("model.safetensors")), init, "the seeded start is another");
+    let (fine, own, first) = (spec(&rfi.checkpoint), spec(&rg.checkpoint), spec(&re.checkpoint));
+    assert_ne!(own.actions, first.actions, "all four episodes refit the action encoding");
+    assert_eq!(fine.actions, first.actions, "the fine-tuned run keeps the init's");
+    assert_eq!((fine.proprio, fine.video_norm), (first.proprio, first.video_norm));
+    f.train.init_from = rf.run_dir.display().to_string();
+    let e = train(&f, &RunOptions { fresh: true, ..RunOptions::quiet_cpu() }).unwrap_err().to_string();
+    assert!(e.contains("train.init_from") && e.contains("fast_wam"), "{e}");
+    f.train.init_from = tmp.path().join("nowhere").display().to_string();
+    let e = train(&f, &RunOptions { fresh: true, ..RunOptions::quiet_cpu() }).unwrap_err().to_string();
+    assert!(e.contains("train.init_from") && e.contains("nowhere"), "{e}");
     assert!(!rf.last.contains_key("tac_latent") && !rf.last.contains_key("contact"));
     assert!(rf.last.contains_key("video"));
     // Unknown variants are named.

@@ -155,6 +155,14 @@ pub struct Stage2Loop {
     /// own), at the joint step's learning rate; 0: none (the paper's objective alone).
     #[serde(default)]
     pub action_steps: u32,
+    /// A Stage 2 checkpoint (or run folder) whose weights start this run instead of the seeded
+    /// initialization: fine-tuning, such as DAgger's retraining on the aggregated episodes
+    /// (`cargo xtask dagger`). It must be the same variant and architecture on the same Stage 1;
+    /// its action, proprio and video normalizations are kept rather than refitted (its weights
+    /// were trained in them); the optimizer and the schedule start afresh. Empty: none. A
+    /// `--resume` reads the run's own checkpoint and ignores it.
+    #[serde(default)]
+    pub init_from: String,
 }
 
 /// A whole Stage 2 run.
@@ -234,6 +242,7 @@ impl Stage2Config {
                 motion_dropout: 0.0,
                 ema_decay: 0.0,
                 action_steps: 0,
+                init_from: String::new(),
             },
             output_dir: "runs/stage2/{variant}".into(),
         }

@@ -181,6 +181,33 @@ fn action_step_samples(train: &[usize], n: usize, seed: u64, step: u64, j: u32) 
     (0..n).map(|_| train[rng.random_range(0..train.len())]).collect()
 }
 
+/// The checkpoint `train.init_from` names, with its policy spec: refused unless it is a Stage 2
+/// checkpoint of `variant` trained against the Stage 1 weights `stage1_fnv64`.
+fn init_checkpoint(path: &Path, variant: &str, stage1_fnv64: &str) -> Result<(PathBuf, PolicySpec), TrainError> {
+    let what = format!("train.init_from {}", path.display());
+    let dir = checkpoint::resolve(path)?
+        .ok_or_else(|| TrainError::Data { what: what.clone(), detail: "not a checkpoint or run folder".into() })?;
+    let ck = Checkpoint::open(&dir)?;
+    let spec = PolicySpec::from_extra(&ck.info.extra)
+        .map_err(|e| TrainError::Data { what: what.clone(), detail: format!("not a Stage 2 checkpoint: {e}") })?;
+    if spec.variant != variant {
+        return Err(TrainError::Data {
+            what,
+            detail: format!("a {} checkpoint, but this run trains {variant}", spec.variant),
+        });
+    }
+    if spec.stage1_weights_fnv64 != stage1_fnv64 {
+        return Err(TrainError::Data {
+            what,
+            detail: format!(
+                "trained against Stage 1 weights {}, but data.stage1 holds {stage1_fnv64}",
+                spec.stage1_weights_fnv64
+            ),
+        });
+    }
+    Ok((dir, spec))
+}
+
 /// Trains Stage 2 as `cfg` says.
 pub fn train(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
     // Evaluation and encoding run here, on as many threads as the workers use together.
@@ -234,6 +261,11 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let decoder_eval = saf.decoder.fold();
     let decoder_train = s1.load_weights(s1_cfg.saf().init_autoencoder(&ad))?.decoder.freeze().fold();
     let stats = s1.stats.clone();
+    // `train.init_from`: the checkpoint this run fine-tunes, checked before any data is read.
+    let init = match cfg.train.init_from.as_str() {
+        "" => None,
+        p => Some(init_checkpoint(Path::new(p), variant.name(), &s1.info.weights_fnv64)?),
+    };
 
     // The latent cache.
     let episodes = episode_files(Path::new(&cfg.data.dir))?;
@@ -309,6 +341,8 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             .into());
         }
     };
+    // A fine-tuned run keeps the normalizations its starting weights were trained in.
+    let actions = init.as_ref().map_or(actions, |(_, spec)| spec.actions.clone());
     let data = data.with_actions(actions.clone(), &stats)?;
     let proprio = if cfg.model.proprio_lags.is_empty() {
         ProprioEncoding::position()
@@ -316,6 +350,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         let joints = data.physical_joints(&train_eps, &stats)?;
         ProprioEncoding::fit(&cfg.model.proprio_lags, joints.iter().map(|j| j.as_slice()))
     };
+    let proprio = init.as_ref().map_or(proprio, |(_, spec)| spec.proprio.clone());
     // The runtime keeps the history window's frames, so a lag must lie inside it.
     proprio
         .validate(data.geometry.history)
@@ -325,6 +360,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         true => data.fit_video_norm(&train_eps)?,
         false => VideoNorm::identity(),
     };
+    let video_norm = init.as_ref().map_or(video_norm, |(_, spec)| spec.video_norm.clone());
     let data = data.with_video_norm(video_norm.clone())?;
     let mut mot_cfg = mot_cfg;
     mot_cfg.proprio_dim = proprio.dim();
@@ -374,6 +410,9 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     // ride along (`RAW_WEIGHTS_FILE`); a resume reads both, and starts the average at the
     // checkpoint's weights where it has none.
     let mut averaged = None;
+    if let (Some((dir, _)), None) = (&init, &resume_from) {
+        model = init::with_path_ids(Checkpoint::open(dir)?.load_weights(model)?);
+    }
     if let Some(dir) = &resume_from {
         (model, optim, step) = resume(dir, model, optim)?;
         averaged = Some(model.valid());
