@@ -245,3 +245,65 @@ fn link_episodes(from: &Path, to: &Path) -> anyhow::Result<()> {
     anyhow::ensure!(n > 0 || to.join("stats.json").exists(), "--demos {}: no episodes", from.display());
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// An untrained policy's chip trials become take-over episodes in the output folder, beside
+    /// the linked demonstrations; each starts where the expert took over (not at frame 0) and
+    /// carries the expert's actions; a task without a take-over is refused by name.
+    #[test]
+    fn takeovers_are_written_beside_the_linked_demonstrations() {
+        let tmp = tempfile::tempdir().expect("temp dir");
+        let mut mot = mot_generator::config::MotConfig::tiny();
+        mot.layers = 1;
+        let checkpoint = deploy::testing::write_untrained_policy(
+            &tmp.path().join("policy"),
+            policy::Stage2Variant::Tacwam,
+            mot,
+            "tiny",
+            &checkpoint::doc_stats(),
+            &backend::cpu(),
+        )
+        .expect("policy");
+        let demos = tmp.path().join("demos");
+        std::fs::create_dir_all(&demos).expect("folder");
+        std::fs::write(demos.join("chip_00000.mcap"), b"stand-in").expect("file");
+        std::fs::write(demos.join("stats.json"), b"{}").expect("file");
+        let out = tmp.path().join("out");
+        let mut args = Args {
+            checkpoint,
+            tasks: "chip".into(),
+            episodes: 2,
+            seed: 7,
+            out: out.clone(),
+            demos: Some(demos),
+            expert: Policy::Expert,
+            n_action_steps: 10,
+            temporal_ensemble: "0.01".into(),
+            samples: 1,
+            threads: 2,
+        };
+        run(&args).expect("dagger");
+        let names: Vec<String> = std::fs::read_dir(&out)
+            .expect("out")
+            .map(|e| e.expect("entry").file_name().to_string_lossy().into())
+            .collect();
+        assert!(
+            names.contains(&"chip_00000.mcap".to_string()) && names.contains(&"stats.json".to_string()),
+            "{names:?}"
+        );
+        let episodes: Vec<&String> = names.iter().filter(|n| n.starts_with("chip_dagger_")).collect();
+        assert_eq!(episodes.len(), 2, "both trials taken over: {names:?}");
+        for name in episodes {
+            let reader = tactile_io::episode::EpisodeReader::open(out.join(name)).expect("episode");
+            assert_eq!(reader.index().meta.task, "chip");
+            let first = reader.frames(Default::default()).expect("frames").next().expect("a frame").expect("readable");
+            assert!(first.time.secs() >= 10.0 / 30.0 - 1e-6, "{name}: starts at the take-over, t = {:?}", first.time);
+        }
+        args.tasks = "twirling".into();
+        let e = run(&args).expect_err("no take-over").to_string();
+        assert!(e.contains("twirling"), "{e}");
+    }
+}
