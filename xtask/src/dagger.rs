@@ -20,7 +20,7 @@ pub(crate) struct Args {
     #[arg(long)]
     pub(crate) checkpoint: PathBuf,
     /// Tasks, comma-separated (chip, cherry, wiping; twirling has no take-over).
-    #[arg(long, default_value = "chip,cherry,wiping")]
+    #[arg(long, default_value = DEFAULT_TASKS)]
     pub(crate) tasks: String,
     /// Trials per task.
     #[arg(long, default_value_t = 100)]
@@ -54,6 +54,9 @@ pub(crate) struct Args {
     #[arg(long, default_value_t = 0)]
     pub(crate) threads: usize,
 }
+
+/// The tasks with a take-over.
+pub(crate) const DEFAULT_TASKS: &str = "chip,cherry,wiping";
 
 /// The frames a take-over is drawn from, per task: the grasping tasks' approach, descent and
 /// closing (where the policy's placement decides the grasp), the wiping's whole stroke.

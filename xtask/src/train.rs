@@ -52,6 +52,14 @@ pub(crate) struct Args {
     /// Data-parallel workers of both stages (sets `train.workers`; the cpu preset uses 2).
     #[arg(long)]
     workers: Option<usize>,
+    /// DAgger rounds after each Stage 2 run (docs/training.md, "Fine-tuning and DAgger"): round
+    /// r runs `cargo xtask dagger` on the previous round's policy (100 take-overs per grasping
+    /// task and wiping, condition base 1000 r) into `<run>-dagger<r>-episodes`, beside the
+    /// previous round's episodes, and fine-tunes that policy on them (1500 joint steps at lr
+    /// 3e-4, `train.init_from`) into `<run>-dagger<r>`. A round whose policy exists is reused
+    /// (`--fresh` redoes it). 0: none.
+    #[arg(long, default_value_t = 0)]
+    dagger_rounds: u32,
     /// Print the resolved config(s) and exit.
     #[arg(long)]
     print_config: bool,
@@ -175,25 +183,77 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
                 cfg.train.workers
             );
             let r = trainer::stage2::train(cfg, &opts)?;
-            let get = |t: &trainer::stage2::Terms, k: &str| t.get(k).copied().unwrap_or(f64::NAN);
-            println!(
-                "stage 2 ({}): {} steps on {} chunks ({} held out) in {:.1} s, {:.1} samples/s; cache {} hits, {} built",
-                r.variant, r.steps, r.samples[0], r.samples[1], r.wall_s, r.samples_per_s, r.cache[0], r.cache[1]
-            );
-            for (k, v) in &r.last {
-                println!(
-                    "  {} {k:<12} {:.4} -> {:.4} ({:.1}x lower)",
-                    r.evaluated_on,
-                    get(&r.initial, k),
-                    v,
-                    get(&r.initial, k) / v
-                );
-            }
-            println!("  checkpoint {}", r.checkpoint.display());
-            println!("  curves     {}", r.run_dir.join("loss_terms.png").display());
+            print_stage2(&r);
+            dagger_rounds(args, cfg, &r.run_dir, &opts)?;
         }
     }
     println!("done in {:.1} s", started.elapsed().as_secs_f64());
+    Ok(())
+}
+
+fn print_stage2(r: &trainer::stage2::Stage2Report) {
+    let get = |t: &trainer::stage2::Terms, k: &str| t.get(k).copied().unwrap_or(f64::NAN);
+    println!(
+        "stage 2 ({}): {} steps on {} chunks ({} held out) in {:.1} s, {:.1} samples/s; cache {} hits, {} built",
+        r.variant, r.steps, r.samples[0], r.samples[1], r.wall_s, r.samples_per_s, r.cache[0], r.cache[1]
+    );
+    for (k, v) in &r.last {
+        println!(
+            "  {} {k:<12} {:.4} -> {:.4} ({:.1}x lower)",
+            r.evaluated_on,
+            get(&r.initial, k),
+            v,
+            get(&r.initial, k) / v
+        );
+    }
+    println!("  checkpoint {}", r.checkpoint.display());
+    println!("  curves     {}", r.run_dir.join("loss_terms.png").display());
+}
+
+/// Joint steps and peak learning rate of a DAgger round's fine-tuning (rows 51-53 of
+/// docs/policies.md).
+const DAGGER_STEPS: u64 = 1500;
+const DAGGER_LR: f64 = 3e-4;
+
+/// `--dagger-rounds`: each round's take-overs from the previous policy, aggregated with every
+/// earlier episode, and that policy fine-tuned on them.
+fn dagger_rounds(args: &Args, cfg: &Stage2Config, first: &Path, opts: &RunOptions) -> anyhow::Result<()> {
+    let mut policy = first.to_path_buf();
+    let mut data = std::path::PathBuf::from(&cfg.data.dir);
+    for round in 1..=args.dagger_rounds {
+        let run = std::path::PathBuf::from(format!("{}-dagger{round}", first.display()));
+        let episodes = std::path::PathBuf::from(format!("{}-dagger{round}-episodes", first.display()));
+        if !args.fresh && checkpoint::resolve(&run)?.is_some() {
+            println!("dagger round {round}: reusing {} (pass --fresh to redo it)", run.display());
+        } else {
+            println!("dagger round {round}: take-overs of {} into {}", policy.display(), episodes.display());
+            crate::dagger::run(&crate::dagger::Args {
+                checkpoint: policy.clone(),
+                tasks: crate::dagger::DEFAULT_TASKS.into(),
+                episodes: 100,
+                seed: 1000 * u64::from(round),
+                out: episodes.clone(),
+                demos: Some(data.clone()),
+                expert: sim::expert::Policy::Expert,
+                n_action_steps: 10,
+                temporal_ensemble: "0.01".into(),
+                samples: 4,
+                threads: 0,
+            })
+            .with_context(|| format!("dagger round {round}"))?;
+            let mut c = cfg.clone();
+            c.data.dir = episodes.display().to_string();
+            c.train.init_from = policy.display().to_string();
+            c.train.max_steps = DAGGER_STEPS;
+            c.optim.lr = DAGGER_LR;
+            c.output_dir = run.display().to_string();
+            let r = trainer::stage2::train(&c, &RunOptions { resume: false, ..opts.clone() })
+                .with_context(|| format!("dagger round {round}: fine-tuning"))?;
+            print_stage2(&r);
+        }
+        policy = run;
+        data = episodes;
+    }
     Ok(())
 }
 
