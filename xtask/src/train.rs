@@ -54,12 +54,19 @@ pub(crate) struct Args {
     workers: Option<usize>,
     /// DAgger rounds after each Stage 2 run (docs/training.md, "Fine-tuning and DAgger"): round
     /// r runs `cargo xtask dagger` on the previous round's policy (100 take-overs per grasping
-    /// task and wiping, condition base 1000 r) into `<run>-dagger<r>-episodes`, beside the
-    /// previous round's episodes, and fine-tunes that policy on them (1500 joint steps at lr
-    /// 3e-4, `train.init_from`) into `<run>-dagger<r>`. A round whose policy exists is reused
+    /// task and wiping, condition base 1000 r; `--dagger-episodes`) into
+    /// `<run>-dagger<r>-episodes`, beside the previous round's episodes, and fine-tunes that
+    /// policy on them (`--dagger-steps` joint steps at lr 3e-4, `train.init_from`) into
+    /// `<run>-dagger<r>`. A round whose policy exists is reused
     /// (`--fresh` redoes it). 0: none.
     #[arg(long, default_value_t = 0)]
     dagger_rounds: u32,
+    /// Take-over trials per task of each DAgger round.
+    #[arg(long, default_value_t = 100)]
+    dagger_episodes: u32,
+    /// Joint steps of each DAgger round's fine-tuning (at lr 3e-4).
+    #[arg(long, default_value_t = 1500)]
+    dagger_steps: u64,
     /// Print the resolved config(s) and exit.
     #[arg(long)]
     print_config: bool,
@@ -210,9 +217,7 @@ fn print_stage2(r: &trainer::stage2::Stage2Report) {
     println!("  curves     {}", r.run_dir.join("loss_terms.png").display());
 }
 
-/// Joint steps and peak learning rate of a DAgger round's fine-tuning (rows 51-53 of
-/// docs/policies.md).
-const DAGGER_STEPS: u64 = 1500;
+/// Peak learning rate of a DAgger round's fine-tuning (rows 51-53 of docs/policies.md).
 const DAGGER_LR: f64 = 3e-4;
 
 /// `--dagger-rounds`: each round's take-overs from the previous policy, aggregated with every
@@ -230,7 +235,7 @@ fn dagger_rounds(args: &Args, cfg: &Stage2Config, first: &Path, opts: &RunOption
             crate::dagger::run(&crate::dagger::Args {
                 checkpoint: policy.clone(),
                 tasks: crate::dagger::DEFAULT_TASKS.into(),
-                episodes: 100,
+                episodes: args.dagger_episodes,
                 seed: 1000 * u64::from(round),
                 out: episodes.clone(),
                 demos: Some(data.clone()),
@@ -244,7 +249,7 @@ fn dagger_rounds(args: &Args, cfg: &Stage2Config, first: &Path, opts: &RunOption
             let mut c = cfg.clone();
             c.data.dir = episodes.display().to_string();
             c.train.init_from = policy.display().to_string();
-            c.train.max_steps = DAGGER_STEPS;
+            c.train.max_steps = args.dagger_steps;
             c.optim.lr = DAGGER_LR;
             c.output_dir = run.display().to_string();
             let r = trainer::stage2::train(&c, &RunOptions { resume: false, ..opts.clone() })
