@@ -23,7 +23,7 @@
 //!     robot.command(&hold).unwrap();
 //! }
 //! let (end, frames) = robot.into_parts();
-//! assert_eq!(end, TakeoverEnd::Taken { from_frame: 5, outcome: Ok(()) });
+//! assert_eq!(end, Some(TakeoverEnd::Taken { from_frame: 5, outcome: Ok(()) }));
 //! assert!(frames.len() > 100);
 //! ```
 
