@@ -98,6 +98,10 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
                 .with_context(|| format!("--temporal-ensemble `{k}`: expected `off` or a finite number"))?,
         ),
     };
+    anyhow::ensure!(
+        args.expert != Policy::OpenLoop,
+        "--expert open-loop: the open-loop baseline fails too often to label; expected expert or observable"
+    );
     anyhow::ensure!(args.n_action_steps > 0, "--n-action-steps 0: expected at least 1");
     anyhow::ensure!(args.samples > 0, "--samples 0: expected at least 1");
     let spec = crate::eval_trials::policy_spec(&args.checkpoint)?;
@@ -308,5 +312,9 @@ mod tests {
         args.tasks = "twirling".into();
         let e = run(&args).expect_err("no take-over").to_string();
         assert!(e.contains("twirling"), "{e}");
+        args.tasks = "chip".into();
+        args.expert = Policy::OpenLoop;
+        let e = run(&args).expect_err("no labeller").to_string();
+        assert!(e.contains("--expert open-loop"), "{e}");
     }
 }
