@@ -45,8 +45,8 @@ pub(crate) struct Args {
     #[arg(long, default_value_t = 10)]
     pub(crate) n_action_steps: usize,
     /// Temporal ensembling's K, or `off` (as `eval-trials`).
-    #[arg(long, default_value = "0.01")]
-    pub(crate) temporal_ensemble: String,
+    #[arg(long, default_value = "0.01", value_parser = crate::eval_trials::ensemble_k)]
+    pub(crate) temporal_ensemble: crate::eval_trials::EnsembleK,
     /// Chunks sampled and averaged per inference (as `eval-trials`).
     #[arg(long, default_value_t = 4)]
     pub(crate) samples: u32,
@@ -89,15 +89,6 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     if let Some(t) = tasks.iter().find(|t| takeover_window(**t).is_none()) {
         anyhow::bail!("--tasks: {} has no take-over (its wrist runs on the trial's clock)", t.name());
     }
-    let ensemble = match args.temporal_ensemble.as_str() {
-        "off" => None,
-        k => Some(
-            k.parse::<f32>()
-                .ok()
-                .filter(|k| k.is_finite())
-                .with_context(|| format!("--temporal-ensemble `{k}`: expected `off` or a finite number"))?,
-        ),
-    };
     anyhow::ensure!(
         args.expert != Policy::OpenLoop,
         "--expert open-loop: the open-loop baseline fails too often to label; expected expert or observable"
@@ -106,11 +97,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     anyhow::ensure!(args.samples > 0, "--samples 0: expected at least 1");
     let spec = crate::eval_trials::policy_spec(&args.checkpoint)?;
     // The simulator set up as the policy's demonstrations were recorded.
-    let (px, framing) = spec
-        .recorded_on
-        .as_deref()
-        .and_then(sim::demos::parse_robot_description)
-        .map_or((None, None), |(px, f)| (Some(px), Some(f)));
+    let (px, framing) = crate::eval_trials::recorded_setup(&[(args.checkpoint.clone(), spec)])?.unzip();
     let env = crate::sim_check::env_config("--sensors", "tiny", px, framing)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     if let Some(demos) = &args.demos {
@@ -127,7 +114,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         let mut robot = TakeoverRobot::new(task, seed, env, at, args.expert);
         let config = LoopConfig {
             n_action_steps: args.n_action_steps,
-            temporal_ensemble: ensemble,
+            temporal_ensemble: args.temporal_ensemble.0,
             pacing: Pacing::Virtual,
             seed,
             ..LoopConfig::default()
@@ -236,7 +223,7 @@ fn link_episodes(from: &Path, to: &Path) -> anyhow::Result<()> {
     let mut n = 0;
     for e in entries {
         let path = e.with_context(|| format!("--demos {}: listing", from.display()))?.path();
-        let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+        let Some(name) = path.file_name().map(|n| n.to_string_lossy().into_owned()) else { continue };
         if !(name.ends_with(".mcap") || name == "stats.json") {
             continue;
         }
@@ -288,7 +275,7 @@ mod tests {
             demos: Some(demos),
             expert: Policy::Expert,
             n_action_steps: 10,
-            temporal_ensemble: "0.01".into(),
+            temporal_ensemble: crate::eval_trials::EnsembleK(Some(0.01)),
             samples: 1,
             threads: 2,
         };

@@ -120,9 +120,9 @@ fn positive_newtons(s: &str) -> Result<f32, String> {
 
 /// `--temporal-ensemble`: ACT's weight exponent, or `off`.
 #[derive(Clone, Copy, Debug)]
-struct EnsembleK(Option<f32>);
+pub(crate) struct EnsembleK(pub(crate) Option<f32>);
 
-fn ensemble_k(s: &str) -> Result<EnsembleK, String> {
+pub(crate) fn ensemble_k(s: &str) -> Result<EnsembleK, String> {
     if s == "off" {
         return Ok(EnsembleK(None));
     }
@@ -176,7 +176,9 @@ fn default_checkpoints(roots: &[&Path]) -> anyhow::Result<Vec<PathBuf>> {
 /// The camera size and overhead framing the policies' simulated demonstrations were recorded
 /// with (`sim::demos::robot_description`), when they name one; an error when two disagree.
 /// `specs`: each policy's path and spec ([`policy_spec`]).
-fn recorded_setup(specs: &[(PathBuf, policy::PolicySpec)]) -> anyhow::Result<Option<(u32, sim::rig::Framing)>> {
+pub(crate) fn recorded_setup(
+    specs: &[(PathBuf, policy::PolicySpec)],
+) -> anyhow::Result<Option<(u32, sim::rig::Framing)>> {
     let mut setup: Option<(u32, sim::rig::Framing, &Path)> = None;
     for (p, spec) in specs {
         let Some((px, framing)) = spec.recorded_on.as_deref().and_then(sim::demos::parse_robot_description) else {

@@ -241,7 +241,7 @@ fn dagger_rounds(args: &Args, cfg: &Stage2Config, first: &Path, opts: &RunOption
                 demos: Some(data.clone()),
                 expert: sim::expert::Policy::Expert,
                 n_action_steps: 10,
-                temporal_ensemble: "0.01".into(),
+                temporal_ensemble: crate::eval_trials::EnsembleK(Some(0.01)),
                 samples: 4,
                 threads: 0,
             })

@@ -182,7 +182,7 @@ impl Scripted {
             TaskKind::Twirling => return None,
             TaskKind::Wiping => {
                 let tcp = tcp_pose(&env.rig().arm.arm()).translation.vector;
-                s.z_cmd = tcp.z - (tasks::BOARD_Z_MM + tasks::ERASER_REACH_MM + 25.0);
+                s.z_cmd = tcp.z - wipe_start_z();
             }
             TaskKind::Chip | TaskKind::Cherry => {
                 let (obj, _, _, open_mm) = grasp_target(env);
@@ -407,12 +407,12 @@ impl Scripted {
                 } else {
                     self.z_cmd += (0.12 * (f - self.force_target)).clamp(-0.6, 0.6);
                 }
-                nominal_z + 25.0 + self.z_cmd
+                wipe_start_z() + self.z_cmd
             }
             Policy::OpenLoop => {
                 // Mean board height, mean foam stiffness (2.25 N/mm), mean force target (5 N).
                 let goal = nominal_z - 5.0 / 2.25;
-                (nominal_z + 25.0 - 0.6 * frame).max(goal)
+                (wipe_start_z() - 0.6 * frame).max(goal)
             }
         };
         let q = self.ik(Point3::new(x, y, z), 0.0);
@@ -446,6 +446,12 @@ impl Scripted {
         q[5] = self.q6_home + if frame > 30.0 { 0.6 * (w * (frame - 30.0) / 30.0).sin() } else { 0.0 };
         self.action(q)
     }
+}
+
+/// The eraser's commanded height before it descends to the board, mm: 25 mm above the nominal
+/// contact height.
+fn wipe_start_z() -> f64 {
+    tasks::BOARD_Z_MM + tasks::ERASER_REACH_MM + 25.0
 }
 
 /// The grasping tasks' object: its grasp point, yaw, width across the pads and the gripper's
