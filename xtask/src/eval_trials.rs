@@ -15,7 +15,8 @@ use sim::tasks::TaskKind;
 #[derive(clap::Args)]
 pub(crate) struct Args {
     /// Stage 2 checkpoints or run folders, comma-separated; default: every Stage 2 run under
-    /// runs/sim and runs/stage2 (not the `<run>.previous-N` folders `train --fresh` moved aside).
+    /// runs/sim and runs/stage2 (not the `<run>.previous-N` folders `train --fresh` moved aside;
+    /// of a run and its `<run>-dagger<r>` rounds, only the last round).
     #[arg(long, value_delimiter = ',')]
     checkpoints: Vec<PathBuf>,
     /// Tasks, comma-separated (chip, cherry, wiping, twirling) or `all`.
@@ -162,7 +163,7 @@ fn default_checkpoints(roots: &[&Path]) -> anyhow::Result<Vec<PathBuf>> {
             }
         }
         found.sort();
-        out.extend(found);
+        out.extend(last_rounds(found));
     }
     let names: Vec<String> = roots.iter().map(|r| r.display().to_string()).collect();
     anyhow::ensure!(
@@ -171,6 +172,31 @@ fn default_checkpoints(roots: &[&Path]) -> anyhow::Result<Vec<PathBuf>> {
         names.join(" or ")
     );
     Ok(out)
+}
+
+/// A run folder's name split into the run it continues and its DAgger round
+/// (`tacwam-dagger2` -> (`tacwam`, 2); `tacwam` -> (`tacwam`, 0)).
+fn dagger_round(p: &Path) -> (String, u32) {
+    let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    if let Some((base, round)) = name.rsplit_once("-dagger") {
+        if let Ok(r) = round.parse::<u32>() {
+            return (base.to_string(), r);
+        }
+    }
+    (name, 0)
+}
+
+/// Of a run and the DAgger rounds `cargo xtask train --dagger-rounds` wrote after it, only the
+/// last round: the policy that run ends with (the earlier ones are its intermediate stages).
+fn last_rounds(found: Vec<PathBuf>) -> Vec<PathBuf> {
+    let last = |p: &PathBuf| {
+        let (base, round) = dagger_round(p);
+        !found.iter().any(|q| {
+            let (b, r) = dagger_round(q);
+            b == base && r > round
+        })
+    };
+    found.iter().filter(|p| last(p)).cloned().collect()
 }
 
 /// The camera size and overhead framing the policies' simulated demonstrations were recorded
@@ -528,17 +554,21 @@ mod tests {
     }
 
     #[test]
-    fn default_checkpoints_gather_stage2_runs_of_both_roots_and_skip_stage1_and_moved_aside_runs() {
+    fn default_checkpoints_gather_stage2_runs_of_both_roots_and_skip_stage1_moved_aside_and_earlier_dagger_runs() {
         let tmp = tempfile::tempdir().expect("temp dir");
         let (sim_root, stage2_root) = (tmp.path().join("sim"), tmp.path().join("stage2"));
         run_with(&sim_root.join("tacwam"), "stage2");
         run_with(&sim_root.join("stage1"), "stage1");
         run_with(&sim_root.join("tacwam.previous-1"), "stage2");
+        // A run continued by DAgger rounds is that run's last round.
+        run_with(&sim_root.join("vla"), "stage2");
+        run_with(&sim_root.join("vla-dagger1"), "stage2");
+        run_with(&sim_root.join("vla-dagger2"), "stage2");
         run_with(&stage2_root.join("fast_wam"), "stage2");
         std::fs::create_dir_all(stage2_root.join("empty")).expect("folder");
         let missing = tmp.path().join("absent");
         let found = default_checkpoints(&[&sim_root, &missing, &stage2_root]).expect("runs");
-        assert_eq!(found, vec![sim_root.join("tacwam"), stage2_root.join("fast_wam")]);
+        assert_eq!(found, vec![sim_root.join("tacwam"), sim_root.join("vla-dagger2"), stage2_root.join("fast_wam")]);
         let err = default_checkpoints(&[&missing]).expect_err("no runs").to_string();
         assert!(err.contains("absent") && err.contains("cargo xtask train"), "{err}");
     }

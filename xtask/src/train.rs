@@ -58,9 +58,10 @@ pub(crate) struct Args {
     /// `<run>-dagger<r>-episodes`, beside the previous round's episodes, and fine-tunes that
     /// policy on them (`--dagger-steps` joint steps at lr 3e-4, `train.init_from`) into
     /// `<run>-dagger<r>`. A round whose policy exists is reused
-    /// (`--fresh` redoes it). 0: none.
-    #[arg(long, default_value_t = 0)]
-    dagger_rounds: u32,
+    /// (`--fresh` redoes it). 0: none. Default: 2 with the `sim` preset on the simulator's own
+    /// demonstrations (no `--data`; the expert that takes over is the simulator's), else 0.
+    #[arg(long)]
+    dagger_rounds: Option<u32>,
     /// Take-over trials per task of each DAgger round.
     #[arg(long, default_value_t = 100)]
     dagger_episodes: u32,
@@ -191,7 +192,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             );
             let r = trainer::stage2::train(cfg, &opts)?;
             print_stage2(&r);
-            dagger_rounds(args, cfg, &r.run_dir, &opts)?;
+            dagger_rounds(args, default_dagger_rounds(args), cfg, &r.run_dir, &opts)?;
         }
     }
     println!("done in {:.1} s", started.elapsed().as_secs_f64());
@@ -220,12 +221,22 @@ fn print_stage2(r: &trainer::stage2::Stage2Report) {
 /// Peak learning rate of a DAgger round's fine-tuning (rows 51-53 of docs/policies.md).
 const DAGGER_LR: f64 = 3e-4;
 
+/// DAgger rounds of the `sim` recipe on the simulator's own demonstrations (rows 52-53 of
+/// docs/policies.md: 124 -> 140 of 240 trials).
+const SIM_DAGGER_ROUNDS: u32 = 2;
+
+/// `--dagger-rounds`, or its default: [`SIM_DAGGER_ROUNDS`] with the `sim` preset and no
+/// `--data`, else none (recorded demonstrations have no expert to take over).
+fn default_dagger_rounds(args: &Args) -> u32 {
+    args.dagger_rounds.unwrap_or(if args.preset == "sim" && args.data.is_none() { SIM_DAGGER_ROUNDS } else { 0 })
+}
+
 /// `--dagger-rounds`: each round's take-overs from the previous policy, aggregated with every
 /// earlier episode, and that policy fine-tuned on them.
-fn dagger_rounds(args: &Args, cfg: &Stage2Config, first: &Path, opts: &RunOptions) -> anyhow::Result<()> {
+fn dagger_rounds(args: &Args, rounds: u32, cfg: &Stage2Config, first: &Path, opts: &RunOptions) -> anyhow::Result<()> {
     let mut policy = first.to_path_buf();
     let mut data = std::path::PathBuf::from(&cfg.data.dir);
-    for round in 1..=args.dagger_rounds {
+    for round in 1..=rounds {
         let run = std::path::PathBuf::from(format!("{}-dagger{round}", first.display()));
         let episodes = std::path::PathBuf::from(format!("{}-dagger{round}-episodes", first.display()));
         if !args.fresh && checkpoint::resolve(&run)?.is_some() {
