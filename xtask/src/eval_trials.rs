@@ -178,10 +178,10 @@ fn default_checkpoints(roots: &[&Path]) -> anyhow::Result<Vec<PathBuf>> {
 /// (`tacwam-dagger2` -> (`tacwam`, 2); `tacwam` -> (`tacwam`, 0)).
 fn dagger_round(p: &Path) -> (String, u32) {
     let name = p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-    if let Some((base, round)) = name.rsplit_once("-dagger") {
-        if let Ok(r) = round.parse::<u32>() {
-            return (base.to_string(), r);
-        }
+    if let Some((base, round)) = name.rsplit_once("-dagger")
+        && let Ok(r) = round.parse::<u32>()
+    {
+        return (base.to_string(), r);
     }
     (name, 0)
 }

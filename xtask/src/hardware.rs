@@ -77,25 +77,68 @@ fn parse_tactile_size(arg: &str) -> anyhow::Result<(u32, u32)> {
 
 /// The terminal in raw mode (keys without Enter) for as long as the guard lives: dropping it,
 /// on success, error or panic alike, gives the operator's shell its line mode back.
-pub(crate) struct RawMode;
+pub(crate) struct RawMode {
+    restore: fn() -> std::io::Result<()>,
+}
 
 impl RawMode {
     /// Switches the terminal to raw mode.
     pub(crate) fn on() -> anyhow::Result<Self> {
-        crossterm::terminal::enable_raw_mode()?;
-        Ok(Self)
+        Self::switch(crossterm::terminal::enable_raw_mode, crossterm::terminal::disable_raw_mode)
+    }
+
+    /// `enable` now, `restore` when the guard drops; nothing to restore when `enable` fails.
+    fn switch(
+        enable: impl FnOnce() -> std::io::Result<()>,
+        restore: fn() -> std::io::Result<()>,
+    ) -> anyhow::Result<Self> {
+        enable().map_err(|e| anyhow::Error::new(e).context("switching the terminal to raw mode"))?;
+        Ok(Self { restore })
     }
 }
 
 impl Drop for RawMode {
     fn drop(&mut self) {
-        let _ = crossterm::terminal::disable_raw_mode();
+        // Nothing else can be done with a failure here: the process is leaving the mode anyway.
+        let _ = (self.restore)();
     }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_terminal_leaves_raw_mode_on_error_and_on_panic_and_is_untouched_when_it_never_entered() {
+        use std::sync::atomic::{AtomicI32, Ordering};
+        static RAW: AtomicI32 = AtomicI32::new(0);
+        let enable = || {
+            RAW.fetch_add(1, Ordering::SeqCst);
+            Ok(())
+        };
+        fn restore() -> std::io::Result<()> {
+            RAW.fetch_sub(1, Ordering::SeqCst);
+            Ok(())
+        }
+        // A key loop that fails part-way (an event error returned with `?`).
+        let failing = || -> anyhow::Result<()> {
+            let _raw = RawMode::switch(enable, restore)?;
+            assert_eq!(RAW.load(Ordering::SeqCst), 1, "raw while the guard lives");
+            anyhow::bail!("event stream closed")
+        };
+        assert!(failing().is_err());
+        assert_eq!(RAW.load(Ordering::SeqCst), 0, "an error gives the line mode back");
+        let panicking = std::panic::catch_unwind(|| {
+            let _raw = RawMode::switch(enable, restore).expect("raw");
+            panic!("operator thread panicked");
+        });
+        assert!(panicking.is_err());
+        assert_eq!(RAW.load(Ordering::SeqCst), 0, "a panic gives the line mode back");
+        let refused = RawMode::switch(|| Err(std::io::Error::other("not a terminal")), restore);
+        let e = refused.err().expect("enable failed");
+        assert!(format!("{e:#}").contains("raw mode") && format!("{e:#}").contains("not a terminal"), "{e:#}");
+        assert_eq!(RAW.load(Ordering::SeqCst), 0, "nothing restored that was never entered");
+    }
 
     fn hardware(camera_px: Option<u32>, tactile: &str) -> HardwareArgs {
         HardwareArgs {

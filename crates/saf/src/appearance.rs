@@ -5,7 +5,8 @@ use burn::tensor::module::avg_pool2d;
 use burn::tensor::ops::AvgPoolOptions;
 
 /// A frozen image encoder for the appearance branch (and the video latents). Implemented by the
-/// parameter-free [`PixelUnshuffleEncoder`] (the embedded default) and, later, the Wan2.2 VAE.
+/// parameter-free [`PixelUnshuffleEncoder`] (the embedded default), [`PooledUnshuffle`] and the
+/// Wan2.2 VAE's image path ([`crate::wan_vae::WanVaeEncoder`]).
 pub trait AppearanceEncoder {
     /// Output channels (48).
     fn channels(&self) -> usize;
