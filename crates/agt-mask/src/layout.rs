@@ -1,4 +1,4 @@
-//! Token layouts: which segments the joint sequence holds, in SPEC 2 order, and how long each is.
+//! Token layouts: which segments the joint sequence holds, in the paper's order, and how long each is.
 
 use std::fmt;
 use std::ops::Range;
@@ -31,7 +31,7 @@ impl Segment {
         }
     }
 
-    /// The SPEC name (`V0`, `V1:F`, `T0`, `T1:H`, `A`).
+    /// The paper's name (`V0`, `V1:F`, `T0`, `T1:H`, `A`).
     pub fn name(self) -> &'static str {
         match self {
             Segment::V0 => "V0",
@@ -57,23 +57,23 @@ pub enum Stream {
 /// Chunk geometry a layout is built from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Geometry {
-    /// Latent video frames including the anchor frame 0 (SPEC: 9).
+    /// Latent video frames including the anchor frame 0 (the paper's: 9).
     pub video_frames: usize,
     /// Tokens per latent frame (`tiny`: 8, `paper`: 98).
     pub tokens_per_frame: usize,
-    /// Future tactile latents H (SPEC: 32; the sequence holds 1 + H tactile tokens).
+    /// Future tactile latents H (the paper's: 32; the sequence holds 1 + H tactile tokens).
     pub tactile_horizon: usize,
-    /// Action tokens (SPEC: 32).
+    /// Action tokens (the paper's: 32).
     pub action_horizon: usize,
 }
 
 impl Geometry {
-    /// SPEC 8 `tiny`: 9 frames x 8 tokens, 32 tactile futures, 32 actions.
+    /// The `tiny` preset's: 9 frames x 8 tokens, 32 tactile futures, 32 actions.
     pub fn tiny() -> Self {
         Self { video_frames: 9, tokens_per_frame: 8, tactile_horizon: 32, action_horizon: 32 }
     }
 
-    /// SPEC 8 `paper`: 9 frames x 98 tokens (882), 32 tactile futures, 32 actions.
+    /// The paper's: 9 frames x 98 tokens (882), 32 tactile futures, 32 actions.
     pub fn paper() -> Self {
         Self { video_frames: 9, tokens_per_frame: 98, tactile_horizon: 32, action_horizon: 32 }
     }

@@ -1,5 +1,5 @@
 //! `agt-mask`: the attention topology of TacWAM's joint token sequence
-//! `[V0 | V1:F | T0 | T1:H | A]` (paper Table "AGT matrix" and appendix; SPEC sections 2 and 3).
+//! `[V0 | V1:F | T0 | T1:H | A]` (paper Table "AGT matrix" and appendix "Attention Mask Details").
 //!
 //! Main design decision: visibility is stated **once, per segment pair**, in "query may read
 //! key" terms ([`Variant::rule`]); the dense matrix, the block description the model uses to

@@ -6,7 +6,7 @@ use std::str::FromStr;
 use crate::layout::{Geometry, LayoutError, Segment, TokenLayout};
 use crate::mask::{Reach, Visibility};
 
-/// Which attention topology a model uses (SPEC 3). Closed: configs and command lines name one.
+/// Which attention topology a model uses (paper appendix "Attention Mask Details"). Closed: configs and command lines name one.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Variant {
     /// Anchor-Guided Tri-modal attention: actions read only the anchors `V0`, `T0` and actions.

@@ -1,5 +1,5 @@
 //! `checkpoint`: the on-disk checkpoint format that training writes and deployment reads, kept
-//! below both (SPEC 9) so a robot computer builds the runtime without the trainer.
+//! below both (`docs/ARCHITECTURE.md`) so a robot computer builds the runtime without the trainer.
 //!
 //! A checkpoint is a folder:
 //!

@@ -1,4 +1,4 @@
-//! The receding-horizon control loop (SPEC 5): observe, infer a chunk, execute its first
+//! The receding-horizon control loop (paper, "Action/State Representation and Chunked Inference"): observe, infer a chunk, execute its first
 //! `n_action_steps` actions at the control rate, repeat; the safety layer between policy and
 //! robot; the watchdog that holds position when a chunk is late or a sensor stream stalls.
 //!

@@ -1,7 +1,7 @@
 //! [`PolicyRuntime`]: a trained policy on the robot computer. It loads a Stage 2 checkpoint and
 //! the frozen Stage 1 checkpoint it names (weights, config, statistics), keeps the rolling
 //! tactile history, and turns the current observation into an action chunk: with the
-//! action-only fast path where the variant allows it (SPEC 5), with the joint sampler where it
+//! action-only fast path where the variant allows it (FastWAM's action-only inference), with the joint sampler where it
 //! does not, and with the joint sampler plus `R_tac` when predicted tactile futures are asked for.
 
 use std::collections::VecDeque;
@@ -39,7 +39,7 @@ pub enum Sampler {
 /// Knobs of the runtime.
 #[derive(Clone, Debug, PartialEq)]
 pub struct RuntimeOptions {
-    /// Flow-matching steps per chunk (SPEC 4.4: 20).
+    /// Flow-matching steps per chunk (20, FastWAM's default).
     pub n_steps: usize,
     /// Also predict the tactile future (joint sampling + `R_tac`) with every chunk.
     pub predict_tactile: bool,
@@ -516,7 +516,7 @@ impl PolicyRuntime {
     }
 
     /// The history window of encoded latents, oldest first; at the episode start the first
-    /// frame repeats (SPEC 4.2). Entries must be encoded.
+    /// frame repeats. Entries must be encoded.
     fn history_window(&self) -> Result<Vec<f32>, DeployError> {
         let g = self.geometry;
         let z_dim = self.spec.saf.latent_dim;

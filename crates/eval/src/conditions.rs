@@ -1,5 +1,5 @@
 //! The seeded sequence of test conditions: trial `k` of a task has the same seed for every
-//! method, so methods meet identical chips, cherries, boards and pens (SPEC 6).
+//! method, so methods meet identical chips, cherries, boards and pens.
 
 use serde::Serialize;
 use sim::tasks::TaskKind;

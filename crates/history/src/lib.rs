@@ -1,5 +1,5 @@
 //! `history`: the tactile history encoder `E_hist` and its contact-event head (paper appendix
-//! "Tactile History Encoder" and "Contact-Event Auxiliary Loss"; SPEC 4.2).
+//! "Tactile History Encoder" and "Contact-Event Auxiliary Loss").
 //!
 //! `E_hist` summarizes the 32 most recent teacher tactile latents `z_{t0-31..t0}` (from the
 //! frozen SAF encoder; the last one is the current anchor) into one chunk-level vector
@@ -159,7 +159,8 @@ pub fn temporal_pool(x: Tensor<3>) -> Tensor<2> {
 }
 
 /// Frame indices of the history window ending at frame `t0` (inclusive), oldest first. Near the
-/// episode start the window is padded by repeating the first frame (SPEC 4.2 decision).
+/// episode start the window is padded by repeating the first frame (this project's
+/// choice; the paper does not say how a window shorter than the history is filled).
 pub fn window_indices(t0: usize, window: usize) -> Vec<usize> {
     (0..window).map(|k| (t0 + k + 1).saturating_sub(window)).collect()
 }

@@ -1,4 +1,4 @@
-//! Contact-event labels for the history encoder's auxiliary head (SPEC 4.2).
+//! Contact-event labels for the history encoder's auxiliary head (paper, "Contact-Event Auxiliary Loss").
 
 /// Steps of sustained state that count as "stable".
 pub const STABLE_STEPS: usize = 8;

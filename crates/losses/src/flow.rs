@@ -1,5 +1,5 @@
 //! Flow matching: the shift map, per-stream training timesteps, noising, velocity targets,
-//! the bell-curve scheduler weight and the N-step Euler inference schedule (SPEC 4.4).
+//! the bell-curve scheduler weight and the N-step Euler inference schedule (FastWAM's).
 
 use burn::tensor::Tensor;
 use rand::{Rng, SeedableRng};
@@ -113,7 +113,7 @@ pub struct TimestepDraw {
 }
 
 /// Draws per-sample training timesteps from a seeded RNG; one sampler per stream gives every
-/// stream its own independent timesteps (SPEC 4.5).
+/// stream its own independent timesteps.
 #[derive(Clone, Debug)]
 pub struct TimestepSampler {
     fm: FlowMatching,

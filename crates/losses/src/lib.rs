@@ -1,4 +1,4 @@
-//! `losses`: flow matching and the paper's loss terms (SPEC 4.1, 4.2, 4.4, 4.5), following
+//! `losses`: flow matching and the paper's loss terms (paper, "Training and Inference" and its appendix), following
 //! FastWAM's `WanContinuousFlowMatchScheduler` and `training_loss` (`yuantianyuan01/FastWAM`,
 //! commit `45d8e14`), pinned by the parity fixture's golden values.
 //!

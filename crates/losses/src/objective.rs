@@ -94,7 +94,7 @@ pub fn bce_with_logits<const D: usize>(logits: Tensor<D>, targets: Tensor<D>) ->
     (pos + neg).neg().mean()
 }
 
-/// Stage 1 loss weights (SPEC 4.1).
+/// Stage 1 loss weights (paper, "Tactile Representation Pretraining").
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Stage1Weights {
     /// Force field SmoothL1 weight (1.0).
@@ -149,7 +149,7 @@ pub fn stage1_loss(pred: TactileRecon, target: TactileRecon, w: Stage1Weights) -
     Stage1Terms { force, wrench, flow, total }
 }
 
-/// Stage 2 loss weights (SPEC 4.5).
+/// Stage 2 loss weights (paper, "TacWAM Training with Frozen Tactile Representation").
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Stage2Weights {
     /// Video flow matching (1.0).

@@ -2,7 +2,7 @@
 //! one joint denoising step, one fast-path step, a full 20-step chunk both ways, and a training
 //! forward + backward step, for `tacwam` (agt, with touch) and `fast_wam` (video + action).
 //! Inference runs in a one-thread rayon pool (flex hands every small op to its pool otherwise;
-//! see BURN.md section 10); training is measured with one and with two threads.
+//! measured in this crate's own benchmarks); training is measured with one and with two threads.
 //!
 //! `cargo bench -p mot-generator --bench mot`
 

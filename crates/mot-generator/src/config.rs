@@ -1,4 +1,4 @@
-//! Architecture configs with the named presets of SPEC 8 (`paper`, `tiny`) and a constructor
+//! Architecture configs with the named presets (`paper`: the paper's Table `tab:arch_dims`; `tiny`: CPU tests and benchmarks) and a constructor
 //! for FastWAM's own config dictionaries (the parity fixture's).
 
 /// One expert's widths.
@@ -62,7 +62,7 @@ impl MotConfig {
         }
     }
 
-    /// SPEC 8 `tiny`: video 128 / 256, tactile and action 64 / 128, 4 layers, 4 heads x 32, text 64.
+    /// The `tiny` preset: video 128 / 256, tactile and action 64 / 128, 4 layers, 4 heads x 32, text 64.
     pub fn tiny() -> Self {
         Self {
             video: ExpertConfig { hidden: 128, ffn: 256, io_dim: 48 },

@@ -1,5 +1,5 @@
 //! `mot-generator`: the tri-modal Mixture-of-Transformers (video, tactile, action experts), exact
-//! to FastWAM and Wan2.2, with the joint and action-only samplers (SPEC 4.3, 4.4, 5).
+//! to FastWAM and Wan2.2, with the joint and action-only samplers (paper, "TacWAM Overview" and "Training and Inference").
 //!
 //! - [`config`]: architectures and the `paper` / `tiny` presets.
 //! - [`model`]: the experts joined by one masked attention over `[V0 | V1:F | T0 | T1:H | A]`

@@ -45,7 +45,7 @@ pub enum MotError {
 /// Which streams and mask a pass uses.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Mixing {
-    /// The attention variant (SPEC 3).
+    /// The attention variant (paper, "Anchor-Guided Tri-Modal (AGT) Attention").
     pub variant: Variant,
     /// How video tokens read each other.
     pub video_mode: VideoMode,
@@ -103,7 +103,7 @@ pub struct MotModel {
     pub action: SeqExpert,
     /// `Linear(7 -> text_dim)` making the proprioception context token.
     pub proprio_encoder: Linear,
-    /// `c_tac -> D -> 6D` added to the future tactile tokens' modulation (SPEC 4.2).
+    /// `c_tac -> D -> 6D` added to the future tactile tokens' modulation (paper, "Adaptive Normalization for History Modulation").
     pub history_modulation: Option<Mlp2>,
     #[module(skip)]
     config: MotConfig,
@@ -265,7 +265,9 @@ impl MotModel {
         let ts: Vec<f64> = tactile_t.iter().flat_map(|&t| [0.0, f64::from(t)]).collect();
         let (_, m2) = e.time(self.time_features(&ts, b, 2));
         let d = e.encoder.weight.dims()[1];
-        // History modulation on the future tactile tokens only, never T0 (SPEC 4.2 decision):
+        // History modulation on the future tactile tokens only, never T0 (this project's reading:
+        // the paper's action equation has no `c_tac`, and under AGT actions read T0, so modulating T0
+        // would leak the history into the action stream),
         // added to the second of the two per-sample values.
         let t_mod = if n > 1 {
             let c = self.own(history.unwrap_or_else(|| Tensor::zeros([b, self.config.history_dim], &self.device())));
@@ -461,7 +463,7 @@ impl MotModel {
         }
     }
 
-    /// The anchor prefill of the fast path (SPEC 5): runs the video expert on the clean frame 0
+    /// The anchor prefill of the fast path (FastWAM's action-only inference): runs the video expert on the clean frame 0
     /// and the tactile expert on `T0`, both at t = 0, and caches each layer's anchor keys and
     /// values and the action expert's context keys and values. Refused for variants whose
     /// actions read anything but the anchors and themselves.

@@ -1,4 +1,4 @@
-//! Flow-matching samplers (SPEC 4.4, 5): the joint sampler (all streams denoised together,
+//! Flow-matching samplers (paper, "Training and Inference"): the joint sampler (all streams denoised together,
 //! anchors clamped clean) and the action-only fast path (anchors prefilled once, cached K/V,
 //! precomputed timestep modulations, only the action expert per step).
 
@@ -91,7 +91,7 @@ pub fn sample_actions_with(
     Ok(x)
 }
 
-/// The action-only fast path (SPEC 5).
+/// The action-only fast path (FastWAM's action-only inference: video anchors prefilled once).
 pub fn sample_actions(
     model: &MotModel,
     query: ActionQuery,

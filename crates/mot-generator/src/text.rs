@@ -1,4 +1,4 @@
-//! Text context (SPEC 4.3 decision): a [`TextEncoder`] turns prompts into `[B, L, text_dim]`
+//! Text context (the paper encodes prompts with umT5; this project takes them through a trait): a [`TextEncoder`] turns prompts into `[B, L, text_dim]`
 //! embeddings. Two implementations: [`PrecomputedText`] (embeddings computed elsewhere, e.g. by
 //! umT5, brought in as safetensors keyed by prompt) and [`BuiltinTextEncoder`] (a word tokenizer
 //! with a learned embedding table, enough for the simulator's fixed prompts).

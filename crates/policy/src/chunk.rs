@@ -1,4 +1,4 @@
-//! The Stage 2 chunk geometry (SPEC 2, 4.5): which frames of an episode one training sample
+//! The Stage 2 chunk geometry (paper, "Action/State Representation and Chunked Inference"): which frames of an episode one training sample
 //! reads, and how it is padded at the episode's edges.
 //!
 //! For a chunk starting at frame `t0` of an `n`-frame episode:
@@ -11,7 +11,7 @@
 //! **Decision:** frames past the episode end repeat the last frame (video and tactile targets
 //! then show the arm at rest, which is what happens after a recording stops); padded actions
 //! repeat the last action and are masked out of the loss (FastWAM's `action_is_pad`). At the
-//! episode start the history repeats frame 0 (SPEC 4.2).
+//! episode start the history repeats frame 0.
 
 /// Why a chunk geometry cannot be used.
 #[derive(Debug, thiserror::Error, PartialEq, Eq)]

@@ -1,6 +1,6 @@
 //! Payloads to network inputs, one definition for training and deployment.
 //!
-//! - cameras: the overhead view left, the wrist view right, `[3, H, 2W]` in `[0, 1]` (SPEC 2);
+//! - cameras: the overhead view left, the wrist view right, `[3, H, 2W]` in `[0, 1]`;
 //! - tactile: per sensor the rectified image (u8, channel-first) and the force and flow fields
 //!   normalized with the dataset statistics and transposed to `[3, 35, 20]`; the bilateral
 //!   wrench normalized;

@@ -1,5 +1,5 @@
 //! `policy`: the assembled TacWAM network and everything training and deployment must agree on
-//! about it, below both `trainer` and `deploy` (SPEC 9).
+//! about it, below both `trainer` and `deploy` (`docs/ARCHITECTURE.md`).
 //!
 //! - [`actions`]: [`ActionEncoding`], how a chunk of joint targets becomes the action stream's
 //!   targets (absolute, or relative to the joints observed at the chunk's start) and back.

@@ -6,7 +6,7 @@
 //! also reads the recent motion: per lag the displacement `(q_t - q_{t-l}) / scale` per
 //! component, with `scale` the root mean square of those displacements over the training
 //! frames. At an episode's start `q_{t-l}` is the first frame's joints (the history window's
-//! padding, SPEC 4.2). Two observation steps are what Diffusion Policy conditions on by default
+//! padding). Two observation steps are what Diffusion Policy conditions on by default
 //! (`n_obs_steps = 2`): one frame cannot tell which way a joint is moving (the twirling wrist's
 //! phase) or how fast a demonstration runs; `docs/policies.md` has what it did here.
 

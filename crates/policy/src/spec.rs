@@ -107,7 +107,7 @@ pub struct PolicySpec {
     #[serde(default = "crate::ChunkGeometry::paper")]
     pub geometry: crate::ChunkGeometry,
     /// The average pool of the camera pair's appearance encoder
-    /// ([`saf::appearance::PooledUnshuffle`]: 4, SPEC 4.1(b)'s 48 channels; 2: 192; 1: 768, lossless);
+    /// ([`saf::appearance::PooledUnshuffle`]: 4, the default's 48 channels; 2: 192; 1: 768, lossless);
     /// 4 in checkpoints written before it was recorded. The tactile appearance branch keeps
     /// Stage 1's encoder whatever this is.
     #[serde(default = "default_video_pool")]
@@ -226,7 +226,7 @@ mod tests {
         assert_eq!(old.actions, crate::ActionEncoding::Absolute);
         assert_eq!(old.proprio, crate::ProprioEncoding::position());
         assert_eq!(old.mot_config().unwrap().action.hidden, 64, "no recorded widths: the preset's");
-        assert_eq!(old.mot_config().unwrap().video.io_dim, 48, "no recorded pool: SPEC 4.1(b)'s 48 channels");
+        assert_eq!(old.mot_config().unwrap().video.io_dim, 48, "no recorded pool: the default's 48 channels");
         assert_eq!(spec.mot_config().unwrap().video.io_dim, 192, "a 2 x 2 pool: 192 channels");
         assert_eq!(spec.mot_config().unwrap().proprio_dim, 14);
         let action = spec.mot_config().unwrap().action;

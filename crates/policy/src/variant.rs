@@ -1,5 +1,5 @@
 //! The Stage 2 variants: TacWAM, the paper's staged ablations and the baselines, each as a mask,
-//! a history switch, a stream set and a loss set (SPEC 3, 4.5; paper appendix "Ablation Training
+//! a history switch, a stream set and a loss set (paper appendix "Ablation Training
 //! Protocol").
 
 use std::fmt;

@@ -2,7 +2,7 @@
 //!
 //! Wan2.2's VAE hands the DiT latents normalized per channel (its published latent mean and
 //! std), so that the video stream's data has about the unit scale of its flow-matching noise. The
-//! parameter-free pixel-unshuffle encoder (SPEC 4.1(b)) has no such constants: its latents are
+//! parameter-free pixel-unshuffle encoder (the embedded default) has no such constants: its latents are
 //! averaged pixel values in [0, 1], so a placed object changes a few cells by a tenth against a
 //! mean of about a half, and the generator's first normalization washes that out. `VideoNorm`
 //! fills the VAE's role for that encoder: per-channel mean and std measured over the training

@@ -17,7 +17,8 @@ pub trait AppearanceEncoder {
     fn encode(&self, image: Tensor<4>) -> Tensor<4>;
 }
 
-/// SPEC 4.1 (b): a 4 x 4 average pool, then 4 x 4 space-to-depth: 3 x 16 = 48 channels at 16x.
+/// The embedded default (no pretrained weights can be fetched here; it keeps the latent geometry
+/// of the paper's Wan2.2 VAE): a 4 x 4 average pool, then 4 x 4 space-to-depth: 3 x 16 = 48 channels at 16x.
 /// Output channel `c * 16 + dy * 4 + dx` holds colour `c` of the pooled pixel at offset
 /// (`dy`, `dx`) inside each 4 x 4 block of pooled pixels. [`PooledUnshuffle`] is the same with
 /// a finer pool.
@@ -34,13 +35,13 @@ impl AppearanceEncoder for PixelUnshuffleEncoder {
     }
 
     fn encode(&self, image: Tensor<4>) -> Tensor<4> {
-        PooledUnshuffle::SPEC.encode(image)
+        PooledUnshuffle::DEFAULT.encode(image)
     }
 }
 
 /// The pixel-unshuffle encoder with another average pool before its space-to-depth: a `pool`
 /// x `pool` average (1, 2 or 4), then `16 / pool` space-to-depth, so that the latent grid stays
-/// at 16x compression and keeps `3 (16 / pool)^2` channels: 48 at `pool` 4 (SPEC 4.1(b),
+/// at 16x compression and keeps `3 (16 / pool)^2` channels: 48 at `pool` 4 (the default,
 /// [`PixelUnshuffleEncoder`]), 192 at 2, 768 at 1 (lossless). A finer pool keeps the detail
 /// the 4 x 4 average blurs (a thin object a few pixels across) at the same token count.
 ///
@@ -56,8 +57,8 @@ pub struct PooledUnshuffle {
 }
 
 impl PooledUnshuffle {
-    /// SPEC 4.1(b)'s 4 x 4 pool.
-    pub const SPEC: Self = Self { pool: 4 };
+    /// The default's 4 x 4 pool.
+    pub const DEFAULT: Self = Self { pool: 4 };
 
     /// The encoder for `pool` (1, 2 or 4); `None` for any other.
     pub fn new(pool: usize) -> Option<Self> {
@@ -121,7 +122,7 @@ mod tests {
     #[test]
     fn the_spec_pool_is_the_pixel_unshuffle_encoder() {
         let x = image(2, 32, 64);
-        assert_eq!(values(PooledUnshuffle::SPEC.encode(x.clone())), values(PixelUnshuffleEncoder.encode(x)));
+        assert_eq!(values(PooledUnshuffle::DEFAULT.encode(x.clone())), values(PixelUnshuffleEncoder.encode(x)));
     }
 
     #[test]

@@ -1,5 +1,5 @@
 //! `saf`: the SAF tactile encoder `E_SAF` and reconstructor `R_tac` (paper: "SAF Tactile Encoder
-//! and Decoder"; SPEC 4.1).
+//! and Decoder").
 //!
 //! Contents: the appearance-encoder trait with the parameter-free
 //! [`appearance::PixelUnshuffleEncoder`] default, bilinear resizing as fixed interpolation

@@ -1,6 +1,6 @@
 //! The SAF networks: `E_SAF` (per-side appearance/force/flow fusion with shared weights,
 //! bilateral fusion, pooling, readout to `z_tac`) and `R_tac` (MLP trunk, force/flow heads
-//! through a 7 x 5 -> 35 x 20 bilinear upsampling, wrench head). SPEC 4.1; widths from the paper's
+//! through a 7 x 5 -> 35 x 20 bilinear upsampling, wrench head); widths from the paper's
 //! appendix "SAF Tactile Encoder and Decoder".
 
 use burn::config::Config;

@@ -1,5 +1,5 @@
 //! The simulated environment: `reset(seed)` and `step(action)` at 30 Hz, yielding exactly the
-//! observation streams of SPEC 2 (both cameras, both tactile sensors, joint state, contact flag)
+//! observation streams the policy reads (both cameras, both tactile sensors, joint state, contact flag)
 //! in the payload types a hardware driver produces.
 
 use nalgebra::{Isometry3, Point3, Translation3, Vector3};

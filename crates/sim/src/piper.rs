@@ -1,4 +1,4 @@
-//! The Agilex Piper arm: modified-DH forward kinematics (HARDWARE.md, firmware >= S-V1.6-3
+//! The Agilex Piper arm: modified-DH forward kinematics (agilexrobotics/piper_sdk, firmware >= S-V1.6-3
 //! offsets), joint limits, damped-least-squares inverse kinematics, and joint-position control
 //! with speed limits and a first-order tracking lag. Lengths in mm, angles in rad; the gripper
 //! opening (joint 7 of the action) in m, like the recorded joint state.
@@ -20,7 +20,7 @@ pub struct DhRow {
 
 const FRAC_PI_2: f64 = std::f64::consts::FRAC_PI_2;
 
-/// The Piper's DH table (HARDWARE.md, from agilexrobotics/piper_sdk).
+/// The Piper's DH table (from agilexrobotics/piper_sdk).
 pub const PIPER_DH: [DhRow; 6] = [
     DhRow { alpha: 0.0, a: 0.0, d: 123.0, offset: 0.0 },
     DhRow { alpha: -FRAC_PI_2, a: 0.0, d: 0.0, offset: -172.22 * std::f64::consts::PI / 180.0 },

@@ -1,7 +1,7 @@
 //! Payload types: what one sample of each stream is, validated at construction.
 //!
 //! Every constructor checks shape and finiteness and returns a [`PayloadError`] that names the
-//! quantity; nothing here panics on external data. Layouts match SPEC section 2:
+//! quantity; nothing here panics on external data. Layouts match the paper's streams:
 //!
 //! | type | layout |
 //! |---|---|
@@ -343,7 +343,7 @@ impl TactileFrame {
 /// Contact rule: in contact when either sensor's resultant force magnitude exceeds the threshold.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ContactThreshold {
-    /// Threshold on `|F_resultant|` in N (SPEC default 0.5 N).
+    /// Threshold on `|F_resultant|` in N (default 0.5 N).
     pub force_n: f32,
 }
 
@@ -479,7 +479,7 @@ impl Frame {
     }
 }
 
-/// What a robot (real or simulated) reports each 30 Hz step: every observation stream of SPEC 2.
+/// What a robot (real or simulated) reports each 30 Hz step: every observation stream the policy reads.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Observation {
     /// Sample time.

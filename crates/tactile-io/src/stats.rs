@@ -1,10 +1,10 @@
 //! Dataset statistics: streaming per-channel / per-dimension mean and std of every quantity
-//! the models normalize (SPEC 4.1, 4.5), the clipping rule, and their file next to the dataset.
+//! the models normalize (paper, "SAF Tactile Encoder and Decoder"), the clipping rule, and their file next to the dataset.
 //!
 //! Force and flow fields are summarized per channel (x, y, z) over every node of both sensors;
 //! wrench (12), joints (7) and actions (7) per dimension. Normalization is the z-score
 //! `(x - mean) / max(std, STD_FLOOR)`, clipped to `+-clip_sigma` for the clipped quantities
-//! (wrench and flow, SPEC 4.1). Means and variances accumulate in f64 with Welford's update, so
+//! (wrench and flow). Means and variances accumulate in f64 with Welford's update, so
 //! one pass over any number of episodes is exact to rounding.
 
 use std::path::{Path, PathBuf};
@@ -61,7 +61,7 @@ impl Quantity {
         }
     }
 
-    /// Whether normalized values are clipped to `+-clip_sigma` (SPEC 4.1: wrench and flow).
+    /// Whether normalized values are clipped to `+-clip_sigma` (wrench and flow by default).
     pub fn is_clipped(self) -> bool {
         matches!(self, Quantity::Wrench | Quantity::Flow)
     }
@@ -286,7 +286,7 @@ impl StatsAccumulator {
 }
 
 impl DatasetStats {
-    /// Default clipping bound (SPEC 4.1: +-5 sigma).
+    /// Default clipping bound: +-5 sigma.
     pub const DEFAULT_CLIP_SIGMA: f32 = 5.0;
 
     /// Computes statistics over episode files in one streaming pass.

@@ -1,4 +1,4 @@
-//! The Piper protocol against byte vectors worked out from HARDWARE.md's layout, exhaustive
+//! The Piper protocol against byte vectors worked out from piper_sdk's frame layout (`docs/hardware.md`), exhaustive
 //! round trips, malformed frames, and the driver against the simulated firmware.
 
 use std::time::{Duration, Instant};

@@ -55,7 +55,7 @@ impl Precision {
     }
 
     /// The precision a run's `train.precision` names on `device`: `f32`, `bf16` (refused where
-    /// the device has no bf16 arithmetic), or `auto` (SPEC: bf16 where the backend supports it,
+    /// the device has no bf16 arithmetic), or `auto` (bf16 where the backend supports it, as the paper trains,
     /// f32 on the CPU).
     pub fn resolve(name: &str, device: &Device) -> Result<Self, TrainError> {
         if name == "auto" {

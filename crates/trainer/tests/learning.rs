@@ -54,7 +54,7 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     c.model.actions = "relative".into();
     c.model.proprio_lags = vec![3, 9];
     c.model.video_norm = "channel".into();
-    // A finer pool than SPEC 4.1(b)'s (the same code path, 192 channels): the runtime must
+    // A finer pool than the default 4 x 4 (the same code path, 192 channels): the runtime must
     // build its anchor with the pool the policy records.
     c.model.video_pool = 2;
     c.train.max_steps = 1;

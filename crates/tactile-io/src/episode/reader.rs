@@ -1,5 +1,5 @@
-//! Reading episodes: validate the whole file up front, then stream validated samples and
-//! synchronize them to 30 Hz frame slots.
+//! Reading episodes: read the whole file into memory and validate it up front, then decode the
+//! validated samples in file order and synchronize them to 30 Hz frame slots.
 
 use std::collections::{HashMap, VecDeque};
 use std::io::Cursor;

@@ -228,7 +228,7 @@ impl PiperArm {
         }
     }
 
-    /// The enable sequence (HARDWARE.md): optionally 0x470 FC; 0x471 [07 02] every 10 ms until
+    /// The enable sequence (as piper_sdk runs it; `docs/hardware.md`): optionally 0x470 FC; 0x471 [07 02] every 10 ms until
     /// all six drivers report enabled; gripper disable+clear, then enable. Then the 200 Hz
     /// cycle starts, holding the current joints until [`PiperArm::set_target`].
     pub fn enable(&self) -> Result<(), ArmError> {

@@ -1,4 +1,4 @@
-//! The Agilex Piper over CAN (HARDWARE.md): the protocol as typed messages and pure
+//! The Agilex Piper over CAN (protocol V2 of agilexrobotics/piper_sdk; `docs/hardware.md`): the protocol as typed messages and pure
 //! encode/decode functions ([`protocol`]), the transport ([`bus`]: the [`bus::CanBus`] trait,
 //! an in-memory bus, SocketCAN), the driver ([`arm`]: enable sequence, 200 Hz control cycle,
 //! feedback cache with staleness, e-stop on fatal errors, disable on drop) and a simulated
@@ -7,7 +7,7 @@
 //! **Decision:** written here rather than on the `piper-sdk` crate (0.0.3). That crate is a
 //! pre-release split over four crates with its own I/O threads and builder API, defaults to a
 //! libusb (`rusb`) backend that needs a system library, and documents its API mostly in
-//! Chinese; the protocol subset this project needs is small and documented in HARDWARE.md, and
+//! Chinese; the protocol subset this project needs is small and documented in `docs/hardware.md`, and
 //! owning it lets every decoder be fuzzed and every frame be tested against byte vectors
 //! worked out from the layout. `docs/hardware.md` records the evaluation.
 

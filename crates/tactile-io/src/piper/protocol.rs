@@ -1,4 +1,4 @@
-//! The Piper's CAN protocol (V2, HARDWARE.md): every frame the driver sends or reads, as typed
+//! The Piper's CAN protocol (V2, as agilexrobotics/piper_sdk speaks it; `docs/hardware.md`): every frame the driver sends or reads, as typed
 //! messages with unit-carrying fields, and pure `encode` / `decode` functions. Classic CAN,
 //! 11-bit ids, 8 data bytes, big-endian, two's complement; unused bytes are 0.
 

@@ -34,7 +34,7 @@ use serde::Serialize;
 use crate::payload::{GRID_COLS, GRID_ROWS, NodeField, PayloadError, RgbImage, SensorReading, Side, Timestamp, Wrench};
 use crate::source::{TactileSource, TactileSourceError};
 
-/// Mechanical parameters of the pad. Defaults: HARDWARE.md (Xense GS-PS class gel; E, nu and h
+/// Mechanical parameters of the pad. Defaults: an Xense GS-PS class gel (its published 2-5 mm gel, silicone gels' 0.1-0.3 MPa; E, nu and h
 /// inside the published ranges, friction an estimate).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct PadParams {

@@ -8,7 +8,7 @@ use super::PadParams;
 use super::indenter::Indenter;
 use super::mechanics::{depth, footprint};
 
-/// Shading constants (HARDWARE.md: ka 0.8, kd 0.5, ks 0.15, alpha 5).
+/// Shading constants (ka 0.8, kd 0.5, ks 0.15, alpha 5, the Phong shading of TACTO and Taxim).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct OpticsParams {
     /// Ambient weight.

@@ -17,7 +17,7 @@ pub struct DataConfig {
     pub held_out_fraction: f64,
     /// Keep every n-th frame (1 = all).
     pub frame_stride: u64,
-    /// Contact threshold on `|F_resultant|`, N (SPEC 2).
+    /// Contact threshold on `|F_resultant|`, N.
     pub contact_threshold_n: f32,
     /// Clip of normalized wrench and flow when statistics are computed here, in sigma.
     pub clip_sigma: f32,
@@ -27,7 +27,7 @@ pub struct DataConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
-    /// The frozen appearance encoder: `pixel_unshuffle` (the embedded default, SPEC 4.1 b).
+    /// The frozen appearance encoder: `pixel_unshuffle` (the embedded default; the paper's Wan2.2 VAE needs weights that cannot be fetched here).
     pub appearance: String,
     /// Force and flow branch channels.
     pub grid_channels: usize,
@@ -41,7 +41,7 @@ pub struct ModelConfig {
     pub decoder_channels: usize,
 }
 
-/// Stage 1 loss weights (SPEC 4.1).
+/// Stage 1 loss weights (paper, "Tactile Representation Pretraining").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct LossConfig {

@@ -1,4 +1,4 @@
-//! Stage 1: the SAF tactile encoder and reconstructor trained on single frames (SPEC 4.1, 4.6).
+//! Stage 1: the SAF tactile encoder and reconstructor trained on single frames (paper, "Tactile Representation Pretraining").
 
 mod config;
 pub mod data;

@@ -59,7 +59,7 @@ pub struct Stage2Model {
     #[serde(default = "no_video_norm")]
     pub video_norm: String,
     /// The average pool of the camera pair's appearance encoder before its space-to-depth
-    /// (`saf::appearance::PooledUnshuffle`): 4 (SPEC 4.1(b), 48 channels), 2 (192) or 1 (768,
+    /// (`saf::appearance::PooledUnshuffle`): 4 (the default, 48 channels), 2 (192) or 1 (768,
     /// lossless); the latent grid, and so the token count, is the same for all three. Recorded
     /// in the checkpoint's `PolicySpec`.
     #[serde(default = "spec_video_pool")]
@@ -82,7 +82,7 @@ fn absolute() -> String {
     "absolute".into()
 }
 
-/// Stage 2 loss weights (SPEC 4.5).
+/// Stage 2 loss weights (paper, "TacWAM Training with Frozen Tactile Representation").
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Stage2Loss {

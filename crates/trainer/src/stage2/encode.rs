@@ -1,6 +1,6 @@
 //! Builds an episode's latent-cache shard with the frozen Stage 1 modules: per frame, the video
 //! latent of the two camera views side by side (the video appearance encoder: 48 channels at 16x
-//! with SPEC 4.1(b)'s pool),
+//! with the default 4 x 4 pool),
 //! `z_tac` from `E_SAF`, the normalized Stage 1 targets (for the decoded consistency term), the
 //! normalized joints and actions, and the contact flag.
 

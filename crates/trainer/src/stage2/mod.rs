@@ -1,5 +1,5 @@
 //! Stage 2: the tri-modal generator with the tactile history, trained on chunks of episodes with
-//! the Stage 1 modules frozen (SPEC 4.5): chunk geometry, training variants, the latent cache and
+//! the Stage 1 modules frozen (paper, "TacWAM Training with Frozen Tactile Representation"): chunk geometry, training variants, the latent cache and
 //! its frozen-encoder shard builder, batches, the objective and the loop.
 
 pub mod cache;

@@ -1,4 +1,4 @@
-//! The Stage 2 model (generator, history encoder, text table) and objective (SPEC 4.5):
+//! The Stage 2 model (generator, history encoder, text table) and objective (paper, "TacWAM Training with Frozen Tactile Representation"):
 //! per-stream independent timesteps, clean anchors, the frozen `R_tac` decoding the predicted
 //! clean tactile latents, the contact BCE on the history head; every noise draw is a function of
 //! `(seed, step)` so a resumed run repeats an uninterrupted one.
@@ -195,7 +195,7 @@ pub fn stage2_loss(
     Ok(Stage2Terms::combine(weights, video, action, tac_latent, tac_decoded, contact))
 }
 
-/// The action term alone, computed the way the fast path samples (SPEC 5): the anchors `V0`
+/// The action term alone, computed the way the fast path samples: the anchors `V0`
 /// and `T0` prefilled once, then the action expert on the noised chunk. Under a mask where the
 /// actions read only the anchors and themselves (every variant with AGT) this is the joint
 /// pass's action term to rounding, at a fraction of its cost: no future video or tactile

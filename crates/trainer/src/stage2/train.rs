@@ -272,7 +272,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let video_encoder = PooledUnshuffle::new(cfg.model.video_pool).ok_or_else(|| {
         config::ConfigError::Invalid(format!("model.video_pool {}: expected 1, 2 or 4", cfg.model.video_pool))
     })?;
-    // SPEC 4.1(b)'s pool keeps the key caches were written under.
+    // The default 4 x 4 pool keeps the key caches were written under.
     let key = match video_encoder.pool() {
         4 => format!("{}-pixel_unshuffle-v1", s1.info.weights_fnv64),
         p => format!("{}-pixel_unshuffle-v1-video-pool{p}", s1.info.weights_fnv64),
