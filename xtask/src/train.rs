@@ -239,9 +239,30 @@ fn dagger_rounds(args: &Args, rounds: u32, cfg: &Stage2Config, first: &Path, opt
     for round in 1..=rounds {
         let run = std::path::PathBuf::from(format!("{}-dagger{round}", first.display()));
         let episodes = std::path::PathBuf::from(format!("{}-dagger{round}-episodes", first.display()));
-        if !args.fresh && checkpoint::resolve(&run)?.is_some() {
+        let state = if args.fresh { RoundState::Absent } else { round_state(&run, args.dagger_steps)? };
+        if state == RoundState::Finished {
             println!("dagger round {round}: reusing {} (pass --fresh to redo it)", run.display());
+        } else if let RoundState::Stopped(step) = state
+            && !args.resume
+        {
+            anyhow::bail!(
+                "dagger round {round}: {} stopped at step {step} of {}: pass --resume to finish it, or --fresh to redo the rounds",
+                run.display(),
+                args.dagger_steps
+            );
+        } else if let RoundState::Stopped(step) = state {
+            // Its take-overs were complete before its fine-tuning started.
+            println!("dagger round {round}: resuming {} at step {step}", run.display());
+            let c = round_config(cfg, &policy, &episodes, &run, args.dagger_steps);
+            let r = trainer::stage2::train(&c, &RunOptions { resume: true, fresh: false, ..opts.clone() })
+                .with_context(|| format!("dagger round {round}: fine-tuning"))?;
+            print_stage2(&r);
         } else {
+            if episodes.exists() {
+                // Take-overs of an earlier policy must not mix with this one's.
+                let aside = trainer::run::move_aside(&episodes)?;
+                println!("dagger round {round}: earlier take-overs moved aside to {}", aside.display());
+            }
             println!("dagger round {round}: take-overs of {} into {}", policy.display(), episodes.display());
             crate::dagger::run(&crate::dagger::Args {
                 checkpoint: policy.clone(),
@@ -257,12 +278,7 @@ fn dagger_rounds(args: &Args, rounds: u32, cfg: &Stage2Config, first: &Path, opt
                 threads: 0,
             })
             .with_context(|| format!("dagger round {round}"))?;
-            let mut c = cfg.clone();
-            c.data.dir = episodes.display().to_string();
-            c.train.init_from = policy.display().to_string();
-            c.train.max_steps = args.dagger_steps;
-            c.optim.lr = DAGGER_LR;
-            c.output_dir = run.display().to_string();
+            let c = round_config(cfg, &policy, &episodes, &run, args.dagger_steps);
             let r = trainer::stage2::train(&c, &RunOptions { resume: false, ..opts.clone() })
                 .with_context(|| format!("dagger round {round}: fine-tuning"))?;
             print_stage2(&r);
@@ -271,6 +287,35 @@ fn dagger_rounds(args: &Args, rounds: u32, cfg: &Stage2Config, first: &Path, opt
         data = episodes;
     }
     Ok(())
+}
+
+/// A DAgger round's fine-tuning: the run's config on the round's episodes, from the previous
+/// round's policy, `steps` joint steps at [`DAGGER_LR`], into `run`.
+fn round_config(cfg: &Stage2Config, policy: &Path, episodes: &Path, run: &Path, steps: u64) -> Stage2Config {
+    let mut c = cfg.clone();
+    c.data.dir = episodes.display().to_string();
+    c.train.init_from = policy.display().to_string();
+    c.train.max_steps = steps;
+    c.optim.lr = DAGGER_LR;
+    c.output_dir = run.display().to_string();
+    c
+}
+
+/// How far a DAgger round's fine-tuning got.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum RoundState {
+    /// No checkpoint: the round has not trained.
+    Absent,
+    /// Its latest checkpoint is at the round's last step.
+    Finished,
+    /// Its latest checkpoint is at this step, short of the last (an interrupted round).
+    Stopped(u64),
+}
+
+fn round_state(run: &Path, steps: u64) -> anyhow::Result<RoundState> {
+    let Some(dir) = checkpoint::resolve(run)? else { return Ok(RoundState::Absent) };
+    let step = checkpoint::Checkpoint::open(&dir).with_context(|| format!("opening {}", dir.display()))?.info.step;
+    Ok(if step >= steps { RoundState::Finished } else { RoundState::Stopped(step) })
 }
 
 fn run_stage1(cfg: &Stage1Config, opts: &RunOptions) -> anyhow::Result<()> {
@@ -356,4 +401,47 @@ fn ensure_demos(dir: &Path) -> anyhow::Result<()> {
         demos.framing.unwrap_or_default()
     );
     crate::gen_demos::run(&demos)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn checkpoint_at(run: &Path, step: u64) {
+        let model = burn::nn::LinearConfig::new(2, 2).init(&backend::cpu());
+        let info = checkpoint::CheckpointInfo::new("stage2", step, 0);
+        checkpoint::CheckpointSet::new(run.join("checkpoints"))
+            .save(&info, &model, "", &checkpoint::doc_stats(), None, 0)
+            .expect("checkpoint");
+    }
+
+    #[test]
+    fn an_interrupted_round_is_told_from_a_finished_one() {
+        let tmp = tempfile::tempdir().expect("temp dir");
+        let run = tmp.path().join("tacwam-dagger1");
+        assert_eq!(round_state(&run, 1500).expect("absent"), RoundState::Absent);
+        checkpoint_at(&run, 1000);
+        assert_eq!(round_state(&run, 1500).expect("stopped"), RoundState::Stopped(1000));
+        checkpoint_at(&run, 1500);
+        assert_eq!(round_state(&run, 1500).expect("finished"), RoundState::Finished);
+    }
+
+    #[test]
+    fn the_sim_recipe_runs_two_rounds_unless_told_or_on_recorded_data() {
+        use clap::Parser;
+        #[derive(clap::Parser)]
+        struct Cli {
+            #[command(flatten)]
+            train: Args,
+        }
+        let rounds = |argv: &[&str]| {
+            let cli = Cli::try_parse_from(std::iter::once("train").chain(argv.iter().copied())).expect("arguments");
+            default_dagger_rounds(&cli.train)
+        };
+        assert_eq!(rounds(&[]), 2);
+        assert_eq!(rounds(&["--dagger-rounds", "0"]), 0);
+        assert_eq!(rounds(&["--data", "runs/demos"]), 0);
+        assert_eq!(rounds(&["--preset", "cpu"]), 0);
+        assert_eq!(rounds(&["--data", "runs/demos", "--dagger-rounds", "1"]), 1);
+    }
 }

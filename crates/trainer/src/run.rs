@@ -75,14 +75,21 @@ pub(crate) fn check_run_dir(
 /// never deleted, so a run that then fails loses nothing; then the folder is created.
 pub(crate) fn claim_run_dir(run_dir: &Path, opts: &RunOptions) -> Result<(), TrainError> {
     if opts.fresh && !opts.resume && run_dir.exists() {
-        let name = run_dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
-        let aside = (1..)
-            .map(|n| run_dir.with_file_name(format!("{name}{MOVED_ASIDE}{n}")))
-            .find(|p| !p.exists())
-            .expect("an unbounded range has a free name");
-        std::fs::rename(run_dir, &aside).map_err(crate::io(run_dir, "moving the earlier run aside"))?;
+        move_aside(run_dir)?;
     }
     std::fs::create_dir_all(run_dir).map_err(crate::io(run_dir, "creating"))
+}
+
+/// Moves `dir` to `<dir>.previous-<n>` (the first free `n`), the name [`is_moved_aside`]
+/// recognises, and returns where it went. Nothing is deleted.
+pub fn move_aside(dir: &Path) -> Result<PathBuf, TrainError> {
+    let name = dir.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| "run".into());
+    let aside = (1..)
+        .map(|n| dir.with_file_name(format!("{name}{MOVED_ASIDE}{n}")))
+        .find(|p| !p.exists())
+        .expect("an unbounded range has a free name");
+    std::fs::rename(dir, &aside).map_err(crate::io(dir, "moving the earlier run aside"))?;
+    Ok(aside)
 }
 
 /// What `--fresh` puts between a run folder's name and its number when it moves the run aside.
