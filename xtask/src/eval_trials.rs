@@ -539,18 +539,22 @@ fn runtime_options(args: &Args) -> deploy::RuntimeOptions {
     }
 }
 
+/// A run folder with one checkpoint of `kind` at `step` (the weights are a stand-in), for tests.
+#[cfg(test)]
+pub(crate) fn stand_in_checkpoint(dir: &Path, kind: &str, step: u64) {
+    let model = burn::nn::LinearConfig::new(2, 2).init(&backend::cpu());
+    let info = checkpoint::CheckpointInfo::new(kind, step, 0);
+    checkpoint::CheckpointSet::new(dir.join("checkpoints"))
+        .save(&info, &model, "", &checkpoint::doc_stats(), None, 0)
+        .expect("checkpoint");
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    /// A run folder with one checkpoint of `kind` (the weights are a stand-in).
     fn run_with(dir: &Path, kind: &str) {
-        let device = backend::cpu();
-        let model = burn::nn::LinearConfig::new(2, 2).init(&device);
-        let info = checkpoint::CheckpointInfo::new(kind, 1, 0);
-        checkpoint::CheckpointSet::new(dir.join("checkpoints"))
-            .save(&info, &model, "", &checkpoint::doc_stats(), None, 0)
-            .expect("checkpoint");
+        stand_in_checkpoint(dir, kind, 1);
     }
 
     #[test]

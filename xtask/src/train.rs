@@ -408,11 +408,7 @@ mod tests {
     use super::*;
 
     fn checkpoint_at(run: &Path, step: u64) {
-        let model = burn::nn::LinearConfig::new(2, 2).init(&backend::cpu());
-        let info = checkpoint::CheckpointInfo::new("stage2", step, 0);
-        checkpoint::CheckpointSet::new(run.join("checkpoints"))
-            .save(&info, &model, "", &checkpoint::doc_stats(), None, 0)
-            .expect("checkpoint");
+        crate::eval_trials::stand_in_checkpoint(run, "stage2", step);
     }
 
     #[test]

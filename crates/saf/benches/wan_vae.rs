@@ -14,7 +14,7 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("wan_vae_encode");
     group.sample_size(10);
     for width in [8usize, 160] {
-        let enc = WanVaeEncoder::seeded(&WanVaeConfig::with_width(width), 1, &device);
+        let enc = WanVaeEncoder::seeded(&WanVaeConfig::with_width(width), 1, &device).expect("a Wan2.2 config");
         for size in [64usize, 224] {
             for frames in [1usize, 5] {
                 group.throughput(Throughput::Elements(frames as u64));

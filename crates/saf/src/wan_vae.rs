@@ -24,7 +24,7 @@
 //! use burn::tensor::{Device, Tensor};
 //! use saf::wan_vae::{WanVaeConfig, WanVaeEncoder};
 //! let device = Device::flex();
-//! let enc = WanVaeEncoder::seeded(&WanVaeConfig::with_width(8), 7, &device);
+//! let enc = WanVaeEncoder::seeded(&WanVaeConfig::with_width(8), 7, &device).unwrap();
 //! // 5 frames of 32 x 48 in [-1, 1] -> 2 latent frames of 2 x 3, 48 channels.
 //! let video = Tensor::<5>::zeros([1, 3, 5, 32, 48], &device);
 //! assert_eq!(enc.encode(video).unwrap().dims(), [1, 48, 2, 2, 3]);
@@ -413,7 +413,8 @@ impl WanVaeEncoder {
 
     /// An encoder with seeded random weights (N(0, 0.05^2), norm gains 1 + N(0, 0.05^2)): for
     /// tests and benchmarks where no checkpoint can be downloaded. Not a useful encoder.
-    pub fn seeded(config: &WanVaeConfig, seed: u64, device: &Device) -> Self {
+    pub fn seeded(config: &WanVaeConfig, seed: u64, device: &Device) -> Result<Self, WanVaeError> {
+        config.check()?;
         let mut state = seed ^ 0x9e37_79b9_7f4a_7c15;
         let mut normal = move || {
             // Box-Muller on a splitmix64 stream.
@@ -437,7 +438,7 @@ impl WanVaeEncoder {
                 (k, (shape, v))
             })
             .collect();
-        Self::build(config, &weights, device)
+        Ok(Self::build(config, &weights, device))
     }
 
     /// The encoder's weights under their reference names (what [`Self::from_safetensors`]
@@ -502,8 +503,9 @@ impl WanVaeEncoder {
             let (s, v) = &w[k];
             Tensor::from_data(TensorData::new(v.clone(), [s[0], s[1]]), device)
         };
-        let mean: Vec<f32> = (0..config.z_dim).map(|c| LATENT_MEAN.get(c).copied().unwrap_or(0.0)).collect();
-        let inv_std: Vec<f32> = (0..config.z_dim).map(|c| 1.0 / LATENT_STD.get(c).copied().unwrap_or(1.0)).collect();
+        // `check` holds `z_dim` to the 48 channels these statistics describe.
+        let mean = LATENT_MEAN.to_vec();
+        let inv_std: Vec<f32> = LATENT_STD.iter().map(|s| 1.0 / s).collect();
         Self {
             config: config.clone(),
             conv1: conv("encoder.conv1", 1),
