@@ -10,6 +10,7 @@ mod eval_trials;
 mod gen_broken_corpus;
 mod gen_demos;
 mod hardware;
+mod import_weights;
 mod info;
 mod mot_info;
 mod record;
@@ -65,6 +66,9 @@ enum Command {
     /// Open-loop check of a policy on its training and held-out episodes: per-joint errors in
     /// physical units, beside the hold-position and mean-action references.
     ReplayCheck(replay_check::Args),
+    /// Import published weights (Wan2.2-TI2V-5B DiT, FastWAM ActionDiT, Wan2.2 VAE) into an
+    /// import folder that `train.init_from` starts Stage 2 from; `--dry-run` prints the mapping.
+    ImportWeights(import_weights::Args),
     /// The generator presets' widths and parameter counts.
     MotInfo(mot_info::Args),
     /// Show the compute device a run would use, and check it with a small computation.
@@ -80,6 +84,7 @@ fn main() -> anyhow::Result<()> {
         Command::GenBrokenCorpus(args) => gen_broken_corpus::run(&args),
         Command::GenDemos(args) => gen_demos::run(&args),
         Command::Info(args) => info::run(&args),
+        Command::ImportWeights(args) => import_weights::run(&args),
         Command::MotInfo(args) => mot_info::run(&args),
         Command::Record(args) => record::run(&args),
         Command::Train(args) => train::run(&args),

@@ -2,7 +2,7 @@
 //! for FastWAM's own config dictionaries (the parity fixture's).
 
 /// One expert's widths.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 pub struct ExpertConfig {
     /// Hidden width `D`.
     pub hidden: usize,
@@ -13,8 +13,10 @@ pub struct ExpertConfig {
 }
 
 /// The whole generator. Every expert shares layers, heads and head_dim; attention width is
-/// `heads * head_dim` for all of them, whatever their hidden width.
-#[derive(Clone, Copy, Debug, PartialEq)]
+/// `heads * head_dim` for all of them, whatever their hidden width. Serializable (JSON, TOML)
+/// so that files holding weights can say which architecture they are for.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct MotConfig {
     /// Video expert (Wan2.2 DiT shape).
     pub video: ExpertConfig,

@@ -12,7 +12,7 @@
 //!
 //! `proprio_encoder.*` and `history_modulation.*` (this project's, `c_tac -> 6D`) stay top level.
 
-use std::collections::{BTreeMap, HashMap};
+use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
 
 use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
@@ -92,19 +92,33 @@ struct Tensors {
     map: HashMap<String, (Vec<usize>, Vec<f32>)>,
 }
 
+/// The values of a safetensors tensor of a float dtype (f32, f64, f16, bf16) as f32; `None`
+/// for other dtypes. Little-endian, as safetensors stores them.
+pub fn float_values(dtype: Dtype, data: &[u8]) -> Option<Vec<f32>> {
+    Some(match dtype {
+        Dtype::F32 => data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+        Dtype::F64 => data
+            .chunks_exact(8)
+            .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32)
+            .collect(),
+        Dtype::BF16 => data.chunks_exact(2).map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+        Dtype::F16 => data.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
+        _ => return None,
+    })
+}
+
 fn read(bytes: &[u8], source: &str) -> Result<Tensors, WeightsError> {
     let st =
         SafeTensors::deserialize(bytes).map_err(|e| WeightsError::Format { source_name: source.into(), source: e })?;
     let mut map = HashMap::new();
     let mut problems = Vec::new();
     for (name, view) in st.tensors() {
-        if view.dtype() != Dtype::F32 {
-            problems.push(format!("{name}: dtype {:?}, expected F32", view.dtype()));
-            continue;
+        match float_values(view.dtype(), view.data()) {
+            Some(data) => {
+                map.insert(name, (view.shape().to_vec(), data));
+            }
+            None => problems.push(format!("{name}: dtype {:?} is not a float type", view.dtype())),
         }
-        let data: Vec<f32> =
-            view.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
-        map.insert(name, (view.shape().to_vec(), data));
     }
     if !problems.is_empty() {
         return Err(WeightsError::Mismatch { source_name: source.into(), problems });
@@ -114,6 +128,7 @@ fn read(bytes: &[u8], source: &str) -> Result<Tensors, WeightsError> {
 
 struct Loader<'a> {
     tensors: &'a Tensors,
+    fresh: &'a BTreeSet<String>,
     path: Vec<String>,
     containers: Vec<String>,
     used: Vec<String>,
@@ -152,7 +167,9 @@ impl ModuleMapper for Loader<'_> {
         let key = reference_key(&self.path.join("."));
         let ours = tensor.dims();
         let Some((shape, data)) = self.tensors.map.get(&key) else {
-            self.problems.push(format!("missing {key} (shape {ours:?})"));
+            if !self.fresh.contains(&key) {
+                self.problems.push(format!("missing {key} (shape {ours:?})"));
+            }
             return Param::from_mapped_value(id, tensor, mapper);
         };
         self.used.push(key.clone());
@@ -172,14 +189,44 @@ impl ModuleMapper for Loader<'_> {
     }
 }
 
-/// Loads reference-named weights into `model` (strict).
+/// Loads reference-named weights into `model` (strict). Any float dtype is read as f32.
 pub fn load_reference(model: MotModel, bytes: &[u8], source: &str) -> Result<MotModel, WeightsError> {
     let tensors = read(bytes, source)?;
-    let mut loader =
-        Loader { tensors: &tensors, path: Vec::new(), containers: Vec::new(), used: Vec::new(), problems: Vec::new() };
+    load_tensors(model, tensors, &BTreeSet::new(), source)
+}
+
+/// Loads reference-named tensors into `model`, strictly except for the keys in `fresh`, which
+/// keep `model`'s own values when the tensors lack them (the parts an import initializes
+/// afresh, such as the tactile expert's encoder and head). A key in neither is missing; a
+/// tensor the model has no place for is unknown; a shape that differs is named. Tensors are
+/// `(shape, values)` in reference layout (Linear weights `[out, in]`).
+pub fn load_reference_tensors(
+    model: MotModel,
+    tensors: ReferenceTensors,
+    fresh: &BTreeSet<String>,
+    source: &str,
+) -> Result<MotModel, WeightsError> {
+    load_tensors(model, Tensors { map: tensors.into_iter().collect() }, fresh, source)
+}
+
+fn load_tensors(
+    model: MotModel,
+    tensors: Tensors,
+    fresh: &BTreeSet<String>,
+    source: &str,
+) -> Result<MotModel, WeightsError> {
+    let mut loader = Loader {
+        tensors: &tensors,
+        fresh,
+        path: Vec::new(),
+        containers: Vec::new(),
+        used: Vec::new(),
+        problems: Vec::new(),
+    };
     let model = model.map(&mut loader);
     let mut problems = loader.problems;
-    let mut unknown: Vec<&String> = tensors.map.keys().filter(|k| !loader.used.contains(k)).collect();
+    let used: BTreeSet<&String> = loader.used.iter().collect();
+    let mut unknown: Vec<&String> = tensors.map.keys().filter(|k| !used.contains(k)).collect();
     unknown.sort();
     problems.extend(unknown.into_iter().map(|k| format!("unknown key {k}")));
     if problems.is_empty() { Ok(model) } else { Err(WeightsError::Mismatch { source_name: source.into(), problems }) }
@@ -223,6 +270,44 @@ impl ModuleVisitor for Collector {
             self.out.insert(key, (dims, data));
         }
     }
+}
+
+struct Shapes {
+    path: Vec<String>,
+    containers: Vec<String>,
+    out: BTreeMap<String, Vec<usize>>,
+}
+
+impl ModuleVisitor for Shapes {
+    fn enter_module(&mut self, name: &str, container_type: &str) {
+        self.path.push(name.to_string());
+        self.containers.push(container_type.to_string());
+    }
+
+    fn exit_module(&mut self, _name: &str, _container_type: &str) {
+        self.path.pop();
+        self.containers.pop();
+    }
+
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        let key = reference_key(&self.path.join("."));
+        let mut dims: Vec<usize> = param.lazy_shape().iter().copied().collect();
+        let linear = self.path.last().is_some_and(|n| n == "weight")
+            && self.containers.last().is_some_and(|c| c == "Struct:Linear");
+        if linear {
+            dims.reverse();
+        }
+        self.out.insert(key, dims);
+    }
+}
+
+/// Every parameter's reference key and reference shape, without drawing any values (burn
+/// initializes parameters lazily): what an importer checks a foreign checkpoint against,
+/// cheap even at the `paper` preset's 5 billion parameters.
+pub fn reference_shapes(model: &MotModel) -> BTreeMap<String, Vec<usize>> {
+    let mut s = Shapes { path: Vec::new(), containers: Vec::new(), out: BTreeMap::new() };
+    model.visit(&mut s);
+    s.out
 }
 
 /// Tensors by reference key: `(shape, values)`, sorted by key.
@@ -335,5 +420,52 @@ mod tests {
         ] {
             assert_eq!(reference_key(ours), theirs);
         }
+    }
+
+    #[test]
+    fn shapes_without_values_match_the_drawn_tensors_and_cost_nothing_at_the_paper_preset() {
+        let device = burn::tensor::Device::flex();
+        let model = MotModel::new(MotConfig::tiny(), &device);
+        let shapes = reference_shapes(&model);
+        let drawn: BTreeMap<String, Vec<usize>> =
+            reference_tensors(&model).unwrap().into_iter().map(|(k, (s, _))| (k, s)).collect();
+        assert_eq!(shapes, drawn);
+        // 5.6 billion parameters would take 22 GB in f32 if they were drawn.
+        let paper = reference_shapes(&MotModel::new(MotConfig::paper(), &device));
+        let video: usize = paper
+            .iter()
+            .filter(|(k, _)| k.starts_with("mixtures.video."))
+            .map(|(_, s)| s.iter().product::<usize>())
+            .sum();
+        assert!((4_900_000_000..5_100_000_000).contains(&video), "Wan2.2-TI2V-5B's DiT has about 5.0e9: {video}");
+        assert_eq!(paper["mixtures.video.blocks.29.ffn.0.weight"], vec![14336, 3072]);
+    }
+
+    #[test]
+    fn tensors_load_with_fresh_keys_kept_and_every_other_gap_named() {
+        let device = burn::tensor::Device::flex();
+        let mut cfg = MotConfig::tiny();
+        cfg.layers = 1;
+        let source = MotModel::new(cfg, &device);
+        let mut tensors = reference_tensors(&source).unwrap();
+        let head = tensors.remove("mixtures.action.head.weight").unwrap();
+        let fresh: BTreeSet<String> = ["mixtures.action.head.weight".to_string()].into();
+        let target = MotModel::new(cfg, &device);
+        let before = reference_tensors(&target).unwrap()["mixtures.action.head.weight"].clone();
+        let loaded = load_reference_tensors(target, tensors.clone(), &fresh, "t").unwrap();
+        let after = reference_tensors(&loaded).unwrap();
+        assert_eq!(after["mixtures.action.head.weight"], before, "a fresh key keeps the model's value");
+        assert_eq!(after["mixtures.video.patch_embedding.weight"], tensors["mixtures.video.patch_embedding.weight"]);
+        assert_ne!(head, before);
+        // Without the fresh list the same gap is an error; a stray key and a wrong shape too.
+        let e = load_reference_tensors(MotModel::new(cfg, &device), tensors.clone(), &BTreeSet::new(), "t")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("missing mixtures.action.head.weight"), "{e}");
+        tensors.insert("mixtures.action.extra".into(), (vec![1], vec![0.0]));
+        tensors.get_mut("mixtures.video.patch_embedding.bias").unwrap().0 = vec![1, cfg.video.hidden];
+        let e = load_reference_tensors(MotModel::new(cfg, &device), tensors, &fresh, "t").unwrap_err().to_string();
+        assert!(e.contains("unknown key mixtures.action.extra"), "{e}");
+        assert!(e.contains("mixtures.video.patch_embedding.bias: file has shape"), "{e}");
     }
 }

@@ -228,6 +228,49 @@ fn stage2_is_deterministic_resumable_and_cached() {
     f.train.init_from = rf.run_dir.display().to_string();
     let e = train(&f, &RunOptions { fresh: true, ..RunOptions::quiet_cpu() }).unwrap_err().to_string();
     assert!(e.contains("train.init_from") && e.contains("fast_wam"), "{e}");
+
+    // An import folder (`cargo xtask import-weights`) as `train.init_from`: the generator starts
+    // from the published tensors (here a FastWAM-format video + action checkpoint, whose action
+    // weights also start the tactile expert), the rest from the seeded initialization; an import
+    // made for another generator is refused with the differing field named.
+    let gen_cfg = f.generator_config().unwrap();
+    let device = burn::tensor::Device::flex();
+    let published = mot_generator::model::MotModel::new(gen_cfg.without_tactile(), &device);
+    let fastwam = tmp.path().join("fastwam.safetensors");
+    mot_generator::weights::save_reference(&published, &fastwam).unwrap();
+    let sources = pretrained::plan::Sources { action: Some(fastwam.clone()), ..Default::default() };
+    let plan = pretrained::plan::ImportPlan::new(&sources, "smoke", gen_cfg).unwrap();
+    let imp = tmp.path().join("import");
+    plan.write(&imp, pretrained::write::OutDtype::F32).unwrap();
+    let mut fi = f.clone();
+    fi.train.init_from = imp.display().to_string();
+    fi.output_dir = tmp.path().join("i/{variant}").display().to_string();
+    let ri = train(&fi, &RunOptions::quiet_cpu()).unwrap();
+    let got = weights(ri.checkpoint.join("model.safetensors"));
+    let src = mot_generator::weights::reference_tensors(&published).unwrap();
+    for (ours, theirs) in [
+        ("mot.video.patch_embedding.weight", "mixtures.video.patch_embedding.weight"),
+        ("mot.video.blocks.1.modulation", "mixtures.video.blocks.1.modulation"),
+        ("mot.action.blocks.0.modulation", "mixtures.action.blocks.0.modulation"),
+        ("mot.tactile.blocks.0.modulation", "mixtures.action.blocks.0.modulation"),
+    ] {
+        assert_eq!(got[ours], src[theirs].1, "{ours} from the import's {theirs}");
+    }
+    assert_eq!(spec(&ri.checkpoint).actions, own.actions, "an import refits the normalizations");
+    let mut wide = gen_cfg;
+    wide.action.hidden = 96;
+    let wide_src = tmp.path().join("wide.safetensors");
+    let wide_model = mot_generator::model::MotModel::new(wide.without_tactile(), &device);
+    mot_generator::weights::save_reference(&wide_model, &wide_src).unwrap();
+    let sources = pretrained::plan::Sources { action: Some(wide_src), ..Default::default() };
+    let wide_imp = tmp.path().join("import-wide");
+    pretrained::plan::ImportPlan::new(&sources, "wide", wide)
+        .unwrap()
+        .write(&wide_imp, pretrained::write::OutDtype::F32)
+        .unwrap();
+    fi.train.init_from = wide_imp.display().to_string();
+    let e = train(&fi, &RunOptions { fresh: true, ..RunOptions::quiet_cpu() }).unwrap_err().to_string();
+    assert!(e.contains("train.init_from") && e.contains("action: imported"), "{e}");
     f.train.init_from = tmp.path().join("nowhere").display().to_string();
     let e = train(&f, &RunOptions { fresh: true, ..RunOptions::quiet_cpu() }).unwrap_err().to_string();
     assert!(e.contains("train.init_from") && e.contains("nowhere"), "{e}");

@@ -161,6 +161,9 @@ pub struct Stage2Loop {
     /// its action, proprio and video normalizations are kept rather than refitted (its weights
     /// were trained in them); the optimizer and the schedule start afresh. Empty: none. A
     /// `--resume` reads the run's own checkpoint and ignores it.
+    /// An import folder of `cargo xtask import-weights` (Wan2.2-TI2V-5B / ActionDiT weights)
+    /// works here too: its generator tensors replace the seeded ones, its fresh parts keep
+    /// the seeded initialization, and the normalizations are fitted as usual.
     #[serde(default)]
     pub init_from: String,
 }
@@ -331,6 +334,36 @@ impl Stage2Config {
             "smoke" => Some(Self::smoke()),
             _ => None,
         }
+    }
+
+    /// The generator this config builds, before any data is read: `model.preset`'s widths,
+    /// `model.action_width`, the proprio token's width from `model.proprio_lags`, the video
+    /// expert's input channels from `model.video_pool`, and no tactile expert for variants
+    /// without touch. What `cargo xtask import-weights --preset` imports into.
+    pub fn generator_config(&self) -> Result<mot_generator::config::MotConfig, crate::config::ConfigError> {
+        use crate::config::ConfigError;
+        use saf::appearance::AppearanceEncoder;
+        let m = &self.model;
+        let mut cfg = mot_generator::config::MotConfig::preset(&m.preset)
+            .ok_or_else(|| ConfigError::Invalid(format!("model.preset {:?}: expected tiny or paper", m.preset)))?;
+        match m.action_width[..] {
+            [] => {}
+            [hidden, ffn] if hidden > 0 && ffn > 0 => {
+                cfg.action.hidden = hidden;
+                cfg.action.ffn = ffn;
+            }
+            ref other => {
+                return Err(ConfigError::Invalid(format!(
+                    "model.action_width {other:?}: expected [] (the preset's) or [hidden, ffn], both at least 1"
+                )));
+            }
+        }
+        let pool = saf::appearance::PooledUnshuffle::new(m.video_pool)
+            .ok_or_else(|| ConfigError::Invalid(format!("model.video_pool {}: expected 1, 2 or 4", m.video_pool)))?;
+        cfg.video.io_dim = pool.channels();
+        cfg.proprio_dim = tactile_io::payload::N_JOINTS * (1 + m.proprio_lags.len());
+        let variant: policy::Stage2Variant = self.variant.parse().map_err(ConfigError::Variant)?;
+        Ok(if variant.has_tactile() { cfg } else { cfg.without_tactile() })
     }
 
     /// The run folder of this config's variant.

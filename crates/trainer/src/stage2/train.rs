@@ -13,7 +13,7 @@ use burn::tensor::Device;
 use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
 use losses::objective::Stage2Weights;
 use mot_generator::config::MotConfig;
-use saf::appearance::{AppearanceEncoder, PixelUnshuffleEncoder, PooledUnshuffle};
+use saf::appearance::{PixelUnshuffleEncoder, PooledUnshuffle};
 use saf::network::Reconstruct;
 use serde::{Deserialize, Serialize};
 use tactile_io::payload::ContactThreshold;
@@ -208,6 +208,25 @@ fn init_checkpoint(path: &Path, variant: &str, stage1_fnv64: &str) -> Result<(Pa
     Ok((dir, spec))
 }
 
+/// The import folder `train.init_from` names, refused unless it was made for `want`.
+fn imported_generator(path: &Path, want: &MotConfig) -> Result<pretrained::write::ImportedGenerator, TrainError> {
+    let what = format!("train.init_from {}", path.display());
+    let g = pretrained::write::ImportedGenerator::open(path)
+        .map_err(|e| TrainError::Data { what: what.clone(), detail: e.to_string() })?;
+    let diff = g.differences(want);
+    if !diff.is_empty() {
+        return Err(TrainError::Data {
+            what,
+            detail: format!(
+                "imported for the {} generator, which is not this run's:\n  {}",
+                g.preset,
+                diff.join("\n  ")
+            ),
+        });
+    }
+    Ok(g)
+}
+
 /// Trains Stage 2 as `cfg` says.
 pub fn train(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
     // Evaluation and encoding run here, on as many threads as the workers use together.
@@ -218,9 +237,8 @@ pub fn train(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Trai
 fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
     let started = Instant::now();
     let variant: Stage2Variant = cfg.variant.parse().map_err(config::ConfigError::Variant)?;
-    let mot_cfg = MotConfig::preset(&cfg.model.preset).ok_or_else(|| {
-        config::ConfigError::Invalid(format!("model.preset {:?}: expected tiny or paper", cfg.model.preset))
-    })?;
+    // The generator's widths, before any data is read (also what an import was made for).
+    let mot_cfg = cfg.generator_config()?;
     if cfg.train.batch_size == 0 || cfg.train.grad_accumulation == 0 {
         return Err(config::ConfigError::Invalid(
             "train.batch_size and train.grad_accumulation must be at least 1".into(),
@@ -262,9 +280,12 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let decoder_train = s1.load_weights(s1_cfg.saf().init_autoencoder(&ad))?.decoder.freeze().fold();
     let stats = s1.stats.clone();
     // `train.init_from`: the checkpoint this run fine-tunes, checked before any data is read.
-    let init = match cfg.train.init_from.as_str() {
-        "" => None,
-        p => Some(init_checkpoint(Path::new(p), variant.name(), &s1.info.weights_fnv64)?),
+    // An import folder (`cargo xtask import-weights`) starts the generator from published
+    // weights instead; it must have been made for this run's generator.
+    let (init, imported) = match cfg.train.init_from.as_str() {
+        "" => (None, None),
+        p if pretrained::write::is_import(Path::new(p)) => (None, Some(imported_generator(Path::new(p), &mot_cfg)?)),
+        p => (Some(init_checkpoint(Path::new(p), variant.name(), &s1.info.weights_fnv64)?), None),
     };
 
     // The latent cache.
@@ -363,22 +384,12 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let video_norm = init.as_ref().map_or(video_norm, |(_, spec)| spec.video_norm.clone());
     let data = data.with_video_norm(video_norm.clone())?;
     let mut mot_cfg = mot_cfg;
+    // A fine-tuned run's proprio encoding comes from its checkpoint.
     mot_cfg.proprio_dim = proprio.dim();
-    mot_cfg.video.io_dim = video_encoder.channels();
     let action_width = match cfg.model.action_width[..] {
-        [] => None,
-        [hidden, ffn] if hidden > 0 && ffn > 0 => Some([hidden, ffn]),
-        ref other => {
-            return Err(config::ConfigError::Invalid(format!(
-                "model.action_width {other:?}: expected [] (the preset's) or [hidden, ffn], both at least 1"
-            ))
-            .into());
-        }
+        [hidden, ffn] => Some([hidden, ffn]),
+        _ => None,
     };
-    if let Some([hidden, ffn]) = action_width {
-        mot_cfg.action.hidden = hidden;
-        mot_cfg.action.ffn = ffn;
-    }
     let held_out = data.samples_of(&held_eps);
     // With nothing held out the evaluation runs on training chunks, and says so.
     let (held_all, evaluated_on) =
@@ -412,6 +423,13 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let mut averaged = None;
     if let (Some((dir, _)), None) = (&init, &resume_from) {
         model = init::with_path_ids(Checkpoint::open(dir)?.load_weights(model)?);
+    }
+    if let (Some(imported), None) = (&imported, &resume_from) {
+        model.mot = imported.load_into(model.mot).map_err(|e| TrainError::Data {
+            what: format!("train.init_from {}", imported.dir.display()),
+            detail: e.to_string(),
+        })?;
+        model = init::with_path_ids(model);
     }
     if let Some(dir) = &resume_from {
         (model, optim, step) = resume(dir, model, optim)?;
