@@ -4,8 +4,8 @@
 
 use std::path::PathBuf;
 
+use pretrained::folder::OutDtype;
 use pretrained::plan::{ImportPlan, Sources};
-use pretrained::write::OutDtype;
 use trainer::stage2::Stage2Config;
 
 #[derive(clap::Args)]
@@ -103,9 +103,9 @@ mod tests {
         assert!(!out.exists(), "a dry run writes nothing");
         args.dry_run = false;
         super::run(&args).unwrap();
-        let g = pretrained::write::ImportedGenerator::open(&out).unwrap();
+        let g = pretrained::folder::ImportedGenerator::open(&out).unwrap();
         assert!(g.differences(&cfg).is_empty());
-        assert!(pretrained::write::imported_vae(&out, &device).unwrap().is_some());
+        assert!(pretrained::folder::imported_vae(&out, &device).unwrap().is_some());
         let e = super::run(&args).unwrap_err().to_string();
         assert!(e.contains("exists"), "{e}");
         args.preset = "huge".into();

@@ -462,8 +462,9 @@ pub fn resolve(path: &Path) -> Result<Option<PathBuf>, CheckpointError> {
     CheckpointSet::new(path.join("checkpoints")).latest()
 }
 
-/// Small statistics for examples and tests of crates that write checkpoints.
-#[doc(hidden)]
+/// Small statistics for examples and tests of crates that write checkpoints (feature
+/// `test-support`).
+#[cfg(any(test, feature = "test-support"))]
 pub fn doc_stats() -> DatasetStats {
     let mut acc = tactile_io::stats::StatsAccumulator::default();
     let demo = tactile_io::demo::DemoConfig::tiny();

@@ -2,8 +2,9 @@
 //! loading, rolling tactile history, action chunks via the action-only fast path), the
 //! receding-horizon control loop over any [`tactile_io::robot::Robot`] ([`control`]), the
 //! safety layer between them ([`safety`]: joint limits, maximum joint speed, the watchdog's
-//! holds), trial records to MCAP ([`record`]), fault injection ([`faults`]) and a scripted
-//! chunk policy ([`scripted`]).
+//! holds) and trial records to MCAP ([`record`]). Behind the `test-support` feature, for tests
+//! and benchmarks of code that runs a policy: fault injection (`faults`), a scripted chunk
+//! policy (`scripted`) and untrained policy checkpoints (`testing`); a robot build has none of them.
 //!
 //! Main design decision: the loop is one piece of code for the simulator and the arm. Timing is
 //! the only difference ([`control::Pacing`]): in real time ticks follow the wall clock and a late
@@ -35,11 +36,14 @@
 use std::path::PathBuf;
 
 pub mod control;
+#[cfg(feature = "test-support")]
 pub mod faults;
 pub mod record;
 pub mod runtime;
 pub mod safety;
+#[cfg(feature = "test-support")]
 pub mod scripted;
+#[cfg(feature = "test-support")]
 pub mod testing;
 
 pub use control::{ChunkPolicy, LoopConfig, LoopReport, Pacing, TouchReplan, run_loop};

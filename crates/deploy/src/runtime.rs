@@ -19,7 +19,7 @@ use policy::spec::STAGE1_WEIGHTS_FILE;
 use policy::{ChunkGeometry, PolicySpec, Stage2Model, Stage2Variant};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use saf::appearance::{AppearanceEncoder, PixelUnshuffleEncoder, PooledUnshuffle};
+use saf::appearance::{Appearance, AppearanceEncoder, PooledUnshuffle};
 use saf::network::{SafDecoder, SafEncoder};
 use tactile_io::payload::{Action, N_JOINTS, Observation, Timestamp};
 use tactile_io::stats::{DatasetStats, Quantity};
@@ -116,7 +116,7 @@ pub struct PolicyRuntime {
     model: Stage2Model,
     encoder: SafEncoder,
     decoder: SafDecoder,
-    appearance: PixelUnshuffleEncoder,
+    appearance: Appearance,
     /// The camera pair's encoder (`PolicySpec::video_pool`).
     video_encoder: PooledUnshuffle,
     stats: DatasetStats,
@@ -157,12 +157,21 @@ impl PolicyRuntime {
             spec.variant.parse().map_err(|source| DeployError::Variant { path: info.clone(), source })?;
         let mot = spec.mot_config().map_err(spec_err)?;
         let video_encoder = spec.video_encoder().map_err(spec_err)?;
-        if spec.appearance != "pixel_unshuffle" {
-            return Err(bad(
-                &dir,
-                format!("appearance encoder {:?}: only pixel_unshuffle is built in", spec.appearance),
-            ));
-        }
+        // The frozen appearance encoder Stage 1 was trained with; the Wan2.2 VAE's weights travel
+        // in the checkpoint (`files/appearance.safetensors`).
+        let appearance_file = ck.file(policy::spec::APPEARANCE_FILE);
+        let appearance_bytes = match &appearance_file {
+            Some(p) => Some(std::fs::read(p).map_err(|source| DeployError::Read { path: p.clone(), source })?),
+            None => None,
+        };
+        let appearance_name = dir.join(checkpoint::FILES_DIR).join(policy::spec::APPEARANCE_FILE);
+        let appearance = Appearance::build(
+            &spec.appearance,
+            appearance_bytes.as_deref(),
+            &appearance_name.display().to_string(),
+            device,
+        )
+        .map_err(|e| bad(&appearance_name, e.to_string()))?;
         // The frozen Stage 1 weights: the copy the checkpoint carries, or (in checkpoints written
         // before they carried it) the Stage 1 checkpoint it names. Either must hash to what the
         // policy was trained against.
@@ -244,7 +253,7 @@ impl PolicyRuntime {
             model,
             encoder: saf.encoder,
             decoder: saf.decoder,
-            appearance: PixelUnshuffleEncoder,
+            appearance,
             video_encoder,
             stats: ck.stats,
             geometry,

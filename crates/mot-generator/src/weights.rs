@@ -238,6 +238,8 @@ struct Collector {
     out: ReferenceTensors,
     /// The first parameter that could not be read back.
     failed: Option<WeightsError>,
+    /// Whether to read values (else only shapes, without initializing lazy parameters).
+    values: bool,
 }
 
 impl ModuleVisitor for Collector {
@@ -253,6 +255,16 @@ impl ModuleVisitor for Collector {
 
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
         let key = reference_key(&self.path.join("."));
+        let linear = self.path.last().is_some_and(|n| n == "weight")
+            && self.containers.last().is_some_and(|c| c == "Struct:Linear");
+        if !self.values {
+            let mut dims: Vec<usize> = param.lazy_shape().iter().copied().collect();
+            if linear {
+                dims.reverse();
+            }
+            self.out.insert(key, (dims, Vec::new()));
+            return;
+        }
         let t = param.val();
         let dims = t.dims().to_vec();
         let data: Vec<f32> = match t.into_data().convert::<f32>().try_into_vec::<f32>() {
@@ -262,8 +274,6 @@ impl ModuleVisitor for Collector {
                 return;
             }
         };
-        let linear = self.path.last().is_some_and(|n| n == "weight")
-            && self.containers.last().is_some_and(|c| c == "Struct:Linear");
         if linear {
             self.out.insert(key, (vec![dims[1], dims[0]], transpose2(&data, dims[0], dims[1])));
         } else {
@@ -272,42 +282,14 @@ impl ModuleVisitor for Collector {
     }
 }
 
-struct Shapes {
-    path: Vec<String>,
-    containers: Vec<String>,
-    out: BTreeMap<String, Vec<usize>>,
-}
-
-impl ModuleVisitor for Shapes {
-    fn enter_module(&mut self, name: &str, container_type: &str) {
-        self.path.push(name.to_string());
-        self.containers.push(container_type.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-        self.containers.pop();
-    }
-
-    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let key = reference_key(&self.path.join("."));
-        let mut dims: Vec<usize> = param.lazy_shape().iter().copied().collect();
-        let linear = self.path.last().is_some_and(|n| n == "weight")
-            && self.containers.last().is_some_and(|c| c == "Struct:Linear");
-        if linear {
-            dims.reverse();
-        }
-        self.out.insert(key, dims);
-    }
-}
-
 /// Every parameter's reference key and reference shape, without drawing any values (burn
 /// initializes parameters lazily): what an importer checks a foreign checkpoint against,
 /// cheap even at the `paper` preset's 5 billion parameters.
 pub fn reference_shapes(model: &MotModel) -> BTreeMap<String, Vec<usize>> {
-    let mut s = Shapes { path: Vec::new(), containers: Vec::new(), out: BTreeMap::new() };
-    model.visit(&mut s);
-    s.out
+    let mut c =
+        Collector { path: Vec::new(), containers: Vec::new(), out: BTreeMap::new(), failed: None, values: false };
+    model.visit(&mut c);
+    c.out.into_iter().map(|(k, (shape, _))| (k, shape)).collect()
 }
 
 /// Tensors by reference key: `(shape, values)`, sorted by key.
@@ -318,7 +300,8 @@ pub type ReferenceTensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 /// # Errors
 /// [`WeightsError::ReadBack`] naming the first parameter burn could not hand back.
 pub fn reference_tensors(model: &MotModel) -> Result<ReferenceTensors, WeightsError> {
-    let mut c = Collector { path: Vec::new(), containers: Vec::new(), out: BTreeMap::new(), failed: None };
+    let mut c =
+        Collector { path: Vec::new(), containers: Vec::new(), out: BTreeMap::new(), failed: None, values: true };
     model.visit(&mut c);
     match c.failed {
         None => Ok(c.out),

@@ -12,6 +12,13 @@ pub const EXTRA_KEY: &str = "policy";
 /// [`PolicySpec::stage1_weights_fnv64`].
 pub const STAGE1_WEIGHTS_FILE: &str = "stage1.safetensors";
 
+/// The frozen appearance encoder's weights (the Wan2.2 VAE encoder, safetensors under its
+/// reference names) that a Stage 1 checkpoint with `model.appearance = "wan_vae"` carries among
+/// its attached files, and every policy checkpoint trained on it too: training, the latent
+/// cache and the deployed runtime all encode tactile images with these bytes. Absent for the
+/// parameter-free `pixel_unshuffle`.
+pub const APPEARANCE_FILE: &str = "appearance.safetensors";
+
 /// The file attached to a policy checkpoint that holds its trained weights when the main
 /// weights are their moving average (the trainer's `train.ema_decay`); `--resume` trains on it.
 pub const RAW_WEIGHTS_FILE: &str = "raw_weights.safetensors";

@@ -6,8 +6,8 @@
 //! - [`tensors`]: lazy tensors of safetensors files (single or sharded with an index json)
 //!   and PyTorch `.pt` / `.pth` files (burn-store's reader), any float dtype read as f32.
 //! - [`plan`]: the key mapping, fresh parts and every missing, unexpected or mis-shaped key.
-//! - [`write`]: the import folder (`generator.safetensors`, `vae.safetensors`,
-//!   `import.json`), and [`write::ImportedGenerator`] that training loads.
+//! - [`folder`]: the import folder (`generator.safetensors`, `vae.safetensors`,
+//!   `import.json`), and [`folder::ImportedGenerator`] that training loads.
 //! - `torch_file` (feature `test-support`): writes small PyTorch checkpoints for tests.
 //!
 //! Main design decision: parts no published checkpoint has (the action and tactile encoders
@@ -35,11 +35,11 @@
 
 use std::path::{Path, PathBuf};
 
+pub mod folder;
 pub mod plan;
 pub mod tensors;
 #[cfg(feature = "test-support")]
 pub mod torch_file;
-pub mod write;
 
 /// Why an import failed.
 #[derive(Debug, thiserror::Error)]

@@ -12,9 +12,9 @@ use mot_generator::config::MotConfig;
 use mot_generator::model::MotModel;
 use mot_generator::weights::{ReferenceTensors, config_from_reference, reference_tensors};
 use pretrained::ImportError;
+use pretrained::folder::{ImportedGenerator, OutDtype, REPORT_FILE, imported_vae};
 use pretrained::plan::{ActionKind, ImportPlan, Origin, Sources};
 use pretrained::torch_file::{self, TorchDtype, Value};
-use pretrained::write::{ImportedGenerator, OutDtype, REPORT_FILE, imported_vae};
 use safetensors::Dtype;
 
 fn fixture(name: &str) -> PathBuf {

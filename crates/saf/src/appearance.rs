@@ -151,3 +151,70 @@ mod tests {
         assert!(PooledUnshuffle::new(8).is_none() && PooledUnshuffle::new(0).is_none());
     }
 }
+
+/// The appearance encoder a config names: the parameter-free default or the Wan2.2 VAE with
+/// its weights. What Stage 1, Stage 2's teacher latents and the deployed runtime build from
+/// `model.appearance`, so the three use one encoder.
+#[derive(Clone, Debug)]
+pub enum Appearance {
+    /// [`PixelUnshuffleEncoder`] (`pixel_unshuffle`).
+    PixelUnshuffle,
+    /// The Wan2.2 VAE's image path (`wan_vae`).
+    WanVae(Box<crate::wan_vae::WanVaeEncoder>),
+}
+
+impl Appearance {
+    /// Names accepted by [`Appearance::build`].
+    pub const NAMES: [&'static str; 2] = ["pixel_unshuffle", "wan_vae"];
+
+    /// The encoder called `name`; `wan_vae` reads its weights from `weights` (safetensors bytes
+    /// of a Wan2.2 VAE state dict, named `source` in errors), the default needs none.
+    pub fn build(
+        name: &str,
+        weights: Option<&[u8]>,
+        source: &str,
+        device: &burn::tensor::Device,
+    ) -> Result<Self, crate::wan_vae::WanVaeError> {
+        use crate::wan_vae::{WanVaeEncoder, WanVaeError};
+        match (name, weights) {
+            ("pixel_unshuffle", _) => Ok(Self::PixelUnshuffle),
+            ("wan_vae", Some(bytes)) => Ok(Self::WanVae(Box::new(WanVaeEncoder::load(bytes, source, device)?))),
+            ("wan_vae", None) => Err(WanVaeError::Config(format!("{source}: wan_vae needs the VAE's weights"))),
+            (other, _) => Err(WanVaeError::Config(format!(
+                "appearance encoder {other:?}: expected one of {}",
+                Self::NAMES.join(", ")
+            ))),
+        }
+    }
+
+    /// The config name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::PixelUnshuffle => "pixel_unshuffle",
+            Self::WanVae(_) => "wan_vae",
+        }
+    }
+}
+
+impl AppearanceEncoder for Appearance {
+    fn channels(&self) -> usize {
+        match self {
+            Self::PixelUnshuffle => PixelUnshuffleEncoder.channels(),
+            Self::WanVae(e) => AppearanceEncoder::channels(e.as_ref()),
+        }
+    }
+
+    fn factor(&self) -> usize {
+        match self {
+            Self::PixelUnshuffle => PixelUnshuffleEncoder.factor(),
+            Self::WanVae(e) => AppearanceEncoder::factor(e.as_ref()),
+        }
+    }
+
+    fn encode(&self, image: Tensor<4>) -> Tensor<4> {
+        match self {
+            Self::PixelUnshuffle => PixelUnshuffleEncoder.encode(image),
+            Self::WanVae(e) => AppearanceEncoder::encode(e.as_ref(), image),
+        }
+    }
+}

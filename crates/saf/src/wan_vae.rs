@@ -411,6 +411,20 @@ impl WanVaeEncoder {
         Ok(Self::build(config, &weights, device))
     }
 
+    /// [`Self::from_safetensors`] at the width the file has (`encoder.conv1.weight`'s output
+    /// channels: 160 for Wan2.2's VAE, 8 for the fixture), the rest of the architecture
+    /// Wan2.2's.
+    pub fn load(bytes: &[u8], source_name: &str, device: &Device) -> Result<Self, WanVaeError> {
+        let st = SafeTensors::deserialize(bytes)
+            .map_err(|source| WanVaeError::Format { source_name: source_name.into(), source })?;
+        let dim = st.tensor("encoder.conv1.weight").map(|t| t.shape()[0]).map_err(|_| WanVaeError::Mismatch {
+            source_name: source_name.into(),
+            dim: 0,
+            problems: vec!["missing encoder.conv1.weight (the width is read from it)".into()],
+        })?;
+        Self::from_safetensors(&WanVaeConfig::with_width(dim), bytes, source_name, device)
+    }
+
     /// An encoder with seeded random weights (N(0, 0.05^2), norm gains 1 + N(0, 0.05^2)): for
     /// tests and benchmarks where no checkpoint can be downloaded. Not a useful encoder.
     pub fn seeded(config: &WanVaeConfig, seed: u64, device: &Device) -> Result<Self, WanVaeError> {

@@ -9,6 +9,7 @@ use std::hint::black_box;
 
 use burn::tensor::Device;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use saf::appearance::Appearance;
 use tactile_io::demo::DemoConfig;
 use tactile_io::episode::{EpisodeWriter, SyncConfig, WriterConfig};
 use tactile_io::payload::{ContactThreshold, EpisodeOutcome};
@@ -49,8 +50,17 @@ fn bench(c: &mut Criterion) {
                 pool.install(|| {
                     let batch = data.batch(&idx, &device);
                     let m = model.take().expect("model");
-                    let (m, out) =
-                        train_step(&workers_, Precision::F32, m, &mut optim, batch, cfg.weights(), 1.0, 1e-4);
+                    let (m, out) = train_step(
+                        &workers_,
+                        &Appearance::PixelUnshuffle,
+                        Precision::F32,
+                        m,
+                        &mut optim,
+                        batch,
+                        cfg.weights(),
+                        1.0,
+                        1e-4,
+                    );
                     model = Some(m);
                     black_box(out.terms[0])
                 })

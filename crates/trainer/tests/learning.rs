@@ -1,6 +1,7 @@
 //! Learning-sanity checks: what training caches for a frame equals what the runtime builds from
 //! the same observation (train/deploy parity, the proprio displacement terms included), and the action targets the trainer builds decode
-//! back to the recorded actions through the policy's own encoding.
+//! back to the recorded actions through the policy's own encoding; with the Wan2.2 VAE as the
+//! appearance encoder, the robot's tactile latents equal the cached ones too.
 
 use std::path::{Path, PathBuf};
 
@@ -144,4 +145,83 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     rt.spec().actions.decode(rt.stats(), &mut targets, &frames[t0].joints.position()).unwrap();
     let recorded: Vec<f32> = frames[t0..t0 + g.action_horizon].iter().flat_map(|f| f.action.target()).collect();
     assert!(max_abs(&targets, &recorded) <= 1e-5, "decoded targets vs recorded actions");
+}
+
+/// The paper's appearance branch: Stage 1 with the Wan2.2 VAE encoder (`model.appearance =
+/// "wan_vae"`, here the width-8 fixture's real-named weights), its weights carried by every
+/// checkpoint, Stage 2's teacher latents from it, and the deployed runtime encoding the robot's
+/// tactile images with the same weights as training did.
+fn fixture_weights() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/wan-vae-encoder/weights.safetensors")
+}
+
+#[test]
+fn the_wan_vae_appearance_encoder_travels_from_stage_1_to_the_robot() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let paths = episodes(&data);
+    let mut s1 = Stage1Config::smoke();
+    s1.data.dir = data.display().to_string();
+    s1.data.held_out_fraction = 0.5;
+    s1.train.max_steps = 2;
+    s1.output.dir = tmp.path().join("stage1").display().to_string();
+    s1.model.appearance = "wan_vae".into();
+    // Without weights the run is refused under the key, before anything is written.
+    let e = trainer::stage1::train(&s1, &RunOptions::quiet_cpu()).unwrap_err().to_string();
+    assert!(e.contains("model.appearance_weights"), "{e}");
+    s1.model.appearance_weights = tmp.path().join("nowhere.safetensors").display().to_string();
+    let e = trainer::stage1::train(&s1, &RunOptions::quiet_cpu()).unwrap_err().to_string();
+    assert!(e.contains("nowhere.safetensors"), "{e}");
+    assert!(!Path::new(&s1.output.dir).exists());
+    s1.model.appearance_weights = fixture_weights().display().to_string();
+    let r1 = trainer::stage1::train(&s1, &RunOptions::quiet_cpu()).unwrap();
+    let fixture = std::fs::read(fixture_weights()).unwrap();
+    let carried = r1.checkpoint.join(checkpoint::FILES_DIR).join(policy::spec::APPEARANCE_FILE);
+    assert_eq!(std::fs::read(&carried).unwrap(), fixture, "the Stage 1 checkpoint carries the VAE weights");
+    // Stage 1's own evaluation rebuilds the encoder from the checkpoint alone.
+    trainer::stage1::evaluate(&r1.checkpoint, None, &backend::cpu()).unwrap();
+
+    // The same Stage 1 trained with the default encoder learns something else.
+    let mut plain = s1.clone();
+    plain.model.appearance = "pixel_unshuffle".into();
+    plain.output.dir = tmp.path().join("stage1-plain").display().to_string();
+    let rp = trainer::stage1::train(&plain, &RunOptions::quiet_cpu()).unwrap();
+    assert_ne!(rp.last.total, r1.last.total, "the appearance encoder is in the loop");
+
+    let mut c = Stage2Config::smoke();
+    c.data.dir = s1.data.dir.clone();
+    c.data.stage1 = s1.output.dir.clone();
+    c.data.cache_dir = tmp.path().join("cache").display().to_string();
+    c.data.held_out_fraction = 0.5;
+    c.data.chunk_stride = 8;
+    c.train.max_steps = 1;
+    c.output_dir = tmp.path().join("runs/{variant}").display().to_string();
+    let report = train(&c, &RunOptions::quiet_cpu()).unwrap();
+    let policy_file = report.checkpoint.join(checkpoint::FILES_DIR).join(policy::spec::APPEARANCE_FILE);
+    assert_eq!(std::fs::read(&policy_file).unwrap(), fixture, "the policy checkpoint carries them too");
+
+    // The robot's z_tac equals the cached teacher latents, frame by frame.
+    let device = backend::cpu();
+    let mut rt = PolicyRuntime::load(&report.checkpoint, &device, RuntimeOptions::default()).unwrap();
+    assert_eq!(rt.spec().appearance, "wan_vae");
+    let s1_ck = checkpoint::Checkpoint::open(&rt.spec().stage1_checkpoint).unwrap();
+    let key = format!("{}-wan_vae-{:016x}-v1", s1_ck.info.weights_fnv64, checkpoint::fnv64(&fixture));
+    let mut cache = LatentCache::open(&c.data.cache_dir, &key).unwrap();
+    let (shard, _) = cache.get_or_build(&paths[0], || panic!("training cached every episode")).unwrap();
+    let (_, z_tac) = shard.get("z_tac").unwrap().clone();
+    let reader = EpisodeReader::open(&paths[0]).unwrap();
+    rt.reset(&reader.index().meta.prompt).unwrap();
+    for (t, f) in reader.frames(SyncConfig::default()).unwrap().map(|f| f.unwrap()).enumerate().take(12) {
+        let obs = f.observation();
+        rt.observe(&obs).unwrap();
+        let a = rt.anchor_inputs(&obs).unwrap();
+        let d = a.tactile.len();
+        let diff = a.tactile.iter().zip(&z_tac[t * d..(t + 1) * d]).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max);
+        assert!(diff <= 1e-5, "z_tac of frame {t}: {diff}");
+    }
+
+    // A policy whose VAE weights were removed is refused, naming the file.
+    std::fs::remove_file(&policy_file).unwrap();
+    let e = PolicyRuntime::load(&report.checkpoint, &device, RuntimeOptions::default()).err().unwrap().to_string();
+    assert!(e.contains("appearance.safetensors") && e.contains("wan_vae"), "{e}");
 }

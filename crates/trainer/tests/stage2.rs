@@ -241,7 +241,7 @@ fn stage2_is_deterministic_resumable_and_cached() {
     let sources = pretrained::plan::Sources { action: Some(fastwam.clone()), ..Default::default() };
     let plan = pretrained::plan::ImportPlan::new(&sources, "smoke", gen_cfg).unwrap();
     let imp = tmp.path().join("import");
-    plan.write(&imp, pretrained::write::OutDtype::F32).unwrap();
+    plan.write(&imp, pretrained::folder::OutDtype::F32).unwrap();
     let mut fi = f.clone();
     fi.train.init_from = imp.display().to_string();
     fi.output_dir = tmp.path().join("i/{variant}").display().to_string();
@@ -266,7 +266,7 @@ fn stage2_is_deterministic_resumable_and_cached() {
     let wide_imp = tmp.path().join("import-wide");
     pretrained::plan::ImportPlan::new(&sources, "wide", wide)
         .unwrap()
-        .write(&wide_imp, pretrained::write::OutDtype::F32)
+        .write(&wide_imp, pretrained::folder::OutDtype::F32)
         .unwrap();
     fi.train.init_from = wide_imp.display().to_string();
     let e = train(&fi, &RunOptions { fresh: true, ..RunOptions::quiet_cpu() }).unwrap_err().to_string();

@@ -1,8 +1,9 @@
 //! The Agilex Piper over CAN (protocol V2 of agilexrobotics/piper_sdk; `docs/hardware.md`): the protocol as typed messages and pure
 //! encode/decode functions ([`protocol`]), the transport ([`bus`]: the [`bus::CanBus`] trait,
 //! an in-memory bus, SocketCAN), the driver ([`arm`]: enable sequence, 200 Hz control cycle,
-//! feedback cache with staleness, e-stop on fatal errors, disable on drop) and a simulated
-//! firmware ([`peer`]) that lets all of it be tested without an arm.
+//! feedback cache with staleness, e-stop on fatal errors, disable on drop) and, behind the
+//! `test-support` feature, a simulated firmware (`peer`) that lets all of it be tested without
+//! an arm.
 //!
 //! **Decision:** written here rather than on the `piper-sdk` crate (0.0.3). That crate is a
 //! pre-release split over four crates with its own I/O threads and builder API, defaults to a
@@ -14,6 +15,7 @@
 pub mod arm;
 pub mod bus;
 pub mod listen;
+#[cfg(feature = "test-support")]
 pub mod peer;
 pub mod protocol;
 #[cfg(unix)]
@@ -22,5 +24,6 @@ pub mod robot;
 pub use arm::{ArmConfig, ArmError, ArmFault, ArmState, PiperArm};
 pub use bus::{BusError, CanBus, MemoryBus};
 pub use listen::{BusListener, Teleop};
+#[cfg(feature = "test-support")]
 pub use peer::{Faults, SimulatedPiper};
 pub use protocol::{CanFrame, Command, Feedback, ProtocolError};

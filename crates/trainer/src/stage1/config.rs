@@ -27,8 +27,15 @@ pub struct DataConfig {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ModelConfig {
-    /// The frozen appearance encoder: `pixel_unshuffle` (the embedded default; the paper's Wan2.2 VAE needs weights that cannot be fetched here).
+    /// The frozen appearance encoder: `pixel_unshuffle` (the embedded default, parameter-free)
+    /// or `wan_vae` (the paper's: the Wan2.2 VAE's encoder, weights from
+    /// `model.appearance_weights`).
     pub appearance: String,
+    /// With `wan_vae`: an import folder of `cargo xtask import-weights` (its `vae.safetensors`)
+    /// or a safetensors file of the Wan2.2 VAE. The run's checkpoints carry these weights
+    /// (`files/appearance.safetensors`), so later stages and the robot need no path.
+    #[serde(default)]
+    pub appearance_weights: String,
     /// Force and flow branch channels.
     pub grid_channels: usize,
     /// Per-side fused channels.
@@ -136,6 +143,7 @@ impl Stage1Config {
             },
             model: ModelConfig {
                 appearance: "pixel_unshuffle".into(),
+                appearance_weights: String::new(),
                 grid_channels: 32,
                 side_channels: 64,
                 latent_dim: 128,
@@ -218,14 +226,21 @@ impl Stage1Config {
 
     /// Range checks serde cannot express.
     pub fn validate(&self) -> Result<(), crate::config::ConfigError> {
-        let checks: [(bool, &str); 8] = [
+        let checks: [(bool, &str); 9] = [
             (self.train.batch_size > 0, "train.batch_size must be at least 1"),
             (self.train.epochs > 0 || self.train.max_steps > 0, "train.epochs or train.max_steps must be positive"),
             (self.optim.lr > 0.0 && self.optim.lr.is_finite(), "optim.lr must be positive"),
             (self.optim.min_lr >= 0.0 && self.optim.min_lr <= self.optim.lr, "optim.min_lr must lie in [0, lr]"),
             ((0.0..1.0).contains(&self.data.held_out_fraction), "data.held_out_fraction must lie in [0, 1)"),
             (self.data.frame_stride > 0, "data.frame_stride must be at least 1"),
-            (self.model.appearance == "pixel_unshuffle", "model.appearance: only pixel_unshuffle is built in"),
+            (
+                saf::appearance::Appearance::NAMES.contains(&self.model.appearance.as_str()),
+                "model.appearance: expected pixel_unshuffle or wan_vae",
+            ),
+            (
+                self.model.appearance != "wan_vae" || !self.model.appearance_weights.is_empty(),
+                "model.appearance = wan_vae needs model.appearance_weights (an import folder or a VAE safetensors)",
+            ),
             (self.model.decoder_channels >= 2, "model.decoder_channels must be at least 2"),
         ];
         match checks.iter().find(|(ok, _)| !ok) {

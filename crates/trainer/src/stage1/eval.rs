@@ -7,7 +7,6 @@ use std::path::{Path, PathBuf};
 
 use burn::tensor::Device;
 use checkpoint::Checkpoint;
-use saf::appearance::PixelUnshuffleEncoder;
 use serde::{Deserialize, Serialize};
 use tactile_io::payload::{BILATERAL_WRENCH_LEN, ContactThreshold, GRID_CHANNELS, GRID_LEN, N_SENSORS};
 use tactile_io::stats::{DatasetStats, Quantity};
@@ -246,6 +245,7 @@ pub fn evaluate(checkpoint_dir: &Path, data_dir: Option<&Path>, device: &Device)
         "{}: no train/held-out split",
         checkpoint_dir.join(checkpoint::INFO_FILE).display()
     )))?;
+    let (appearance, _) = super::train::checkpoint_appearance(&ckpt, &cfg.model.appearance, device)?;
     let dir = data_dir.map(Path::to_path_buf).unwrap_or_else(|| PathBuf::from(&cfg.data.dir));
     let files = episode_files(&dir)?;
     let pick = |names: &[String]| -> Result<Vec<PathBuf>, TrainError> {
@@ -276,7 +276,7 @@ pub fn evaluate(checkpoint_dir: &Path, data_dir: Option<&Path>, device: &Device)
 
     let model = init::with_path_ids(ckpt.load_weights(cfg.saf().init_autoencoder(device))?);
     let all: Vec<usize> = (0..held.len()).collect();
-    let loss = held_out_loss(&model, &held, &all, cfg.weights(), device);
+    let loss = held_out_loss(&model, &appearance, &held, &all, cfg.weights(), device);
 
     let (mut force, mut flow, mut wforce, mut wtorque) =
         (Acc::default(), Acc::default(), Acc::default(), Acc::default());
@@ -288,7 +288,7 @@ pub fn evaluate(checkpoint_dir: &Path, data_dir: Option<&Path>, device: &Device)
     let mut held_latents = Vec::new();
     for chunk in all.chunks(64) {
         let batch = held.batch(chunk, device);
-        let (z, recon) = model.forward(&PixelUnshuffleEncoder, batch.input);
+        let (z, recon) = model.forward(&appearance, batch.input);
         let z = host_values(z, "the held-out latents")?;
         let (pf, pm, pw) = (
             host_values(recon.force, "the reconstructed force")?,
@@ -324,7 +324,7 @@ pub fn evaluate(checkpoint_dir: &Path, data_dir: Option<&Path>, device: &Device)
     let mut train_latents = Vec::new();
     for chunk in train_idx.chunks(64) {
         let batch = train.batch(chunk, device);
-        let z = host_values(model.encoder.forward(&PixelUnshuffleEncoder, batch.input), "the training latents")?;
+        let z = host_values(model.encoder.forward(&appearance, batch.input), "the training latents")?;
         let latent = z.len() / chunk.len();
         for (k, &i) in chunk.iter().enumerate() {
             train_latents.push((z[k * latent..(k + 1) * latent].to_vec(), train.samples[i].contact));

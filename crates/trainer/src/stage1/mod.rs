@@ -8,6 +8,6 @@ mod train;
 pub use config::{DataConfig, LoopConfig, LossConfig, ModelConfig, OutputConfig, Stage1Config};
 pub use eval::{HeadError, LatentCheck, Stage1Eval, evaluate};
 pub use train::{
-    EvalLoss, RunOptions, Split, Stage1Report, StepOutput, held_out_loss, stage1_checkpoint, train, train_step,
-    write_figures,
+    EvalLoss, RunOptions, Split, Stage1Report, StepOutput, checkpoint_appearance, held_out_loss, stage1_checkpoint,
+    train, train_step, write_figures,
 };

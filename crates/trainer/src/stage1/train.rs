@@ -8,9 +8,10 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use burn::tensor::Device;
-use checkpoint::{CheckpointInfo, CheckpointSet};
+use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
 use losses::objective::{Stage1Weights, stage1_loss};
-use saf::appearance::PixelUnshuffleEncoder;
+use policy::spec::APPEARANCE_FILE;
+use saf::appearance::Appearance;
 use saf::network::{SafAutoencoder, SafInput};
 use serde::{Deserialize, Serialize};
 use tactile_io::payload::ContactThreshold;
@@ -32,6 +33,38 @@ pub fn stage1_checkpoint(path: &Path) -> Result<PathBuf, TrainError> {
         what: path.display().to_string(),
         detail: "no Stage 1 checkpoint (train one with `cargo xtask train --stage 1`)".into(),
     })
+}
+
+/// The appearance weights a Stage 1 run trains with: `model.appearance_weights`, an import folder
+/// (its `vae.safetensors`) or a safetensors file; `None` for `pixel_unshuffle`.
+fn configured_appearance(cfg: &Stage1Config) -> Result<Option<Vec<u8>>, TrainError> {
+    if cfg.model.appearance != "wan_vae" {
+        return Ok(None);
+    }
+    let given = Path::new(&cfg.model.appearance_weights);
+    let path = if given.is_dir() { given.join(pretrained::folder::VAE_FILE) } else { given.to_path_buf() };
+    std::fs::read(&path).map(Some).map_err(|source| TrainError::Io {
+        path,
+        op: "reading model.appearance_weights",
+        source,
+    })
+}
+
+/// The appearance encoder a Stage 1 checkpoint was trained with (`appearance` is its config's
+/// `model.appearance`), on `device`, with the weights it carries (`files/appearance.safetensors`).
+pub fn checkpoint_appearance(
+    ck: &Checkpoint,
+    appearance: &str,
+    device: &Device,
+) -> Result<(Appearance, Option<Vec<u8>>), TrainError> {
+    let bytes = match ck.file(APPEARANCE_FILE) {
+        Some(p) => Some(std::fs::read(&p).map_err(|source| TrainError::Io { path: p, op: "reading", source })?),
+        None => None,
+    };
+    let source = ck.dir.join(checkpoint::FILES_DIR).join(APPEARANCE_FILE).display().to_string();
+    let enc = Appearance::build(appearance, bytes.as_deref(), &source, device)
+        .map_err(|e| TrainError::Data { what: ck.dir.display().to_string(), detail: e.to_string() })?;
+    Ok((enc, bytes))
 }
 
 /// Mean Stage 1 loss terms over a set of frames (normalized units).
@@ -91,6 +124,7 @@ fn file_name(p: &Path) -> String {
 /// Mean loss terms of `model` (a validation copy on a plain device) over `frames`.
 pub fn held_out_loss(
     model: &SafAutoencoder,
+    appearance: &Appearance,
     data: &TactileDataset,
     frames: &[usize],
     weights: Stage1Weights,
@@ -99,7 +133,7 @@ pub fn held_out_loss(
     let mut sum = EvalLoss::default();
     for chunk in frames.chunks(64) {
         let batch = data.batch(chunk, device);
-        let (_, recon) = model.forward(&PixelUnshuffleEncoder, batch.input);
+        let (_, recon) = model.forward(appearance, batch.input);
         let pred = losses::objective::TactileRecon { force: recon.force, flow: recon.flow, wrench: recon.wrench };
         let t = stage1_loss(pred, batch.target, weights);
         let n = chunk.len() as f64;
@@ -140,6 +174,7 @@ pub struct StepOutput {
 #[allow(clippy::too_many_arguments)]
 pub fn train_step(
     workers: &Workers,
+    appearance: &Appearance,
     precision: Precision,
     model: SafAutoencoder,
     optim: &mut ModuleOptimizer,
@@ -156,7 +191,7 @@ pub fn train_step(
             let c = |x| to_compute(x, precision);
             let input =
                 SafInput { image: c(shard.input.image), force: c(shard.input.force), flow: c(shard.input.flow) };
-            let (_, recon) = replica.forward(&PixelUnshuffleEncoder, input);
+            let (_, recon) = replica.forward(appearance, input);
             let pred = losses::objective::TactileRecon {
                 force: to_f32(recon.force),
                 flow: to_f32(recon.flow),
@@ -238,6 +273,17 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
             detail: "no training frames after the split".into(),
         });
     }
+    // The frozen appearance encoder, on both devices: a resumed run takes the weights its
+    // checkpoint carries.
+    let appearance_bytes = match &resume_from {
+        Some(dir) => checkpoint_appearance(&Checkpoint::open(dir)?, &cfg.model.appearance, &opts.device)?.1,
+        None => configured_appearance(cfg)?,
+    };
+    let build = |device: &Device| {
+        Appearance::build(&cfg.model.appearance, appearance_bytes.as_deref(), &cfg.model.appearance_weights, device)
+            .map_err(|e| TrainError::Data { what: "model.appearance_weights".into(), detail: e.to_string() })
+    };
+    let (appearance_train, appearance_eval) = (build(&opts.device.clone().autodiff())?, build(&opts.device)?);
     claim_run_dir(&run_dir, opts)?;
     std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(|source| TrainError::Io {
         path: run_dir.join("config.toml"),
@@ -266,7 +312,9 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     let mut eval_log = MetricsLog::open(&run_dir, "eval", &EVAL_COLUMNS, resume_after)?;
     let (eval_frames, evaluated_on) =
         if held_frames.is_empty() { (&train_frames, "training") } else { (&held_frames, "held-out") };
-    let eval_now = |model: &SafAutoencoder| held_out_loss(&model.valid(), &data, eval_frames, weights, &opts.device);
+    let eval_now = |model: &SafAutoencoder| {
+        held_out_loss(&model.valid(), &appearance_eval, &data, eval_frames, weights, &opts.device)
+    };
 
     if step == 0 {
         let e = eval_now(&model);
@@ -276,7 +324,9 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         let mut info = CheckpointInfo::new("stage1", step, step / steps_per_epoch);
         info.extra = serde_json::json!({ "split": split, "held_out_loss": last, "total_steps": total });
         let bytes = optim.into_bytes().map_err(crate::caused("optimizer state"))?;
-        Ok::<_, TrainError>(ckpts.save(&info, model, &config_toml, &stats, Some(&bytes), cfg.train.keep_checkpoints)?)
+        let files: Vec<(&str, &[u8])> = appearance_bytes.iter().map(|b| (APPEARANCE_FILE, b.as_slice())).collect();
+        let keep = cfg.train.keep_checkpoints;
+        Ok::<_, TrainError>(ckpts.save_with_files(&info, model, &config_toml, &stats, Some(&bytes), keep, &files)?)
     };
 
     let bar = progress_bar(opts.progress, total, "stage 1");
@@ -301,6 +351,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         let batch = data.batch(&idx, &ad);
         let (next, out) = train_step(
             &workers,
+            &appearance_train,
             precision,
             model,
             &mut optim,

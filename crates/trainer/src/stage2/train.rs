@@ -13,7 +13,7 @@ use burn::tensor::Device;
 use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
 use losses::objective::Stage2Weights;
 use mot_generator::config::MotConfig;
-use saf::appearance::{PixelUnshuffleEncoder, PooledUnshuffle};
+use saf::appearance::PooledUnshuffle;
 use saf::network::Reconstruct;
 use serde::{Deserialize, Serialize};
 use tactile_io::payload::ContactThreshold;
@@ -209,9 +209,9 @@ fn init_checkpoint(path: &Path, variant: &str, stage1_fnv64: &str) -> Result<(Pa
 }
 
 /// The import folder `train.init_from` names, refused unless it was made for `want`.
-fn imported_generator(path: &Path, want: &MotConfig) -> Result<pretrained::write::ImportedGenerator, TrainError> {
+fn imported_generator(path: &Path, want: &MotConfig) -> Result<pretrained::folder::ImportedGenerator, TrainError> {
     let what = format!("train.init_from {}", path.display());
-    let g = pretrained::write::ImportedGenerator::open(path)
+    let g = pretrained::folder::ImportedGenerator::open(path)
         .map_err(|e| TrainError::Data { what: what.clone(), detail: e.to_string() })?;
     let diff = g.differences(want);
     if !diff.is_empty() {
@@ -274,6 +274,9 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let plain = opts.device.clone();
     let ad = plain.clone().autodiff();
     let saf = init::with_path_ids(s1.load_weights(s1_cfg.saf().init_autoencoder(&plain))?);
+    // The frozen appearance encoder Stage 1 was trained with (its weights ride along in every
+    // checkpoint of this run, for the robot).
+    let (appearance, appearance_bytes) = crate::stage1::checkpoint_appearance(&s1, &s1_cfg.model.appearance, &plain)?;
     // `R_tac` is frozen in Stage 2: its folded form computes the same function about three times
     // cheaper (`SafDecoder::fold`).
     let decoder_eval = saf.decoder.fold();
@@ -284,7 +287,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     // weights instead; it must have been made for this run's generator.
     let (init, imported) = match cfg.train.init_from.as_str() {
         "" => (None, None),
-        p if pretrained::write::is_import(Path::new(p)) => (None, Some(imported_generator(Path::new(p), &mot_cfg)?)),
+        p if pretrained::folder::is_import(Path::new(p)) => (None, Some(imported_generator(Path::new(p), &mot_cfg)?)),
         p => (Some(init_checkpoint(Path::new(p), variant.name(), &s1.info.weights_fnv64)?), None),
     };
 
@@ -293,10 +296,14 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let video_encoder = PooledUnshuffle::new(cfg.model.video_pool).ok_or_else(|| {
         config::ConfigError::Invalid(format!("model.video_pool {}: expected 1, 2 or 4", cfg.model.video_pool))
     })?;
-    // The default 4 x 4 pool keeps the key caches were written under.
+    // The default 4 x 4 pool and appearance keep the key caches were written under.
+    let tag = match &appearance_bytes {
+        None => "pixel_unshuffle".to_string(),
+        Some(b) => format!("wan_vae-{:016x}", checkpoint::fnv64(b)),
+    };
     let key = match video_encoder.pool() {
-        4 => format!("{}-pixel_unshuffle-v1", s1.info.weights_fnv64),
-        p => format!("{}-pixel_unshuffle-v1-video-pool{p}", s1.info.weights_fnv64),
+        4 => format!("{}-{tag}-v1", s1.info.weights_fnv64),
+        p => format!("{}-{tag}-v1-video-pool{p}", s1.info.weights_fnv64),
     };
     let mut cache = LatentCache::open(&cfg.data.cache_dir, &key)?;
     let contact = ContactThreshold { force_n: cfg.data.contact_threshold_n };
@@ -307,7 +314,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let shards = cache.get_or_build_all(
         &episodes,
         threads,
-        |path| encode_episode(path, &stats, &saf.encoder, &PixelUnshuffleEncoder, &video_encoder, contact, &plain),
+        |path| encode_episode(path, &stats, &saf.encoder, &appearance, &video_encoder, contact, &plain),
         |status| {
             match status {
                 CacheStatus::Hit => hits += 1,
@@ -525,6 +532,9 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             None => Vec::new(),
         };
         let mut files: Vec<(&str, &[u8])> = vec![(policy::spec::STAGE1_WEIGHTS_FILE, s1_weights.as_slice())];
+        if let Some(a) = &appearance_bytes {
+            files.push((policy::spec::APPEARANCE_FILE, a.as_slice()));
+        }
         let keep = cfg.train.keep_checkpoints;
         let saved = match ema {
             Some(avg) => {
