@@ -524,18 +524,14 @@ impl PolicyRuntime {
             .map_err(|e| DeployError::Input { what: "joints".into(), source: e.into() })
     }
 
-    /// The history window of encoded latents, oldest first; at the episode start the first
-    /// frame repeats. Entries must be encoded.
+    /// The history window of encoded latents, oldest first, by the trainer's own rule
+    /// (`history::window_indices`: at the episode start the first frame repeats). The deque
+    /// holds the newest frames only, from the episode's first while it is younger than the
+    /// window, so the rule's indices are the deque's. Entries must be encoded.
     fn history_window(&self) -> Result<Vec<f32>, DeployError> {
         let g = self.geometry;
-        let z_dim = self.spec.saf.latent_dim;
-        let mut window: Vec<f32> = Vec::with_capacity(g.history * z_dim);
-        let pad = g.history.saturating_sub(self.history.len());
-        let first = self.latent(0)?;
-        for _ in 0..pad {
-            window.extend_from_slice(first);
-        }
-        for i in 0..self.history.len() {
+        let mut window: Vec<f32> = Vec::with_capacity(g.history * self.spec.saf.latent_dim);
+        for i in history::window_indices(self.history.len().saturating_sub(1), g.history) {
             window.extend_from_slice(self.latent(i)?);
         }
         Ok(window)
