@@ -301,9 +301,8 @@ impl ImportedGenerator {
         }
         let keep = |k: &str| want.tactile.is_some() || !k.starts_with("mixtures.tactile.");
         let mut tensors = ReferenceTensors::new();
-        for k in self.file.keys().filter(|k| keep(k)) {
-            let shape = self.file.get(k).map(|e| e.shape.clone()).unwrap_or_default();
-            tensors.insert(k.to_string(), (shape, self.file.read_f32(k)?));
+        for (k, e) in self.file.iter().filter(|(k, _)| keep(k)) {
+            tensors.insert(k.to_string(), (e.shape.clone(), self.file.read_f32(k)?));
         }
         let fresh: BTreeSet<String> = self.fresh.iter().filter(|k| keep(k)).cloned().collect();
         let source = self.dir.join(GENERATOR_FILE).display().to_string();

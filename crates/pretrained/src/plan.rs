@@ -230,23 +230,19 @@ impl ImportPlan {
         for (role, file) in &plan.files {
             let none = BTreeSet::new();
             let taken = used.get(role).unwrap_or(&none);
-            let unused: Vec<&str> = file.keys().filter(|k| !taken.contains(*k)).collect();
-            let video_replaced: Vec<&&str> = unused
-                .iter()
-                .filter(|k| {
-                    *role == Role::Action && k.starts_with("mixtures.video.") && plan.files.contains_key(&Role::Dit)
-                })
-                .collect();
+            // A FastWAM run's video expert is not a problem when a DiT replaces it.
+            let replaced = |k: &str| {
+                *role == Role::Action && k.starts_with("mixtures.video.") && plan.files.contains_key(&Role::Dit)
+            };
+            let (video_replaced, unexpected): (Vec<&str>, Vec<&str>) =
+                file.keys().filter(|k| !taken.contains(*k)).partition(|k| replaced(k));
             if !video_replaced.is_empty() {
                 skipped.push(format!(
                     "action: {} tensors of the FastWAM checkpoint's video expert (mixtures.video.*): the DiT given replaces them",
                     video_replaced.len()
                 ));
             }
-            for k in unused {
-                if *role == Role::Action && k.starts_with("mixtures.video.") && plan.files.contains_key(&Role::Dit) {
-                    continue;
-                }
+            for k in unexpected {
                 problems.push(format!("unexpected {}:{k}: nothing in the {preset} generator takes it", role.name()));
             }
         }

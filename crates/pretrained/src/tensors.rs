@@ -219,6 +219,11 @@ impl TensorFile {
         self.entries.keys().map(String::as_str)
     }
 
+    /// Names and tensors, sorted by name.
+    pub fn iter(&self) -> impl Iterator<Item = (&str, &Entry)> {
+        self.entries.iter().map(|(k, e)| (k.as_str(), e))
+    }
+
     /// The tensor called `key`.
     pub fn get(&self, key: &str) -> Option<&Entry> {
         self.entries.get(key)

@@ -29,6 +29,27 @@ fn episodes(dir: &Path) -> Vec<PathBuf> {
         .collect()
 }
 
+/// A two-step Stage 1 on `data` into `<tmp>/stage1`.
+fn stage1_config(tmp: &Path, data: &Path) -> Stage1Config {
+    let mut s1 = Stage1Config::smoke();
+    s1.data.dir = data.display().to_string();
+    s1.data.held_out_fraction = 0.5;
+    s1.train.max_steps = 2;
+    s1.output.dir = tmp.join("stage1").display().to_string();
+    s1
+}
+
+/// A Stage 2 smoke run on `s1`'s data and checkpoint, its cache in `<tmp>/cache`.
+fn stage2_config(tmp: &Path, s1: &Stage1Config) -> Stage2Config {
+    let mut c = Stage2Config::smoke();
+    c.data.dir = s1.data.dir.clone();
+    c.data.stage1 = s1.output.dir.clone();
+    c.data.cache_dir = tmp.join("cache").display().to_string();
+    c.data.held_out_fraction = 0.5;
+    c.data.chunk_stride = 8;
+    c
+}
+
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
@@ -39,19 +60,10 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
     let paths = episodes(&data);
-    let mut s1 = Stage1Config::smoke();
-    s1.data.dir = data.display().to_string();
-    s1.data.held_out_fraction = 0.5;
-    s1.train.max_steps = 2;
-    s1.output.dir = tmp.path().join("stage1").display().to_string();
+    let s1 = stage1_config(tmp.path(), &data);
     trainer::stage1::train(&s1, &RunOptions::quiet_cpu()).unwrap();
 
-    let mut c = Stage2Config::smoke();
-    c.data.dir = s1.data.dir.clone();
-    c.data.stage1 = s1.output.dir.clone();
-    c.data.cache_dir = tmp.path().join("cache").display().to_string();
-    c.data.held_out_fraction = 0.5;
-    c.data.chunk_stride = 8;
+    let mut c = stage2_config(tmp.path(), &s1);
     c.model.actions = "relative".into();
     c.model.proprio_lags = vec![3, 9];
     c.model.video_norm = "channel".into();
@@ -147,24 +159,20 @@ fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_rec
     assert!(max_abs(&targets, &recorded) <= 1e-5, "decoded targets vs recorded actions");
 }
 
-/// The paper's appearance branch: Stage 1 with the Wan2.2 VAE encoder (`model.appearance =
-/// "wan_vae"`, here the width-8 fixture's real-named weights), its weights carried by every
-/// checkpoint, Stage 2's teacher latents from it, and the deployed runtime encoding the robot's
-/// tactile images with the same weights as training did.
 fn fixture_weights() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../fixtures/wan-vae-encoder/weights.safetensors")
 }
 
 #[test]
+/// The paper's appearance branch: Stage 1 with the Wan2.2 VAE encoder (`model.appearance =
+/// "wan_vae"`, here the width-8 fixture's real-named weights), its weights carried by every
+/// checkpoint, Stage 2's teacher latents from it, and the deployed runtime encoding the robot's
+/// tactile images with the same weights as training did.
 fn the_wan_vae_appearance_encoder_travels_from_stage_1_to_the_robot() {
     let tmp = tempfile::tempdir().unwrap();
     let data = tmp.path().join("data");
     let paths = episodes(&data);
-    let mut s1 = Stage1Config::smoke();
-    s1.data.dir = data.display().to_string();
-    s1.data.held_out_fraction = 0.5;
-    s1.train.max_steps = 2;
-    s1.output.dir = tmp.path().join("stage1").display().to_string();
+    let mut s1 = stage1_config(tmp.path(), &data);
     s1.model.appearance = "wan_vae".into();
     // Without weights the run is refused under the key, before anything is written.
     let e = trainer::stage1::train(&s1, &RunOptions::quiet_cpu()).unwrap_err().to_string();
@@ -188,12 +196,7 @@ fn the_wan_vae_appearance_encoder_travels_from_stage_1_to_the_robot() {
     let rp = trainer::stage1::train(&plain, &RunOptions::quiet_cpu()).unwrap();
     assert_ne!(rp.last.total, r1.last.total, "the appearance encoder is in the loop");
 
-    let mut c = Stage2Config::smoke();
-    c.data.dir = s1.data.dir.clone();
-    c.data.stage1 = s1.output.dir.clone();
-    c.data.cache_dir = tmp.path().join("cache").display().to_string();
-    c.data.held_out_fraction = 0.5;
-    c.data.chunk_stride = 8;
+    let mut c = stage2_config(tmp.path(), &s1);
     c.train.max_steps = 1;
     c.output_dir = tmp.path().join("runs/{variant}").display().to_string();
     let report = train(&c, &RunOptions::quiet_cpu()).unwrap();

@@ -283,7 +283,8 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         Appearance::build(&cfg.model.appearance, appearance_bytes.as_deref(), &cfg.model.appearance_weights, device)
             .map_err(|e| TrainError::Data { what: "model.appearance_weights".into(), detail: e.to_string() })
     };
-    let (appearance_train, appearance_eval) = (build(&opts.device.clone().autodiff())?, build(&opts.device)?);
+    let ad = opts.device.clone().autodiff();
+    let (appearance_train, appearance_eval) = (build(&ad)?, build(&opts.device)?);
     claim_run_dir(&run_dir, opts)?;
     std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(|source| TrainError::Io {
         path: run_dir.join("config.toml"),
@@ -295,7 +296,6 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     }
 
     // Model and optimizer.
-    let ad = opts.device.clone().autodiff();
     let mut model = init::seeded(cfg.saf().init_autoencoder(&ad), cfg.train.seed)?;
     let mut optim = cfg.optim.adamw();
     let mut step = 0u64;
