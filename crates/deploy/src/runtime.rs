@@ -19,7 +19,7 @@ use policy::spec::STAGE1_WEIGHTS_FILE;
 use policy::{ChunkGeometry, PolicySpec, Stage2Model, Stage2Variant};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use saf::appearance::{Appearance, AppearanceEncoder, PooledUnshuffle};
+use saf::appearance::{Appearance, AppearanceEncoder, VideoEncoder};
 use saf::network::{SafDecoder, SafEncoder};
 use tactile_io::payload::{Action, N_JOINTS, Observation, Timestamp};
 use tactile_io::stats::{DatasetStats, Quantity};
@@ -117,8 +117,8 @@ pub struct PolicyRuntime {
     encoder: SafEncoder,
     decoder: SafDecoder,
     appearance: Appearance,
-    /// The camera pair's encoder (`PolicySpec::video_pool`).
-    video_encoder: PooledUnshuffle,
+    /// The camera pair's encoder (`PolicySpec::video_encoder`, `PolicySpec::video_pool`).
+    video_encoder: VideoEncoder,
     stats: DatasetStats,
     geometry: ChunkGeometry,
     schedule: Schedule,
@@ -156,15 +156,21 @@ impl PolicyRuntime {
         let variant: Stage2Variant =
             spec.variant.parse().map_err(|source| DeployError::Variant { path: info.clone(), source })?;
         let mot = spec.mot_config().map_err(spec_err)?;
-        let video_encoder = spec.video_encoder().map_err(spec_err)?;
-        // The frozen appearance encoder Stage 1 was trained with; the Wan2.2 VAE's weights travel
-        // in the checkpoint (`files/appearance.safetensors`).
-        let appearance_file = ck.file(policy::spec::APPEARANCE_FILE);
-        let appearance_bytes = match &appearance_file {
-            Some(p) => Some(std::fs::read(p).map_err(|source| DeployError::Read { path: p.clone(), source })?),
-            None => None,
+        // The frozen encoders' weights travel in the checkpoint where they have any (the Wan2.2
+        // VAE: `files/video_encoder.safetensors` for the cameras, `files/appearance.safetensors`
+        // for the tactile appearance branch Stage 1 was trained with).
+        let attached = |name: &str| -> Result<(Option<Vec<u8>>, PathBuf), DeployError> {
+            let bytes = match ck.file(name) {
+                Some(p) => Some(std::fs::read(&p).map_err(|source| DeployError::Read { path: p.clone(), source })?),
+                None => None,
+            };
+            Ok((bytes, dir.join(checkpoint::FILES_DIR).join(name)))
         };
-        let appearance_name = dir.join(checkpoint::FILES_DIR).join(policy::spec::APPEARANCE_FILE);
+        let (video_bytes, video_name) = attached(policy::spec::VIDEO_ENCODER_FILE)?;
+        let video_encoder = spec
+            .build_video_encoder(video_bytes.as_deref(), &video_name.display().to_string(), device)
+            .map_err(spec_err)?;
+        let (appearance_bytes, appearance_name) = attached(policy::spec::APPEARANCE_FILE)?;
         let appearance = Appearance::build(
             &spec.appearance,
             appearance_bytes.as_deref(),

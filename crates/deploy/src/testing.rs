@@ -46,6 +46,7 @@ pub fn write_untrained_policy(
         video_norm: policy::VideoNorm::identity(),
         geometry: policy::ChunkGeometry::paper(),
         video_pool: 4,
+        video_encoder: "pixel_unshuffle".into(),
     };
     let model = Stage2Model::new(mot, variant, spec.text_len, device);
     let mut info = CheckpointInfo::new("stage2", 0, 0);

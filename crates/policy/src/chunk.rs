@@ -3,6 +3,8 @@
 //!
 //! For a chunk starting at frame `t0` of an `n`-frame episode:
 //! - video: frames `t0, t0 + 4, ..., t0 + 32` (33 frames subsampled by 4 -> 9), frame 0 the anchor;
+//!   a causal video encoder (the Wan2.2 VAE) reads the whole clip `t0 ..= t0 + 32` instead
+//!   ([`ChunkGeometry::clip`]) and maps it to the same 9 latents;
 //! - tactile: `t0 .. t0 + 32` (33 steps: the anchor `T0` and 32 futures);
 //! - actions: `t0 .. t0 + 31` (32 steps) with `is_pad` set past the episode's end;
 //! - history: the 32 frames `t0 - 31 ..= t0` (the current one last);
@@ -101,6 +103,26 @@ impl ChunkGeometry {
     pub fn starts(&self, n: usize, stride: usize) -> Vec<usize> {
         (0..n).step_by(stride.max(1)).collect()
     }
+
+    /// [`Self::starts`] and, besides, every one of the first `dense` frames, ascending.
+    pub fn starts_with_dense(&self, n: usize, stride: usize, dense: usize) -> Vec<usize> {
+        let mut starts = self.starts(n, stride);
+        starts.extend(0..dense.min(n));
+        starts.sort_unstable();
+        starts.dedup();
+        starts
+    }
+
+    /// Frames of the clip `t0 ..= t0 + (video_frames - 1) video_stride` that a causal video
+    /// encoder reads for the chunk at `t0` (past the episode end, the last frame repeats, as
+    /// for the subsampled frames); empty when `t0 >= n`.
+    pub fn clip(&self, t0: usize, n: usize) -> Vec<usize> {
+        if t0 >= n {
+            return Vec::new();
+        }
+        let len = (self.video_frames - 1) * self.video_stride + 1;
+        (t0..t0 + len).map(|i| i.min(n - 1)).collect()
+    }
 }
 
 #[cfg(test)]
@@ -116,6 +138,20 @@ mod tests {
         assert_eq!(c.action, (40..72).collect::<Vec<_>>());
         assert!(c.action_is_pad.iter().all(|p| !p));
         assert_eq!(c.history, (9..=40).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn a_clip_holds_every_frame_the_subsampled_video_spans() {
+        let g = ChunkGeometry::paper();
+        let clip = g.clip(40, 200);
+        assert_eq!(clip, (40..=72).collect::<Vec<_>>());
+        let ix = g.indices(40, 200).unwrap();
+        assert!(ix.video.iter().enumerate().all(|(k, &f)| clip[4 * k] == f), "every 4th clip frame is a video frame");
+        let end = g.clip(90, 100);
+        assert_eq!((end.len(), end[9], end[10], end[32]), (33, 99, 99, 99));
+        assert!(g.clip(100, 100).is_empty());
+        assert_eq!(g.starts_with_dense(20, 8, 3), [0, 1, 2, 8, 16]);
+        assert_eq!(g.starts_with_dense(2, 8, 5), [0, 1]);
     }
 
     #[test]

@@ -19,6 +19,12 @@ pub const STAGE1_WEIGHTS_FILE: &str = "stage1.safetensors";
 /// parameter-free `pixel_unshuffle`.
 pub const APPEARANCE_FILE: &str = "appearance.safetensors";
 
+/// The camera pair's video encoder weights (the Wan2.2 VAE, safetensors under its reference
+/// names) that a policy checkpoint trained with `model.video_encoder = "wan_vae"` carries among
+/// its attached files: the latent cache and the deployed runtime encode camera images with these
+/// bytes. Absent for the parameter-free `pixel_unshuffle`.
+pub const VIDEO_ENCODER_FILE: &str = "video_encoder.safetensors";
+
 /// The file attached to a policy checkpoint that holds its trained weights when the main
 /// weights are their moving average (the trainer's `train.ema_decay`); `--resume` trains on it.
 pub const RAW_WEIGHTS_FILE: &str = "raw_weights.safetensors";
@@ -119,10 +125,20 @@ pub struct PolicySpec {
     /// Stage 1's encoder whatever this is.
     #[serde(default = "default_video_pool")]
     pub video_pool: usize,
+    /// The camera pair's video encoder ([`saf::appearance::VideoEncoder`]): `pixel_unshuffle`
+    /// (frame by frame, with [`PolicySpec::video_pool`]) or `wan_vae` (the Wan2.2 VAE, causal
+    /// over each chunk's 33 frames; its weights are [`VIDEO_ENCODER_FILE`]);
+    /// `pixel_unshuffle` in checkpoints written before it was recorded.
+    #[serde(default = "default_video_encoder")]
+    pub video_encoder: String,
 }
 
 fn default_video_pool() -> usize {
     4
+}
+
+fn default_video_encoder() -> String {
+    "pixel_unshuffle".into()
 }
 
 impl PolicySpec {
@@ -144,14 +160,42 @@ impl PolicySpec {
             cfg.action.ffn = ffn;
         }
         cfg.proprio_dim = self.proprio.dim();
-        cfg.video.io_dim = saf::appearance::AppearanceEncoder::channels(&self.video_encoder()?);
+        cfg.video.io_dim = self.video_channels()?;
         cfg.validate()?;
         Ok(cfg)
     }
 
-    /// The camera pair's appearance encoder ([`PolicySpec::video_pool`]).
-    pub fn video_encoder(&self) -> Result<saf::appearance::PooledUnshuffle, SpecError> {
-        saf::appearance::PooledUnshuffle::new(self.video_pool).ok_or(SpecError::VideoPool(self.video_pool))
+    /// Channels of the camera pair's video latent: the pool's for `pixel_unshuffle`, the VAE's
+    /// 48 for `wan_vae`.
+    pub fn video_channels(&self) -> Result<usize, SpecError> {
+        use saf::appearance::AppearanceEncoder;
+        match self.video_encoder.as_str() {
+            "pixel_unshuffle" => saf::appearance::PooledUnshuffle::new(self.video_pool)
+                .map(|p| p.channels())
+                .ok_or(SpecError::VideoPool(self.video_pool)),
+            "wan_vae" => Ok(saf::wan_vae::LATENT_MEAN.len()),
+            other => Err(SpecError::VideoEncoder {
+                name: other.into(),
+                source: saf::wan_vae::WanVaeError::Config(format!(
+                    "expected one of {}",
+                    saf::appearance::VideoEncoder::NAMES.join(", ")
+                )),
+            }),
+        }
+    }
+
+    /// The camera pair's video encoder ([`PolicySpec::video_encoder`], [`PolicySpec::video_pool`]);
+    /// `weights` are the bytes of [`VIDEO_ENCODER_FILE`] where the checkpoint carries it, named
+    /// `source` in errors.
+    pub fn build_video_encoder(
+        &self,
+        weights: Option<&[u8]>,
+        source: &str,
+        device: &burn::tensor::Device,
+    ) -> Result<saf::appearance::VideoEncoder, SpecError> {
+        self.video_channels()?;
+        saf::appearance::VideoEncoder::build(&self.video_encoder, self.video_pool, weights, source, device)
+            .map_err(|source| SpecError::VideoEncoder { name: self.video_encoder.clone(), source })
     }
 
     /// The spec inside a checkpoint's `extra` object, or why it is not there.
@@ -188,6 +232,16 @@ pub enum SpecError {
     /// The recorded video pool is not one the appearance encoder has.
     #[error("video_pool {0}: expected 1, 2 or 4")]
     VideoPool(usize),
+    /// The recorded video encoder cannot be built (an unknown name, or the VAE's weights missing
+    /// or unreadable).
+    #[error("video_encoder {name:?}: {source}")]
+    VideoEncoder {
+        /// The recorded name.
+        name: String,
+        /// Why.
+        #[source]
+        source: saf::wan_vae::WanVaeError,
+    },
 }
 
 #[cfg(test)]
@@ -214,6 +268,7 @@ mod tests {
             video_norm: crate::VideoNorm { mean: vec![0.4; 48], std: vec![0.2; 48] },
             geometry: crate::ChunkGeometry { action_horizon: 16, ..crate::ChunkGeometry::paper() },
             video_pool: 2,
+            video_encoder: "pixel_unshuffle".into(),
         };
         let extra = serde_json::json!({ "variant": "tacwam", EXTRA_KEY: spec });
         assert_eq!(PolicySpec::from_extra(&extra).unwrap(), spec);
@@ -226,6 +281,7 @@ mod tests {
         old.as_object_mut().unwrap().remove("video_norm");
         old.as_object_mut().unwrap().remove("geometry");
         old.as_object_mut().unwrap().remove("video_pool");
+        old.as_object_mut().unwrap().remove("video_encoder");
         let old = PolicySpec::from_extra(&serde_json::json!({ EXTRA_KEY: old })).unwrap();
         assert_eq!(old.video_latent, None);
         assert!(old.video_norm.is_identity(), "no recorded normalization: the latents as encoded");
@@ -234,7 +290,15 @@ mod tests {
         assert_eq!(old.proprio, crate::ProprioEncoding::position());
         assert_eq!(old.mot_config().unwrap().action.hidden, 64, "no recorded widths: the preset's");
         assert_eq!(old.mot_config().unwrap().video.io_dim, 48, "no recorded pool: the default's 48 channels");
+        assert_eq!(old.video_encoder, "pixel_unshuffle", "no recorded encoder: frame by frame");
         assert_eq!(spec.mot_config().unwrap().video.io_dim, 192, "a 2 x 2 pool: 192 channels");
+        let vae = PolicySpec { video_encoder: "wan_vae".into(), ..spec.clone() };
+        assert_eq!(vae.mot_config().unwrap().video.io_dim, 48, "the VAE's 48 channels, whatever the pool");
+        let device = burn::tensor::Device::flex();
+        let e = vae.build_video_encoder(None, "files/video_encoder.safetensors", &device).unwrap_err().to_string();
+        assert!(e.contains("video_encoder.safetensors") && e.contains("wan_vae"), "{e}");
+        let odd = PolicySpec { video_encoder: "vqgan".into(), ..spec.clone() };
+        assert!(odd.mot_config().unwrap_err().to_string().contains("vqgan"));
         assert_eq!(spec.mot_config().unwrap().proprio_dim, 14);
         let action = spec.mot_config().unwrap().action;
         assert_eq!(

@@ -218,3 +218,119 @@ impl AppearanceEncoder for Appearance {
         }
     }
 }
+
+/// The camera pair's video encoder a Stage 2 config names (`model.video_encoder`): the
+/// parameter-free pixel unshuffle with its pool, or the Wan2.2 VAE with its weights. What the
+/// latent cache, the checkpoint's `PolicySpec` and the deployed runtime build, so the three use
+/// one encoder.
+///
+/// The two differ in how a chunk's video latents come about (SPEC 4.3): the pixel unshuffle
+/// encodes each of the subsampled frames `t0, t0 + 4, ..., t0 + 32` on its own, the VAE encodes
+/// the 33 frames `t0 ..= t0 + 32` causally into 9 latents ([`VideoEncoder::encode_clip`]). In both,
+/// latent 0 is frame `t0` alone: the anchor a robot encodes from its current images
+/// ([`AppearanceEncoder::encode`]).
+///
+/// ```
+/// use saf::appearance::{AppearanceEncoder, VideoEncoder};
+/// let device = burn::tensor::Device::flex();
+/// let enc = VideoEncoder::build("pixel_unshuffle", 2, None, "model.video_weights", &device).unwrap();
+/// assert_eq!((enc.name(), enc.channels(), enc.is_causal()), ("pixel_unshuffle", 192, false));
+/// let e = VideoEncoder::build("wan_vae", 4, None, "model.video_weights", &device).unwrap_err();
+/// assert!(e.to_string().contains("model.video_weights"));
+/// ```
+#[derive(Clone, Debug)]
+pub enum VideoEncoder {
+    /// [`PooledUnshuffle`] (`pixel_unshuffle`), frame by frame.
+    Pooled(PooledUnshuffle),
+    /// The Wan2.2 VAE (`wan_vae`), causal over a chunk's frames.
+    WanVae(Box<crate::wan_vae::WanVaeEncoder>),
+}
+
+impl VideoEncoder {
+    /// Names accepted by [`VideoEncoder::build`].
+    pub const NAMES: [&'static str; 2] = ["pixel_unshuffle", "wan_vae"];
+
+    /// The encoder called `name`: `pixel_unshuffle` with the average `pool` (1, 2 or 4), or
+    /// `wan_vae` with `weights` (safetensors bytes of a Wan2.2 VAE state dict, named `source`
+    /// in errors; `pool` does not apply).
+    pub fn build(
+        name: &str,
+        pool: usize,
+        weights: Option<&[u8]>,
+        source: &str,
+        device: &burn::tensor::Device,
+    ) -> Result<Self, crate::wan_vae::WanVaeError> {
+        use crate::wan_vae::{WanVaeEncoder, WanVaeError};
+        match (name, weights) {
+            ("pixel_unshuffle", _) => PooledUnshuffle::new(pool)
+                .map(Self::Pooled)
+                .ok_or_else(|| WanVaeError::Config(format!("{source}: video pool {pool}: expected 1, 2 or 4"))),
+            ("wan_vae", Some(bytes)) => Ok(Self::WanVae(Box::new(WanVaeEncoder::load(bytes, source, device)?))),
+            ("wan_vae", None) => Err(WanVaeError::Config(format!("{source}: wan_vae needs the VAE's weights"))),
+            (other, _) => {
+                Err(WanVaeError::Config(format!("video encoder {other:?}: expected one of {}", Self::NAMES.join(", "))))
+            }
+        }
+    }
+
+    /// The config name.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Pooled(_) => "pixel_unshuffle",
+            Self::WanVae(_) => "wan_vae",
+        }
+    }
+
+    /// True when a chunk's latents come from its whole clip of frames ([`Self::encode_clip`])
+    /// rather than from each subsampled frame on its own.
+    pub fn is_causal(&self) -> bool {
+        matches!(self, Self::WanVae(_))
+    }
+
+    /// Frames per latent frame of the causal encoder (4 for the VAE); 1 for frame-by-frame.
+    pub fn temporal_factor(&self) -> usize {
+        match self {
+            Self::Pooled(_) => 1,
+            Self::WanVae(e) => e.config().temporal_factor(),
+        }
+    }
+
+    /// Latents `[B, C, F, H / 16, W / 16]` of clips `[B, 3, T, H, W]` in `[0, 1]`: the VAE maps
+    /// `T = 4 (F - 1) + 1` frames causally (frame 0 on its own); frame by frame, every frame
+    /// gives its own latent (`F = T`).
+    pub fn encode_clip(&self, clip: Tensor<5>) -> Result<Tensor<5>, crate::wan_vae::WanVaeError> {
+        let [b, c, t, h, w] = clip.dims();
+        match self {
+            Self::WanVae(e) => e.encode(clip.mul_scalar(2.0).sub_scalar(1.0)),
+            Self::Pooled(p) => {
+                let frames = clip.swap_dims(1, 2).reshape([b * t, c, h, w]);
+                let z = p.encode(frames);
+                let [_, zc, zh, zw] = z.dims();
+                Ok(z.reshape([b, t, zc, zh, zw]).swap_dims(1, 2))
+            }
+        }
+    }
+}
+
+impl AppearanceEncoder for VideoEncoder {
+    fn channels(&self) -> usize {
+        match self {
+            Self::Pooled(p) => p.channels(),
+            Self::WanVae(e) => AppearanceEncoder::channels(e.as_ref()),
+        }
+    }
+
+    fn factor(&self) -> usize {
+        match self {
+            Self::Pooled(p) => p.factor(),
+            Self::WanVae(e) => AppearanceEncoder::factor(e.as_ref()),
+        }
+    }
+
+    fn encode(&self, image: Tensor<4>) -> Tensor<4> {
+        match self {
+            Self::Pooled(p) => p.encode(image),
+            Self::WanVae(e) => AppearanceEncoder::encode(e.as_ref(), image),
+        }
+    }
+}

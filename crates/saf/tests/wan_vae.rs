@@ -187,3 +187,52 @@ fn the_weight_table_is_the_references_and_the_real_width_is_160() {
     assert_eq!(small, 465_960);
     assert!(params > 100_000_000, "{params}");
 }
+
+#[test]
+/// The camera pair's video encoder: the VAE maps a 9-frame clip in `[0, 1]` causally to 3
+/// latents whose first is frame 0 alone (what a robot encodes from its current images) and
+/// whose later ones see the frames before them; the pixel unshuffle encodes each frame alone.
+fn a_clips_first_latent_is_its_first_frame_alone_and_later_latents_are_causal() {
+    use saf::appearance::{AppearanceEncoder, VideoEncoder};
+    let device = Device::flex();
+    let enc = VideoEncoder::build("wan_vae", 4, Some(&fixture("weights.safetensors")), "fixture", &device).unwrap();
+    assert!(enc.is_causal() && enc.temporal_factor() == 4 && enc.channels() == 48);
+    let n = 3 * 9 * 32 * 48;
+    let pixels: Vec<f32> = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 1000.0).collect();
+    let clip = Tensor::<5>::from_data(TensorData::new(pixels.clone(), [1, 3, 9, 32, 48]), &device);
+    let (dims, z) = values(enc.encode_clip(clip.clone()).unwrap());
+    assert_eq!(dims, [1, 48, 3, 2, 3]);
+    let frame0 = clip.clone().narrow(2, 0, 1).reshape([1, 3, 32, 48]);
+    let alone = enc.encode(frame0).into_data().convert::<f32>().try_into_vec::<f32>().unwrap();
+    let first: Vec<f32> = (0..48).flat_map(|c| z[c * 18..c * 18 + 6].to_vec()).collect();
+    assert!(max_abs(&first, &alone) <= 1e-5, "latent 0 = frame 0 alone: {}", max_abs(&first, &alone));
+    // Changing frame 8 changes latent 2 only; changing frame 1 changes latents 1 and 2.
+    let perturbed = |frame: usize| {
+        let mut p = pixels.clone();
+        for c in 0..3 {
+            let base = (c * 9 + frame) * 32 * 48;
+            p[base..base + 32 * 48].iter_mut().for_each(|v| *v = 1.0 - *v);
+        }
+        values(enc.encode_clip(Tensor::from_data(TensorData::new(p, [1, 3, 9, 32, 48]), &device)).unwrap()).1
+    };
+    let changed = |z2: &[f32]| -> Vec<bool> {
+        (0..3)
+            .map(|f| (0..48).any(|c| (0..6).any(|j| (z[c * 18 + f * 6 + j] - z2[c * 18 + f * 6 + j]).abs() > 1e-6)))
+            .collect()
+    };
+    assert_eq!(changed(&perturbed(8)), [false, false, true]);
+    assert_eq!(changed(&perturbed(1)), [false, true, true]);
+    // A clip the VAE cannot map (not 4 n + 1 frames) is an error, not a panic.
+    assert!(enc.encode_clip(clip.narrow(2, 0, 8)).is_err());
+
+    let pooled = VideoEncoder::build("pixel_unshuffle", 4, None, "cfg", &device).unwrap();
+    let clip = Tensor::<5>::from_data(TensorData::new(pixels, [1, 3, 9, 32, 48]), &device);
+    let (dims, z) = values(pooled.encode_clip(clip.clone()).unwrap());
+    assert_eq!(dims, [1, 48, 9, 2, 3], "frame by frame: one latent per frame");
+    let frame5 = clip.narrow(2, 5, 1).reshape([1, 3, 32, 48]);
+    let alone = pooled.encode(frame5).into_data().convert::<f32>().try_into_vec::<f32>().unwrap();
+    let fifth: Vec<f32> = (0..48).flat_map(|c| z[c * 54 + 5 * 6..c * 54 + 6 * 6].to_vec()).collect();
+    assert_eq!(fifth, alone);
+    let e = VideoEncoder::build("vqgan", 4, None, "model.video_encoder", &device).unwrap_err().to_string();
+    assert!(e.contains("vqgan") && e.contains("wan_vae"), "{e}");
+}

@@ -18,7 +18,7 @@ use burn::module::Module;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use losses::objective::Stage2Weights;
 use mot_generator::config::MotConfig;
-use saf::appearance::PixelUnshuffleEncoder;
+use saf::appearance::{PixelUnshuffleEncoder, PooledUnshuffle, VideoEncoder};
 use tactile_io::demo::DemoConfig;
 use tactile_io::episode::{EpisodeWriter, SyncConfig, WriterConfig};
 use tactile_io::payload::{ContactThreshold, EpisodeOutcome};
@@ -27,7 +27,7 @@ use trainer::parallel::Workers;
 use trainer::precision::Precision;
 use trainer::stage2::chunk::ChunkGeometry;
 use trainer::stage2::data::{EpisodeLatents, Stage2Dataset};
-use trainer::stage2::encode::encode_episode;
+use trainer::stage2::encode::{VideoSource, encode_episode};
 use trainer::stage2::objective::{Stage2Model, draw_noise};
 use trainer::stage2::{Stage2Config, Stage2Variant};
 use trainer::stage2::{action_gradients, batch_gradients};
@@ -49,16 +49,10 @@ fn bench(c: &mut Criterion) {
     // Frozen, as Stage 2 trains it, and folded, as Stage 2 runs it.
     let decoder = saf.init_decoder(&ad).freeze();
     let folded = decoder.fold();
+    let video = VideoEncoder::Pooled(PooledUnshuffle::DEFAULT);
     let encode = || {
-        encode_episode(
-            &path,
-            &stats,
-            &encoder,
-            &PixelUnshuffleEncoder,
-            &PixelUnshuffleEncoder,
-            ContactThreshold::default(),
-            &plain,
-        )
+        let source = VideoSource { encoder: &video, clips: None };
+        encode_episode(&path, &stats, &encoder, &PixelUnshuffleEncoder, source, ContactThreshold::default(), &plain)
     };
     let shard = encode().expect("encode");
     let cfg = Stage2Config::cpu();

@@ -228,3 +228,81 @@ fn the_wan_vae_appearance_encoder_travels_from_stage_1_to_the_robot() {
     let e = PolicyRuntime::load(&report.checkpoint, &device, RuntimeOptions::default()).err().unwrap().to_string();
     assert!(e.contains("appearance.safetensors") && e.contains("wan_vae"), "{e}");
 }
+
+#[test]
+/// The paper's video path: Stage 2 with the Wan2.2 VAE as the camera pair's encoder
+/// (`model.video_encoder = "wan_vae"`, the width-8 fixture's real-named weights): the cache holds
+/// one causal clip of 9 latents per chunk start (33 frames each), the policy checkpoint carries
+/// the VAE's weights, and the robot's anchor (its current camera pair alone) equals the trainer's
+/// frame-0 latent of the chunk starting at that frame.
+fn the_wan_vae_video_encoder_trains_on_causal_clips_and_the_robot_encodes_the_same_anchor() {
+    let tmp = tempfile::tempdir().unwrap();
+    let data = tmp.path().join("data");
+    let paths = episodes(&data);
+    let s1 = stage1_config(tmp.path(), &data);
+    trainer::stage1::train(&s1, &RunOptions::quiet_cpu()).unwrap();
+
+    let mut c = stage2_config(tmp.path(), &s1);
+    c.train.max_steps = 1;
+    c.model.video_norm = "channel".into();
+    c.output_dir = tmp.path().join("runs/{variant}").display().to_string();
+    c.model.video_encoder = "wan_vae".into();
+    let e = train(&c, &RunOptions::quiet_cpu()).unwrap_err().to_string();
+    assert!(e.contains("model.video_weights"), "{e}");
+    c.model.video_weights = fixture_weights().display().to_string();
+    let report = train(&c, &RunOptions::quiet_cpu()).unwrap();
+    let fixture = std::fs::read(fixture_weights()).unwrap();
+    let carried = report.checkpoint.join(checkpoint::FILES_DIR).join(policy::spec::VIDEO_ENCODER_FILE);
+    assert_eq!(std::fs::read(&carried).unwrap(), fixture, "the policy carries the VAE's weights");
+    assert!(!report.checkpoint.join(checkpoint::FILES_DIR).join(policy::spec::APPEARANCE_FILE).exists());
+
+    let device = backend::cpu();
+    let mut rt = PolicyRuntime::load(&report.checkpoint, &device, RuntimeOptions::default()).unwrap();
+    assert_eq!(rt.spec().video_encoder, "wan_vae");
+    let norm = rt.spec().video_norm.clone();
+    assert_eq!(norm.mean.len(), 48);
+    let s1_ck = checkpoint::Checkpoint::open(&rt.spec().stage1_checkpoint).unwrap();
+    let key = format!(
+        "{}-pixel_unshuffle-v1-video-wan_vae-{:016x}-clips-s8-d0",
+        s1_ck.info.weights_fnv64,
+        checkpoint::fnv64(&fixture)
+    );
+    let mut cache = LatentCache::open(&c.data.cache_dir, &key).unwrap();
+    let (shard, _) = cache.get_or_build(&paths[0], || panic!("training cached every episode")).unwrap();
+    assert_eq!(shard.get("video_starts").unwrap().1, [0.0, 8.0, 16.0, 24.0, 32.0, 40.0]);
+    assert_eq!(shard.get("video_clips").unwrap().0, [6, 48, 9, 4, 8]);
+    let ep = EpisodeLatents::from_shard(shard, "episode 0").unwrap();
+    let ds = Stage2Dataset::new(vec![ep], ChunkGeometry::paper(), 8).with_video_norm(norm).unwrap();
+    ds.check_video().unwrap();
+    // Chunks the cache was not built for are refused, not filled with another chunk's clip.
+    let dense = ds.clone().with_dense_start(3);
+    let e = dense.check_video().unwrap_err().to_string();
+    assert!(e.contains("no video clip for the chunk at frame 1"), "{e}");
+
+    let reader = EpisodeReader::open(&paths[0]).unwrap();
+    rt.reset(&reader.index().meta.prompt).unwrap();
+    let mut checked = 0;
+    for (t, f) in reader.frames(SyncConfig::default()).unwrap().map(|f| f.unwrap()).enumerate() {
+        let obs = f.observation();
+        rt.observe(&obs).unwrap();
+        if t % 8 != 0 {
+            continue;
+        }
+        let a = rt.anchor_inputs(&obs).unwrap();
+        let plane = a.video_dims[1] * a.video_dims[2];
+        let sample = ds.samples.iter().position(|s| *s == (0, t)).unwrap();
+        let v = ds.batch(&[sample], &device).video.into_data().convert::<f32>().try_into_vec::<f32>().unwrap();
+        let anchor: Vec<f32> = (0..48).flat_map(|ch| v[ch * 9 * plane..][..plane].to_vec()).collect();
+        assert!(max_abs(&a.video, &anchor) <= 1e-4, "the anchor of the chunk at frame {t}");
+        // Later latents of the clip are not the subsampled frames encoded alone.
+        let later: Vec<f32> = (0..48).flat_map(|ch| v[ch * 9 * plane + plane..][..plane].to_vec()).collect();
+        assert!(max_abs(&later, &anchor) > 1e-3);
+        checked += 1;
+    }
+    assert_eq!(checked, 6);
+
+    // A policy whose VAE weights were removed is refused, naming the file.
+    std::fs::remove_file(&carried).unwrap();
+    let e = PolicyRuntime::load(&report.checkpoint, &device, RuntimeOptions::default()).err().unwrap().to_string();
+    assert!(e.contains("video_encoder.safetensors") && e.contains("wan_vae"), "{e}");
+}

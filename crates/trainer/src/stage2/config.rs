@@ -64,10 +64,25 @@ pub struct Stage2Model {
     /// in the checkpoint's `PolicySpec`.
     #[serde(default = "spec_video_pool")]
     pub video_pool: usize,
+    /// The camera pair's video encoder (`saf::appearance::VideoEncoder`): `pixel_unshuffle`
+    /// (the default, parameter-free: each of a chunk's 9 subsampled frames on its own, with
+    /// `model.video_pool`) or `wan_vae` (the Wan2.2 VAE: the chunk's 33 frames causally to 9
+    /// latents, SPEC 4.3; weights from `model.video_weights`). Recorded in the checkpoint's
+    /// `PolicySpec`; the VAE's weights ride in every policy checkpoint.
+    #[serde(default = "default_video_encoder")]
+    pub video_encoder: String,
+    /// The VAE's weights for `video_encoder = "wan_vae"`: an import folder
+    /// (`cargo xtask import-weights --vae`, its `vae.safetensors`) or a Wan2.2 VAE safetensors.
+    #[serde(default)]
+    pub video_weights: String,
 }
 
 fn spec_video_pool() -> usize {
     4
+}
+
+fn default_video_encoder() -> String {
+    "pixel_unshuffle".into()
 }
 
 fn default_gripper_knee_mm() -> f32 {
@@ -219,6 +234,8 @@ impl Stage2Config {
                 action_width: Vec::new(),
                 video_norm: no_video_norm(),
                 video_pool: spec_video_pool(),
+                video_encoder: default_video_encoder(),
+                video_weights: String::new(),
             },
             loss: Stage2Loss {
                 video: 1.0,
@@ -266,6 +283,8 @@ impl Stage2Config {
             action_width: Vec::new(),
             video_norm: no_video_norm(),
             video_pool: spec_video_pool(),
+            video_encoder: default_video_encoder(),
+            video_weights: String::new(),
         };
         c.data.chunk_stride = 4;
         c.loss.decoded_steps = 4;
@@ -338,11 +357,10 @@ impl Stage2Config {
 
     /// The generator this config builds, before any data is read: `model.preset`'s widths,
     /// `model.action_width`, the proprio token's width from `model.proprio_lags`, the video
-    /// expert's input channels from `model.video_pool`, and no tactile expert for variants
-    /// without touch. What `cargo xtask import-weights --preset` imports into.
+    /// expert's input channels from `model.video_encoder` and `model.video_pool`, and no tactile
+    /// expert for variants without touch. What `cargo xtask import-weights --preset` imports into.
     pub fn generator_config(&self) -> Result<mot_generator::config::MotConfig, crate::config::ConfigError> {
         use crate::config::ConfigError;
-        use saf::appearance::AppearanceEncoder;
         let m = &self.model;
         let mut cfg = mot_generator::config::MotConfig::preset(&m.preset)
             .ok_or_else(|| ConfigError::Invalid(format!("model.preset {:?}: expected tiny or paper", m.preset)))?;
@@ -358,12 +376,33 @@ impl Stage2Config {
                 )));
             }
         }
-        let pool = saf::appearance::PooledUnshuffle::new(m.video_pool)
-            .ok_or_else(|| ConfigError::Invalid(format!("model.video_pool {}: expected 1, 2 or 4", m.video_pool)))?;
-        cfg.video.io_dim = pool.channels();
+        cfg.video.io_dim = self.video_channels()?;
         cfg.proprio_dim = tactile_io::payload::N_JOINTS * (1 + m.proprio_lags.len());
         let variant: policy::Stage2Variant = self.variant.parse().map_err(ConfigError::Variant)?;
         Ok(if variant.has_tactile() { cfg } else { cfg.without_tactile() })
+    }
+
+    /// Channels of the camera pair's video latent (`model.video_encoder`, `model.video_pool`),
+    /// the encoder's config checked: the pool's for `pixel_unshuffle`, the VAE's 48 for
+    /// `wan_vae`, which needs `model.video_weights`.
+    pub fn video_channels(&self) -> Result<usize, crate::config::ConfigError> {
+        use crate::config::ConfigError;
+        use saf::appearance::AppearanceEncoder;
+        let m = &self.model;
+        match m.video_encoder.as_str() {
+            "pixel_unshuffle" => saf::appearance::PooledUnshuffle::new(m.video_pool)
+                .map(|p| p.channels())
+                .ok_or_else(|| ConfigError::Invalid(format!("model.video_pool {}: expected 1, 2 or 4", m.video_pool))),
+            "wan_vae" if m.video_weights.is_empty() => Err(ConfigError::Invalid(
+                "model.video_encoder = wan_vae needs model.video_weights (an import folder or a VAE safetensors)"
+                    .into(),
+            )),
+            "wan_vae" => Ok(saf::wan_vae::LATENT_MEAN.len()),
+            other => Err(ConfigError::Invalid(format!(
+                "model.video_encoder {other:?}: expected one of {}",
+                saf::appearance::VideoEncoder::NAMES.join(", ")
+            ))),
+        }
     }
 
     /// The run folder of this config's variant.

@@ -22,7 +22,7 @@ pub struct EpisodeLatents {
     pub n: usize,
     /// Video latent per frame, `[C, h, w]`.
     pub video_dims: [usize; 3],
-    video: Vec<f32>,
+    video: VideoLatents,
     z_tac: Vec<f32>,
     latent: usize,
     force: Vec<f32>,
@@ -35,16 +35,51 @@ pub struct EpisodeLatents {
 
 const FIELD: usize = 2 * 3 * 35 * 20;
 
+/// An episode's video latents as the cache holds them.
+#[derive(Clone, Debug)]
+enum VideoLatents {
+    /// One latent per frame `[n, C, h, w]` (an encoder that maps each frame on its own): a
+    /// chunk gathers its subsampled frames.
+    Frames(Vec<f32>),
+    /// One clip of latents `[C, F, h, w]` per chunk start (a causal encoder), starts ascending.
+    Clips {
+        /// The chunk starts.
+        starts: Vec<usize>,
+        /// `[s, C, F, h, w]`.
+        values: Vec<f32>,
+        /// `F`.
+        frames: usize,
+    },
+}
+
 impl EpisodeLatents {
     /// Takes the arrays out of a shard written by [`super::encode::encode_episode`], checking
     /// that every per-frame array has `n` rows. The shard is consumed (its arrays are moved, not
     /// copied: a cache of a thousand episodes is gigabytes).
     pub fn from_shard(mut shard: Shard, name: &str) -> Result<Self, TrainError> {
         let bad = |detail: String| TrainError::Data { what: format!("latent cache shard of {name}"), detail };
-        let (vshape, video) = shard.take("video")?;
-        let n = vshape.first().copied().unwrap_or(0);
-        if vshape.len() != 4 || n == 0 {
-            return Err(bad(format!("video shape {vshape:?}")));
+        let n = shard.get("joints")?.0.first().copied().unwrap_or(0);
+        let (video, video_dims) = if shard.tensors.contains_key("video_clips") {
+            let (shape, values) = shard.take("video_clips")?;
+            let (_, starts) = shard.take("video_starts")?;
+            let starts: Vec<usize> = starts.iter().map(|&t| t as usize).collect();
+            let sorted = starts.windows(2).all(|w| w[0] < w[1]);
+            if shape.len() != 5 || shape[0] != starts.len() || !sorted || starts.last().is_some_and(|&t| t >= n) {
+                return Err(bad(format!(
+                    "video_clips shape {shape:?} with {} starts (ascending below {n})",
+                    starts.len()
+                )));
+            }
+            (VideoLatents::Clips { starts, values, frames: shape[2] }, [shape[1], shape[3], shape[4]])
+        } else {
+            let (vshape, video) = shard.take("video")?;
+            if vshape.len() != 4 || vshape[0] != n {
+                return Err(bad(format!("video shape {vshape:?} for {n} frames")));
+            }
+            (VideoLatents::Frames(video), [vshape[1], vshape[2], vshape[3]])
+        };
+        if n == 0 {
+            return Err(bad("no frames".into()));
         }
         let latent = shard.get("z_tac")?.0.get(1).copied().unwrap_or(0);
         let task = shard.meta.remove("task").unwrap_or_default();
@@ -58,7 +93,7 @@ impl EpisodeLatents {
         };
         Ok(Self {
             n,
-            video_dims: [vshape[1], vshape[2], vshape[3]],
+            video_dims,
             video,
             z_tac: take("z_tac", latent)?,
             latent,
@@ -271,8 +306,15 @@ impl Stage2Dataset {
     /// The per-channel normalization fitted on every frame of the episodes `episodes`.
     pub fn fit_video_norm(&self, episodes: &[usize]) -> Result<VideoNorm, TrainError> {
         let [c, h, w] = self.episodes.first().map_or([0; 3], |e| e.video_dims);
-        VideoNorm::fit(episodes.iter().map(|&e| self.episodes[e].video.as_slice()), c, h * w)
-            .map_err(crate::caused("video normalization"))
+        // A clip `[C, F, h, w]` is one "frame" whose channel planes are `F h w` long.
+        let plane = match self.episodes.first().map(|e| &e.video) {
+            Some(VideoLatents::Clips { frames, .. }) => frames * h * w,
+            _ => h * w,
+        };
+        let values = episodes.iter().map(|&e| match &self.episodes[e].video {
+            VideoLatents::Frames(v) | VideoLatents::Clips { values: v, .. } => v.as_slice(),
+        });
+        VideoNorm::fit(values, c, plane).map_err(crate::caused("video normalization"))
     }
 
     /// The physical joints of the episodes `episodes`, `N_JOINTS` per frame: what
@@ -339,6 +381,33 @@ impl Stage2Dataset {
         self
     }
 
+    /// Checks that every sample's video latents are in the cache: with clips (a causal
+    /// encoder), one clip of the chunk's video frames per sample start, which holds when the
+    /// cache was built for this dataset's chunk starts.
+    pub fn check_video(&self) -> Result<(), TrainError> {
+        for &(e, t0) in &self.samples {
+            let ep = &self.episodes[e];
+            if let VideoLatents::Clips { starts, frames, .. } = &ep.video {
+                if *frames != self.geometry.video_frames {
+                    return Err(TrainError::Data {
+                        what: format!("episode {e} ({})", ep.task),
+                        detail: format!(
+                            "video clips of {frames} latents for a chunk of {} video frames",
+                            self.geometry.video_frames
+                        ),
+                    });
+                }
+                if starts.binary_search(&t0).is_err() {
+                    return Err(TrainError::Data {
+                        what: format!("episode {e} ({})", ep.task),
+                        detail: format!("the latent cache has no video clip for the chunk at frame {t0}"),
+                    });
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Samples of the given episodes.
     pub fn samples_of(&self, episodes: &[usize]) -> Vec<usize> {
         (0..self.samples.len()).filter(|&i| episodes.contains(&self.samples[i].0)).collect()
@@ -365,9 +434,20 @@ impl Stage2Dataset {
                     true => (0.0, 1.0),
                     false => (self.video_norm.mean[ch], self.video_norm.std[ch]),
                 };
-                for &f in &ix.video {
-                    let base = f * frame_len + ch * plane;
-                    video.extend(ep.video[base..base + plane].iter().map(|v| (v - m) / s));
+                match &ep.video {
+                    VideoLatents::Frames(v) => {
+                        for &f in &ix.video {
+                            let base = f * frame_len + ch * plane;
+                            video.extend(v[base..base + plane].iter().map(|v| (v - m) / s));
+                        }
+                    }
+                    VideoLatents::Clips { starts, values, frames } => {
+                        // `check_video` holds every sample's start to a clip of `video_frames`.
+                        let k = starts.binary_search(&t0).expect("a clip per chunk start (check_video)");
+                        let len = frames * plane;
+                        let base = (k * c + ch) * len;
+                        video.extend(values[base..base + len].iter().map(|v| (v - m) / s));
+                    }
                 }
             }
             for &t in &ix.tactile {

@@ -13,7 +13,7 @@ use burn::tensor::Device;
 use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
 use losses::objective::Stage2Weights;
 use mot_generator::config::MotConfig;
-use saf::appearance::PooledUnshuffle;
+use saf::appearance::VideoEncoder;
 use saf::network::Reconstruct;
 use serde::{Deserialize, Serialize};
 use tactile_io::payload::ContactThreshold;
@@ -22,7 +22,7 @@ use super::cache::{CacheStatus, LatentCache};
 use super::chunk::ChunkGeometry;
 use super::config::Stage2Config;
 use super::data::{EpisodeLatents, ProprioAugment, Stage2Batch, Stage2Dataset};
-use super::encode::encode_episode;
+use super::encode::{ClipStarts, VideoSource, encode_episode};
 use super::objective::{Noise, Stage2Model, action_only_loss, draw_noise, stage2_loss};
 use crate::ema::{Ema, RAW_WEIGHTS_FILE};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
@@ -227,6 +227,37 @@ fn imported_generator(path: &Path, want: &MotConfig) -> Result<pretrained::folde
     Ok(g)
 }
 
+/// The camera pair's video encoder a run uses and the VAE's weights (none for the pixel
+/// unshuffle): a resumed run takes the copy its checkpoint carries, a new one
+/// `model.video_weights` (an import folder's `vae.safetensors`, or the file itself).
+fn video_encoder(
+    cfg: &Stage2Config,
+    resume_from: Option<&Path>,
+    device: &Device,
+) -> Result<(VideoEncoder, Option<Vec<u8>>), TrainError> {
+    let m = &cfg.model;
+    let (bytes, source) = match m.video_encoder.as_str() {
+        "wan_vae" => {
+            let carried = match resume_from {
+                Some(dir) => Checkpoint::open(dir)?.file(policy::spec::VIDEO_ENCODER_FILE),
+                None => None,
+            };
+            let given = Path::new(&m.video_weights);
+            let path = match carried {
+                Some(p) => p,
+                None if given.is_dir() => given.join(pretrained::folder::VAE_FILE),
+                None => given.to_path_buf(),
+            };
+            let bytes = std::fs::read(&path).map_err(crate::io(&path, "reading model.video_weights"))?;
+            (Some(bytes), path.display().to_string())
+        }
+        _ => (None, "model.video_encoder".to_string()),
+    };
+    let enc = VideoEncoder::build(&m.video_encoder, m.video_pool, bytes.as_deref(), &source, device)
+        .map_err(|e| TrainError::Data { what: "model.video_weights".into(), detail: e.to_string() })?;
+    Ok((enc, bytes))
+}
+
 /// Trains Stage 2 as `cfg` says.
 pub fn train(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
     // Evaluation and encoding run here, on as many threads as the workers use together.
@@ -293,17 +324,53 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
 
     // The latent cache.
     let episodes = episode_files(Path::new(&cfg.data.dir))?;
-    let video_encoder = PooledUnshuffle::new(cfg.model.video_pool).ok_or_else(|| {
-        config::ConfigError::Invalid(format!("model.video_pool {}: expected 1, 2 or 4", cfg.model.video_pool))
-    })?;
+    if let Some((dir, spec)) = &init
+        && spec.video_encoder != cfg.model.video_encoder
+    {
+        return Err(config::ConfigError::Invalid(format!(
+            "train.init_from {}: trained on the {} video encoder, this run's model.video_encoder is {}",
+            dir.display(),
+            spec.video_encoder,
+            cfg.model.video_encoder
+        ))
+        .into());
+    }
+    let (video_encoder, video_bytes) = video_encoder(cfg, resume_from.as_deref(), &plain)?;
+    let geometry = ChunkGeometry::paper();
+    // A causal encoder's latents depend on each chunk's start: the cache holds one clip per
+    // start the dataset will form (`ChunkGeometry::starts_with_dense`).
+    let clips = video_encoder.is_causal().then_some(ClipStarts {
+        geometry,
+        stride: cfg.data.chunk_stride as usize,
+        dense: cfg.data.dense_start_frames as usize,
+    });
+    if let Some(c) = &clips
+        && c.geometry.video_stride != video_encoder.temporal_factor()
+    {
+        return Err(config::ConfigError::Invalid(format!(
+            "model.video_encoder = {}: its latents are {} frames apart, the chunk's video frames {}",
+            video_encoder.name(),
+            video_encoder.temporal_factor(),
+            c.geometry.video_stride
+        ))
+        .into());
+    }
     // The default 4 x 4 pool and appearance keep the key caches were written under.
     let tag = match &appearance_bytes {
         None => "pixel_unshuffle".to_string(),
         Some(b) => format!("wan_vae-{:016x}", checkpoint::fnv64(b)),
     };
-    let key = match video_encoder.pool() {
-        4 => format!("{}-{tag}-v1", s1.info.weights_fnv64),
-        p => format!("{}-{tag}-v1-video-pool{p}", s1.info.weights_fnv64),
+    let key = match (&video_encoder, &video_bytes, &clips) {
+        (VideoEncoder::Pooled(p), _, _) if p.pool() == 4 => format!("{}-{tag}-v1", s1.info.weights_fnv64),
+        (VideoEncoder::Pooled(p), _, _) => format!("{}-{tag}-v1-video-pool{}", s1.info.weights_fnv64, p.pool()),
+        (_, Some(b), Some(c)) => format!(
+            "{}-{tag}-v1-video-wan_vae-{:016x}-clips-s{}-d{}",
+            s1.info.weights_fnv64,
+            checkpoint::fnv64(b),
+            c.stride,
+            c.dense
+        ),
+        _ => unreachable!("a causal encoder is the VAE, built from its weights"),
     };
     let mut cache = LatentCache::open(&cfg.data.cache_dir, &key)?;
     let contact = ContactThreshold { force_n: cfg.data.contact_threshold_n };
@@ -314,7 +381,10 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let shards = cache.get_or_build_all(
         &episodes,
         threads,
-        |path| encode_episode(path, &stats, &saf.encoder, &appearance, &video_encoder, contact, &plain),
+        |path| {
+            let video = VideoSource { encoder: &video_encoder, clips };
+            encode_episode(path, &stats, &saf.encoder, &appearance, video, contact, &plain)
+        },
         |status| {
             match status {
                 CacheStatus::Hit => hits += 1,
@@ -337,9 +407,10 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             .collect()
     };
     let split = crate::stage1::Split { train: names(&train_eps), held_out: names(&held_eps) };
-    let data = Stage2Dataset::new(latents, ChunkGeometry::paper(), cfg.data.chunk_stride as usize)
+    let data = Stage2Dataset::new(latents, geometry, cfg.data.chunk_stride as usize)
         .with_dense_start(cfg.data.dense_start_frames as usize)
         .with_decoded(cfg.loss.decoded_steps);
+    data.check_video()?;
     let train_samples = data.samples_of(&train_eps);
     let actions = match cfg.model.actions.as_str() {
         "absolute" => ActionEncoding::Absolute,
@@ -490,7 +561,8 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         action_width,
         video_norm,
         geometry: data.geometry,
-        video_pool: video_encoder.pool(),
+        video_pool: cfg.model.video_pool,
+        video_encoder: video_encoder.name().into(),
         recorded_on: match episodes.first() {
             Some(p) => Some(
                 tactile_io::episode::EpisodeReader::open(p)
@@ -534,6 +606,9 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         let mut files: Vec<(&str, &[u8])> = vec![(policy::spec::STAGE1_WEIGHTS_FILE, s1_weights.as_slice())];
         if let Some(a) = &appearance_bytes {
             files.push((policy::spec::APPEARANCE_FILE, a.as_slice()));
+        }
+        if let Some(v) = &video_bytes {
+            files.push((policy::spec::VIDEO_ENCODER_FILE, v.as_slice()));
         }
         let keep = cfg.train.keep_checkpoints;
         let saved = match ema {
