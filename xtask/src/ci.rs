@@ -38,6 +38,33 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     // Release profile: the tests share their build with `cargo xtask` itself (one burn build).
     cargo(&["test", "--workspace", "--release"])?;
+    // Multi-process training (feature `mpi`): two ranks under `mpirun` on this machine.
+    if mpi_available() {
+        if !args.tests_only {
+            cargo(&[
+                "clippy",
+                "-p",
+                "trainer",
+                "--features",
+                "mpi",
+                "--all-targets",
+                "--release",
+                "--",
+                "-D",
+                "warnings",
+            ])?;
+        }
+        cargo(&["test", "-p", "trainer", "--features", "mpi", "--release", "--test", "distributed"])?;
+    } else if std::env::var_os("TACWAM_REQUIRE_MPI").is_some() {
+        bail!(
+            "TACWAM_REQUIRE_MPI is set but mpirun / mpicc are missing: install openmpi-bin libopenmpi-dev libclang-dev"
+        );
+    } else {
+        eprintln!(
+            "==> ci: SKIPPED the multi-process tests (feature `mpi`): no mpirun / mpicc here; \
+             install Debian's openmpi-bin libopenmpi-dev libclang-dev to run them"
+        );
+    }
     if !args.tests_only {
         // The API docs build without warnings (broken links, malformed doc comments).
         cargo_with(&["doc", "--workspace", "--no-deps", "--release"], &[("RUSTDOCFLAGS", "-D warnings")])?;
@@ -62,6 +89,14 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     eprintln!("==> ci: all checks passed");
     Ok(())
+}
+
+/// True when Open MPI's launcher and compiler wrapper are on the `PATH` (what the `mpi`
+/// feature's build and its tests need).
+fn mpi_available() -> bool {
+    ["mpirun", "mpicc"]
+        .iter()
+        .all(|tool| Command::new(tool).arg("--version").output().map(|o| o.status.success()).unwrap_or(false))
 }
 
 #[cfg(test)]

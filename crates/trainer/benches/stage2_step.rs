@@ -144,8 +144,8 @@ fn bench(c: &mut Criterion) {
                     let noise = draw_noise(&batch, 42, step, &ad);
                     step += 1;
                     let m = model.take().expect("model");
-                    let (mut grads, _) =
-                        action_gradients(&workers, &m, &batch, &noise, variant, Precision::F32).expect("gradients");
+                    let (mut grads, _) = action_gradients(&workers, &m, &batch, &noise, variant, Precision::F32, 1.0)
+                        .expect("gradients");
                     trainer::optim::clip_global_norm(&m, &mut grads, 1.0);
                     model = Some(optim.step(1e-4, m, grads));
                 })

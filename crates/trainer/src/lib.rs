@@ -27,6 +27,7 @@
 use std::path::PathBuf;
 
 pub mod config;
+pub mod distributed;
 pub mod ema;
 pub mod init;
 pub mod metrics;

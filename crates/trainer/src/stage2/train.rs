@@ -159,6 +159,7 @@ pub fn action_gradients(
     noise: &Noise,
     variant: Stage2Variant,
     precision: Precision,
+    scale: f64,
 ) -> Result<(GradientsParams, f64), TrainError> {
     let n = batch.len();
     let (grads, shards) = workers.gradients(model, n, precision, |replica, rows| {
@@ -166,9 +167,23 @@ pub fn action_gradients(
         let l = action_only_loss(replica, &batch.rows(rows.clone()), &noise.rows(rows), variant)
             .map_err(crate::caused("stage 2 action-only step"))?;
         let value = f64::from(l.clone().into_scalar::<f32>());
-        Ok::<_, TrainError>((l.mul_scalar(share), value * share))
+        Ok::<_, TrainError>((l.mul_scalar(share * scale), value * share))
     })?;
     Ok((grads, shards.into_iter().sum()))
+}
+
+/// `sum` (loss sums by name) summed over the ranks of `world`.
+fn all_reduce_terms(sum: Terms, world: &dyn crate::distributed::Collective) -> Result<Terms, TrainError> {
+    if world.size() == 1 {
+        return Ok(sum);
+    }
+    // Each term's sum, then whether the rank has it (a variant without touch has no tactile
+    // terms; an idle rank has none): a term is kept where some rank has it.
+    let mut values: Vec<f64> = TERMS.iter().map(|k| sum.get(*k).copied().unwrap_or(0.0)).collect();
+    values.extend(TERMS.iter().map(|k| if sum.contains_key(*k) { 1.0 } else { 0.0 }));
+    world.all_reduce_sum_f64(&mut values)?;
+    let (sums, present) = values.split_at(TERMS.len());
+    Ok(TERMS.iter().zip(sums).zip(present).filter(|(_, p)| **p > 0.0).map(|((k, v), _)| (k.to_string(), *v)).collect())
 }
 
 /// The training chunks of action-only step `j` after joint step `step`: `n` drawn with
@@ -295,6 +310,11 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let run_dir = PathBuf::from(cfg.run_dir());
     let ckpts = CheckpointSet::new(run_dir.join("checkpoints"));
     let resume_from = check_run_dir(&run_dir, &ckpts, opts)?;
+    // The job's ranks (one without `mpirun`): every rank reads the same run folder before rank 0
+    // may claim it; rank 0 alone writes checkpoints, metrics, figures and the cache.
+    let world = crate::distributed::world();
+    let root = world.is_root();
+    world.barrier()?;
     let config_toml = config::to_toml(cfg)?;
 
     // Frozen Stage 1 modules.
@@ -372,9 +392,13 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         ),
         _ => unreachable!("a causal encoder is the VAE, built from its weights"),
     };
+    // Rank 0 builds the cache; the others read it once it is complete.
+    if !root {
+        world.barrier()?;
+    }
     let mut cache = LatentCache::open(&cfg.data.cache_dir, &key)?;
     let contact = ContactThreshold { force_n: cfg.data.contact_threshold_n };
-    let bar = progress_bar(opts.progress, episodes.len() as u64, "latent cache");
+    let bar = progress_bar(opts.progress && root, episodes.len() as u64, "latent cache");
     let (mut hits, mut misses) = (0usize, 0usize);
     // Encoding runs the small Stage 1 networks on one core each: episodes are built side by side.
     let threads = std::thread::available_parallelism().map_or(1, usize::from);
@@ -399,6 +423,9 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         .map(|(shard, path)| EpisodeLatents::from_shard(shard, &path.display().to_string()))
         .collect::<Result<Vec<_>, _>>()?;
     bar.finish_and_clear();
+    if root {
+        world.barrier()?;
+    }
     let tasks: Vec<String> = latents.iter().map(|e| e.task.clone()).collect();
     let (train_eps, held_eps) = split_by_task(&tasks, cfg.data.held_out_fraction, cfg.train.seed);
     let names = |ix: &[usize]| -> Vec<String> {
@@ -488,8 +515,12 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         .into());
     }
     // The inputs are read and valid: only now is an earlier run in the folder moved aside.
-    claim_run_dir(&run_dir, opts)?;
-    std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(crate::io(&run_dir, "writing config.toml"))?;
+    if root {
+        claim_run_dir(&run_dir, opts)?;
+        std::fs::write(run_dir.join("config.toml"), &config_toml)
+            .map_err(crate::io(&run_dir, "writing config.toml"))?;
+    }
+    world.barrier()?;
 
     // Model and optimizer.
     let mut model = init::seeded(Stage2Model::new(mot_cfg, variant, cfg.model.text_len, &ad), cfg.train.seed)?;
@@ -538,12 +569,12 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     }
     let mut eval_cols = vec!["step"];
     eval_cols.extend(TERMS);
-    let mut train_log = MetricsLog::open(&run_dir, "train", &train_cols, resume_after)?;
-    let mut eval_log = MetricsLog::open(&run_dir, "eval", &eval_cols, resume_after)?;
+    let mut train_log = root.then(|| MetricsLog::open(&run_dir, "train", &train_cols, resume_after)).transpose()?;
+    let mut eval_log = root.then(|| MetricsLog::open(&run_dir, "eval", &eval_cols, resume_after)).transpose()?;
     let eval_now =
         |model: &Stage2Model| held_out_terms(model, &decoder_eval, &data, &eval_samples, variant, cfg, &plain);
-    if step == 0 {
-        eval_log.write(&row(0, &eval_now(&policy(&model, &ema))?, &[]))?;
+    if let (0, Some(log)) = (step, eval_log.as_mut()) {
+        log.write(&row(0, &eval_now(&policy(&model, &ema))?, &[]))?;
     }
     let policy_spec = PolicySpec {
         variant: variant.name().into(),
@@ -623,7 +654,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
 
     let w = cfg.weights();
     let stop = opts.stop_after.map_or(total, |s| s.min(total));
-    let bar = progress_bar(opts.progress, total, variant.name());
+    let bar = progress_bar(opts.progress && root, total, variant.name());
     bar.set_position(step);
     let (mut order_epoch, mut order) = (u64::MAX, Vec::new());
     let (mut trained, mut train_time) = (0usize, 0f64);
@@ -654,23 +685,36 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             }
             let noise = draw_noise(&batch, cfg.train.seed, counter, &ad);
             let n = batch.len();
-            let (grads, named) = batch_gradients(
-                &workers,
-                &model,
-                &decoder_train,
-                &batch,
-                &noise,
-                variant,
-                w,
-                precision,
-                1.0 / accum as f64,
-            )?;
-            if !named["total"].is_finite() {
-                return Err(TrainError::Diverged { step, loss: named["total"] as f32 });
-            }
-            add_terms(&mut sum, &named, n as f64);
             n_step += n;
-            acc.accumulate(&model, grads);
+            // This rank's rows of the micro-batch, their loss scaled by their share of it.
+            let mine = crate::distributed::rank_rows(n, world.rank(), world.size());
+            let grads = if mine.is_empty() {
+                GradientsParams::new()
+            } else {
+                let share = mine.len() as f64 / n as f64;
+                let (grads, named) = batch_gradients(
+                    &workers,
+                    &model,
+                    &decoder_train,
+                    &batch.rows(mine.clone()),
+                    &noise.rows(mine.clone()),
+                    variant,
+                    w,
+                    precision,
+                    share / accum as f64,
+                )?;
+                add_terms(&mut sum, &named, mine.len() as f64);
+                grads
+            };
+            // Summed over the ranks per micro-batch, as one process sums its shards, so the
+            // accumulation adds the same values in the same order.
+            acc.accumulate(&model, crate::distributed::all_reduce_gradients(&model, grads, world)?);
+        }
+        // The loss sums of every rank's rows.
+        let sum = all_reduce_terms(sum, world)?;
+        let mean_total = sum.get("total").copied().unwrap_or(f64::NAN) / n_step.max(1) as f64;
+        if !mean_total.is_finite() {
+            return Err(TrainError::Diverged { step, loss: mean_total as f32 });
         }
         let mut grads = acc.grads();
         let grad_norm = clip_global_norm(&model, &mut grads, cfg.optim.max_grad_norm);
@@ -686,10 +730,23 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
                 batch.proprio = augment.apply(batch.proprio, &mut rng);
             }
             let noise = draw_noise(&batch, cfg.train.seed, counter, &ad);
-            let (mut grads, value) = action_gradients(&workers, &model, &batch, &noise, variant, precision)?;
+            let n = batch.len();
+            let mine = crate::distributed::rank_rows(n, world.rank(), world.size());
+            let (grads, mut value) = match mine.is_empty() {
+                true => (GradientsParams::new(), [0.0]),
+                false => {
+                    let share = mine.len() as f64 / n as f64;
+                    let sub = (batch.rows(mine.clone()), noise.rows(mine));
+                    let (g, v) = action_gradients(&workers, &model, &sub.0, &sub.1, variant, precision, share)?;
+                    (g, [v * share])
+                }
+            };
+            world.all_reduce_sum_f64(&mut value)?;
+            let value = value[0];
             if !value.is_finite() {
                 return Err(TrainError::Diverged { step, loss: value as f32 });
             }
+            let mut grads = crate::distributed::all_reduce_gradients(&model, grads, world)?;
             action_only += value / f64::from(action_steps);
             clip_global_norm(&model, &mut grads, cfg.optim.max_grad_norm);
             model = optim.step(lr, model, grads);
@@ -706,7 +763,9 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         if action_steps > 0 {
             extra.push(("action_only", action_only));
         }
-        train_log.write(&row(step, &mean, &extra))?;
+        if let Some(log) = train_log.as_mut() {
+            log.write(&row(step, &mean, &extra))?;
+        }
         bar.set_position(step);
         bar.set_message(format!(
             "loss {:.4} | action {:.4} | {:.1} samples/s",
@@ -715,18 +774,29 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
             trained as f64 / train_time
         ));
         let at_end = step == stop;
-        if at_end || (cfg.train.eval_every > 0 && step.is_multiple_of(cfg.train.eval_every)) {
-            eval_log.write(&row(step, &eval_now(&policy(&model, &ema))?, &[]))?;
+        if let Some(log) = eval_log.as_mut()
+            && (at_end || (cfg.train.eval_every > 0 && step.is_multiple_of(cfg.train.eval_every)))
+        {
+            log.write(&row(step, &eval_now(&policy(&model, &ema))?, &[]))?;
         }
-        if at_end || (cfg.train.checkpoint_every > 0 && step.is_multiple_of(cfg.train.checkpoint_every)) {
-            train_log.flush()?;
-            eval_log.flush()?;
+        if root && (at_end || (cfg.train.checkpoint_every > 0 && step.is_multiple_of(cfg.train.checkpoint_every))) {
+            for log in [&mut train_log, &mut eval_log].into_iter().flatten() {
+                log.flush()?;
+            }
             last_ckpt = Some(save(&model, &ema, &optim, step)?);
         }
     }
     bar.finish_and_clear();
-    train_log.flush()?;
-    eval_log.flush()?;
+    if !root {
+        // Rank 0 writes the checkpoint, the figures and the report; every rank returns it.
+        world.barrier()?;
+        let path = run_dir.join("report.json");
+        let text = std::fs::read_to_string(&path).map_err(crate::io(&path, "reading"))?;
+        return serde_json::from_str(&text).map_err(crate::caused(path.display().to_string()));
+    }
+    for log in [&mut train_log, &mut eval_log].into_iter().flatten() {
+        log.flush()?;
+    }
     let last_ckpt = match last_ckpt {
         Some(c) => c,
         None => save(&model, &ema, &optim, step)?,
@@ -749,6 +819,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     };
     let json = serde_json::to_string_pretty(&report).map_err(crate::caused("report"))?;
     std::fs::write(run_dir.join("report.json"), json).map_err(crate::io(&run_dir, "writing report.json"))?;
+    world.barrier()?;
     Ok(report)
 }
 
