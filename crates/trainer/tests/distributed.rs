@@ -6,34 +6,17 @@
 //! each rank initializes MPI and trains the run the parent describes in the environment.
 #![cfg(feature = "mpi")]
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use tactile_io::demo::DemoConfig;
-use tactile_io::episode::{EpisodeWriter, WriterConfig};
-use tactile_io::payload::EpisodeOutcome;
+use common::episodes;
 use trainer::stage1::{RunOptions, Stage1Config};
 use trainer::stage2::{Stage2Config, train};
 
 const CHILD: &str = "TACWAM_MPI_TEST_ROOT";
 const KILL: &str = "TACWAM_MPI_TEST_KILL_RANK";
-
-fn episodes(dir: &Path) -> PathBuf {
-    let data = dir.join("data");
-    std::fs::create_dir_all(&data).unwrap();
-    for (i, task) in ["a", "a", "b", "b"].iter().enumerate() {
-        let demo = DemoConfig { n_frames: 40, seed: i as u64, ..DemoConfig::tiny() };
-        let mut meta = demo.meta();
-        meta.task = task.to_string();
-        let mut w =
-            EpisodeWriter::create(data.join(format!("{task}_{i}.mcap")), meta, &WriterConfig::default()).unwrap();
-        for f in demo.frames() {
-            w.write_frame(&f).unwrap();
-        }
-        w.finish(&EpisodeOutcome { success: Some(true), failure_reason: None }).unwrap();
-    }
-    data
-}
 
 /// The Stage 2 run under `root` (its data and Stage 1 written by the parent), into `out`.
 fn config(root: &Path, out: &str, workers: usize) -> Stage2Config {

@@ -50,6 +50,15 @@ fn stage2_config(tmp: &Path, s1: &Stage1Config) -> Stage2Config {
     c
 }
 
+/// Two episodes in `<tmp>/data` and a two-step Stage 1 on them (the default appearance encoder).
+fn trained_stage1(tmp: &Path) -> (Vec<PathBuf>, Stage1Config) {
+    let data = tmp.join("data");
+    let paths = episodes(&data);
+    let s1 = stage1_config(tmp, &data);
+    trainer::stage1::train(&s1, &RunOptions::quiet_cpu()).unwrap();
+    (paths, s1)
+}
+
 fn max_abs(a: &[f32], b: &[f32]) -> f32 {
     assert_eq!(a.len(), b.len());
     a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f32::max)
@@ -58,10 +67,7 @@ fn max_abs(a: &[f32], b: &[f32]) -> f32 {
 #[test]
 fn training_caches_exactly_what_the_runtime_builds_and_targets_decode_to_the_recorded_actions() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    let paths = episodes(&data);
-    let s1 = stage1_config(tmp.path(), &data);
-    trainer::stage1::train(&s1, &RunOptions::quiet_cpu()).unwrap();
+    let (paths, s1) = trained_stage1(tmp.path());
 
     let mut c = stage2_config(tmp.path(), &s1);
     c.model.actions = "relative".into();
@@ -237,10 +243,7 @@ fn the_wan_vae_appearance_encoder_travels_from_stage_1_to_the_robot() {
 /// frame-0 latent of the chunk starting at that frame.
 fn the_wan_vae_video_encoder_trains_on_causal_clips_and_the_robot_encodes_the_same_anchor() {
     let tmp = tempfile::tempdir().unwrap();
-    let data = tmp.path().join("data");
-    let paths = episodes(&data);
-    let s1 = stage1_config(tmp.path(), &data);
-    trainer::stage1::train(&s1, &RunOptions::quiet_cpu()).unwrap();
+    let (paths, s1) = trained_stage1(tmp.path());
 
     let mut c = stage2_config(tmp.path(), &s1);
     c.train.max_steps = 1;

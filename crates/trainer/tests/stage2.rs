@@ -5,29 +5,12 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use tactile_io::demo::DemoConfig;
-use tactile_io::episode::{EpisodeWriter, WriterConfig};
-use tactile_io::payload::EpisodeOutcome;
+mod common;
+
+use common::episodes;
 use trainer::metrics::{column, read_rows};
 use trainer::stage1::{RunOptions, Stage1Config};
 use trainer::stage2::{Stage2Config, train};
-
-fn episodes(dir: &Path) -> PathBuf {
-    let data = dir.join("data");
-    std::fs::create_dir_all(&data).unwrap();
-    for (i, task) in ["a", "a", "b", "b"].iter().enumerate() {
-        let demo = DemoConfig { n_frames: 40, seed: i as u64, ..DemoConfig::tiny() };
-        let mut meta = demo.meta();
-        meta.task = task.to_string();
-        let mut w =
-            EpisodeWriter::create(data.join(format!("{task}_{i}.mcap")), meta, &WriterConfig::default()).unwrap();
-        for f in demo.frames() {
-            w.write_frame(&f).unwrap();
-        }
-        w.finish(&EpisodeOutcome { success: Some(true), failure_reason: None }).unwrap();
-    }
-    data
-}
 
 fn stage1(data: &Path, out: &Path) {
     let mut c = Stage1Config::smoke();

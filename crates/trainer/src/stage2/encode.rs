@@ -230,17 +230,23 @@ mod tests {
     use tactile_io::episode::{EpisodeWriter, WriterConfig};
     use tactile_io::payload::EpisodeOutcome;
 
-    #[test]
-    fn an_episode_becomes_aligned_per_frame_tensors() {
-        let tmp = tempfile::tempdir().unwrap();
-        let demo = DemoConfig { n_frames: 70, ..DemoConfig::tiny() };
-        let path = tmp.path().join("d.mcap");
+    /// A procedural `n`-frame episode in `dir` and its statistics.
+    fn demo_episode(dir: &Path, n: u32) -> (std::path::PathBuf, DatasetStats) {
+        let demo = DemoConfig { n_frames: n, ..DemoConfig::tiny() };
+        let path = dir.join("d.mcap");
         let mut w = EpisodeWriter::create(&path, demo.meta(), &WriterConfig::default()).unwrap();
         for f in demo.frames() {
             w.write_frame(&f).unwrap();
         }
         w.finish(&EpisodeOutcome { success: None, failure_reason: None }).unwrap();
         let stats = DatasetStats::compute(&[&path], SyncConfig::default(), 5.0).unwrap();
+        (path, stats)
+    }
+
+    #[test]
+    fn an_episode_becomes_aligned_per_frame_tensors() {
+        let tmp = tempfile::tempdir().unwrap();
+        let (path, stats) = demo_episode(tmp.path(), 70);
         let device = backend::cpu();
         let enc = saf::network::SafConfig::paper().init_encoder(&device);
         let pooled = VideoEncoder::Pooled(saf::appearance::PooledUnshuffle::DEFAULT);
@@ -276,14 +282,7 @@ mod tests {
     #[test]
     fn a_causal_encoder_gives_one_clip_per_chunk_start_whose_first_latent_is_its_start_frame() {
         let tmp = tempfile::tempdir().unwrap();
-        let demo = DemoConfig { n_frames: 40, ..DemoConfig::tiny() };
-        let path = tmp.path().join("d.mcap");
-        let mut w = EpisodeWriter::create(&path, demo.meta(), &WriterConfig::default()).unwrap();
-        for f in demo.frames() {
-            w.write_frame(&f).unwrap();
-        }
-        w.finish(&EpisodeOutcome { success: None, failure_reason: None }).unwrap();
-        let stats = DatasetStats::compute(&[&path], SyncConfig::default(), 5.0).unwrap();
+        let (path, stats) = demo_episode(tmp.path(), 40);
         let device = backend::cpu();
         let enc = saf::network::SafConfig::paper().init_encoder(&device);
         let weights = std::fs::read(
