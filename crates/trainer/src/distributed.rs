@@ -2,7 +2,7 @@
 //! them, and the all-reduce of gradients and loss sums.
 //!
 //! The world is process-wide, as MPI's is: a binary launched by `mpirun` calls
-//! [`mpi::init`] (cargo feature `mpi`, Open MPI through the `mpi` crate) once before training;
+//! `distributed::mpi::init` (cargo feature `mpi`, Open MPI through the `mpi` crate) once before training;
 //! without it the world is this process alone ([`world`] returns a one-rank world and every
 //! collective is the identity).
 //!
