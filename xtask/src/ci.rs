@@ -45,8 +45,10 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
                 "clippy",
                 "-p",
                 "trainer",
+                "-p",
+                "xtask",
                 "--features",
-                "mpi",
+                "trainer/mpi,xtask/mpi",
                 "--all-targets",
                 "--release",
                 "--",
@@ -55,6 +57,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             ])?;
         }
         cargo(&["test", "-p", "trainer", "--features", "mpi", "--release", "--test", "distributed"])?;
+        cargo(&["test", "-p", "xtask", "--features", "mpi", "--release", "--test", "mpi_train"])?;
     } else if std::env::var_os("TACWAM_REQUIRE_MPI").is_some() {
         bail!(
             "TACWAM_REQUIRE_MPI is set but mpirun / mpicc are missing: install openmpi-bin libopenmpi-dev libclang-dev"

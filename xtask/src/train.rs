@@ -7,6 +7,7 @@ use std::path::Path;
 
 use anyhow::Context;
 use backend::DeviceChoice;
+use trainer::distributed::Patience;
 use trainer::stage1::{RunOptions, Stage1Config};
 use trainer::stage2::{Stage2Config, Stage2Variant};
 
@@ -139,7 +140,37 @@ fn stage2_config(args: &Args, variant: Stage2Variant, overrides: &[String]) -> a
     Ok(cfg)
 }
 
+/// Prints on rank 0 only: every rank of a job launched by `mpirun` runs the same pipeline.
+macro_rules! say {
+    ($($t:tt)*) => {
+        if trainer::distributed::world().is_root() {
+            println!($($t)*);
+        }
+    };
+}
+
+/// Under `mpirun` / `srun` (`--features mpi`), every rank runs the pipeline: the stages train
+/// across the ranks, rank 0 alone records demonstrations, runs DAgger's take-overs and writes
+/// every run folder; a rank whose work fails ends the job, naming itself.
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
+    if trainer::distributed::launched_by_mpi() && !args.print_config {
+        #[cfg(feature = "mpi")]
+        {
+            let job = trainer::distributed::mpi::init()?;
+            if let Err(e) = pipeline(args) {
+                job.abort(&format!("{e:#}"));
+            }
+            return Ok(());
+        }
+        #[cfg(not(feature = "mpi"))]
+        anyhow::bail!(
+            "launched by an MPI launcher, but this xtask was built without the `mpi` feature: every rank would train alone; build it with `cargo build --release -p xtask --features mpi`"
+        );
+    }
+    pipeline(args)
+}
+
+fn pipeline(args: &Args) -> anyhow::Result<()> {
     let (run1, run2) = match args.stage.as_str() {
         "1" => (true, false),
         "2" => (false, true),
@@ -157,27 +188,31 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     let s2: Vec<Stage2Config> = variants.iter().map(|&v| stage2_config(args, v, &o2)).collect::<Result<_, _>>()?;
     if args.print_config {
         if run1 {
-            println!("# stage 1\n{}", trainer::config::to_toml(&s1)?);
+            say!("# stage 1\n{}", trainer::config::to_toml(&s1)?);
         }
         for c in s2.iter().filter(|_| run2) {
-            println!("# stage 2 ({})\n{}", c.variant, trainer::config::to_toml(c)?);
+            say!("# stage 2 ({})\n{}", c.variant, trainer::config::to_toml(c)?);
         }
         return Ok(());
     }
     let device = args.device.device()?;
     let opts = RunOptions { device, resume: args.resume, fresh: args.fresh, progress: true, stop_after: None };
+    let world = trainer::distributed::world();
     if run1 {
-        ensure_demos(Path::new(&s1.data.dir))?;
+        if world.is_root() {
+            ensure_demos(Path::new(&s1.data.dir))?;
+        }
+        world.barrier("rank 0's demonstrations", Patience::Phase)?;
         let has_checkpoint = trainer::stage1::stage1_checkpoint(Path::new(&s1.output.dir)).is_ok();
         if args.stage == "all" && has_checkpoint && !args.fresh && !args.resume {
-            println!("stage 1: reusing {} (pass --fresh to retrain it)", s1.output.dir);
+            say!("stage 1: reusing {} (pass --fresh to retrain it)", s1.output.dir);
         } else {
             run_stage1(&s1, &opts)?;
         }
     }
     if run2 {
         for cfg in &s2 {
-            println!(
+            say!(
                 "stage 2 ({}): preset {}, generator {}, batch {} x {}, epochs {}, lr {:e}, device {}, {} x {} workers",
                 cfg.variant,
                 cfg.preset,
@@ -195,18 +230,25 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             dagger_rounds(args, default_dagger_rounds(args), cfg, &r.run_dir, &opts)?;
         }
     }
-    println!("done in {:.1} s", started.elapsed().as_secs_f64());
+    say!("done in {:.1} s", started.elapsed().as_secs_f64());
     Ok(())
 }
 
 fn print_stage2(r: &trainer::stage2::Stage2Report) {
     let get = |t: &trainer::stage2::Terms, k: &str| t.get(k).copied().unwrap_or(f64::NAN);
-    println!(
+    say!(
         "stage 2 ({}): {} steps on {} chunks ({} held out) in {:.1} s, {:.1} samples/s; cache {} hits, {} built",
-        r.variant, r.steps, r.samples[0], r.samples[1], r.wall_s, r.samples_per_s, r.cache[0], r.cache[1]
+        r.variant,
+        r.steps,
+        r.samples[0],
+        r.samples[1],
+        r.wall_s,
+        r.samples_per_s,
+        r.cache[0],
+        r.cache[1]
     );
     for (k, v) in &r.last {
-        println!(
+        say!(
             "  {} {k:<12} {:.4} -> {:.4} ({:.1}x lower)",
             r.evaluated_on,
             get(&r.initial, k),
@@ -214,8 +256,8 @@ fn print_stage2(r: &trainer::stage2::Stage2Report) {
             get(&r.initial, k) / v
         );
     }
-    println!("  checkpoint {}", r.checkpoint.display());
-    println!("  curves     {}", r.run_dir.join("loss_terms.png").display());
+    say!("  checkpoint {}", r.checkpoint.display());
+    say!("  curves     {}", r.run_dir.join("loss_terms.png").display());
 }
 
 /// Peak learning rate of a DAgger round's fine-tuning (rows 51-53 of docs/policies.md).
@@ -241,7 +283,7 @@ fn dagger_rounds(args: &Args, rounds: u32, cfg: &Stage2Config, first: &Path, opt
         let episodes = std::path::PathBuf::from(format!("{}-dagger{round}-episodes", first.display()));
         let state = if args.fresh { RoundState::Absent } else { round_state(&run, args.dagger_steps)? };
         if state == RoundState::Finished {
-            println!("dagger round {round}: reusing {} (pass --fresh to redo it)", run.display());
+            say!("dagger round {round}: reusing {} (pass --fresh to redo it)", run.display());
         } else if let RoundState::Stopped(step) = state
             && !args.resume
         {
@@ -252,18 +294,24 @@ fn dagger_rounds(args: &Args, rounds: u32, cfg: &Stage2Config, first: &Path, opt
             );
         } else if let RoundState::Stopped(step) = state {
             // Its take-overs were complete before its fine-tuning started.
-            println!("dagger round {round}: resuming {} at step {step}", run.display());
+            say!("dagger round {round}: resuming {} at step {step}", run.display());
             let c = round_config(cfg, &policy, &episodes, &run, args.dagger_steps);
             let r = trainer::stage2::train(&c, &RunOptions { resume: true, fresh: false, ..opts.clone() })
                 .with_context(|| format!("dagger round {round}: fine-tuning"))?;
             print_stage2(&r);
+        } else if !trainer::distributed::world().is_root() {
+            // Rank 0 runs the take-overs; every rank fine-tunes on them.
+            trainer::distributed::world().barrier("rank 0's DAgger take-overs", Patience::Phase)?;
+            let c = round_config(cfg, &policy, &episodes, &run, args.dagger_steps);
+            trainer::stage2::train(&c, &RunOptions { resume: false, ..opts.clone() })
+                .with_context(|| format!("dagger round {round}: fine-tuning"))?;
         } else {
             if episodes.exists() {
                 // Take-overs of an earlier policy must not mix with this one's.
                 let aside = trainer::run::move_aside(&episodes)?;
-                println!("dagger round {round}: earlier take-overs moved aside to {}", aside.display());
+                say!("dagger round {round}: earlier take-overs moved aside to {}", aside.display());
             }
-            println!("dagger round {round}: take-overs of {} into {}", policy.display(), episodes.display());
+            say!("dagger round {round}: take-overs of {} into {}", policy.display(), episodes.display());
             crate::dagger::run(&crate::dagger::Args {
                 checkpoint: policy.clone(),
                 tasks: crate::dagger::DEFAULT_TASKS.into(),
@@ -278,6 +326,7 @@ fn dagger_rounds(args: &Args, rounds: u32, cfg: &Stage2Config, first: &Path, opt
                 threads: 0,
             })
             .with_context(|| format!("dagger round {round}"))?;
+            trainer::distributed::world().barrier("rank 0's DAgger take-overs", Patience::Phase)?;
             let c = round_config(cfg, &policy, &episodes, &run, args.dagger_steps);
             let r = trainer::stage2::train(&c, &RunOptions { resume: false, ..opts.clone() })
                 .with_context(|| format!("dagger round {round}: fine-tuning"))?;
@@ -319,7 +368,7 @@ fn round_state(run: &Path, steps: u64) -> anyhow::Result<RoundState> {
 }
 
 fn run_stage1(cfg: &Stage1Config, opts: &RunOptions) -> anyhow::Result<()> {
-    println!(
+    say!(
         "stage 1: preset {}, data {}, batch {}, epochs {}, lr {:e}, {} x {} workers",
         cfg.preset,
         cfg.data.dir,
@@ -330,11 +379,15 @@ fn run_stage1(cfg: &Stage1Config, opts: &RunOptions) -> anyhow::Result<()> {
         cfg.train.workers
     );
     let r = trainer::stage1::train(cfg, opts)?;
-    println!(
+    say!(
         "stage 1: {} steps on {} frames ({} held out) in {:.1} s, {:.1} frames/s",
-        r.steps, r.frames[0], r.frames[1], r.wall_s, r.samples_per_s
+        r.steps,
+        r.frames[0],
+        r.frames[1],
+        r.wall_s,
+        r.samples_per_s
     );
-    println!(
+    say!(
         "  {} loss {:.4} -> {:.4} ({:.1}x lower); force {:.4} -> {:.4}, wrench {:.4} -> {:.4}, flow {:.4} -> {:.4}",
         r.evaluated_on,
         r.initial.total,
@@ -347,8 +400,8 @@ fn run_stage1(cfg: &Stage1Config, opts: &RunOptions) -> anyhow::Result<()> {
         r.initial.flow,
         r.last.flow
     );
-    println!("  checkpoint {}", r.checkpoint.display());
-    println!("  curves     {}", r.run_dir.join("loss.png").display());
+    say!("  checkpoint {}", r.checkpoint.display());
+    say!("  curves     {}", r.run_dir.join("loss.png").display());
     Ok(())
 }
 

@@ -224,7 +224,7 @@ impl AppearanceEncoder for Appearance {
 /// latent cache, the checkpoint's `PolicySpec` and the deployed runtime build, so the three use
 /// one encoder.
 ///
-/// The two differ in how a chunk's video latents come about (SPEC 4.3): the pixel unshuffle
+/// The two differ in how a chunk's video latents come about: the pixel unshuffle
 /// encodes each of the subsampled frames `t0, t0 + 4, ..., t0 + 32` on its own, the VAE encodes
 /// the 33 frames `t0 ..= t0 + 32` causally into 9 latents ([`VideoEncoder::encode_clip`]). In both,
 /// latent 0 is frame `t0` alone: the anchor a robot encodes from its current images

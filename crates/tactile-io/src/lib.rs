@@ -1,9 +1,9 @@
 //! `tactile-io`: the bottom layer of TacWAM. Payload types every other crate uses, MCAP episode
-//! files (writer, validating streaming reader, 30 Hz synchronization, index), and dataset
-//! statistics, the `TactileSource` trait and the synthetic visuotactile sensor, the `Robot`
-//! trait, and the hardware layer: the Piper over CAN ([`piper`]: protocol, SocketCAN, driver,
-//! simulated firmware, leader/follower listener, `PiperRobot`), the Xense SDK bridge
-//! ([`xense`]), V4L2 cameras ([`camera`]) and the demonstration recorder ([`recorder`]).
+//! files (writer, a validating reader that holds the file in memory, 30 Hz synchronization,
+//! index), and dataset statistics, the `TactileSource` trait and the synthetic visuotactile
+//! sensor, the `Robot` trait, and the hardware layer: the Piper over CAN ([`piper`]: protocol,
+//! SocketCAN, driver, simulated firmware, leader/follower listener, `PiperRobot`), the Xense SDK
+//! bridge ([`xense`]), V4L2 cameras ([`camera`]) and the demonstration recorder ([`recorder`]).
 //!
 //! Main design decision: **validate at the boundary, once.** Every payload type checks shape and
 //! finiteness in its constructor, the writer refuses what the reader would refuse, and the

@@ -51,16 +51,19 @@ fn bench(c: &mut Criterion) {
                     let batch = data.batch(&idx, &device);
                     let m = model.take().expect("model");
                     let (m, out) = train_step(
+                        trainer::distributed::world(),
                         &workers_,
                         &Appearance::PixelUnshuffle,
                         Precision::F32,
                         m,
                         &mut optim,
                         batch,
+                        idx.len(),
                         cfg.weights(),
                         1.0,
                         1e-4,
-                    );
+                    )
+                    .expect("one process: no collective to fail");
                     model = Some(m);
                     black_box(out.terms[0])
                 })

@@ -84,6 +84,16 @@ pub enum TrainError {
     /// A figure could not be drawn.
     #[error(transparent)]
     Plot(#[from] plots::PlotError),
+    /// A rank of a multi-process job did not reach a collective in time, or reached another one.
+    #[error("rank {rank} of {size}: {detail}")]
+    Rank {
+        /// The rank at fault.
+        rank: usize,
+        /// Ranks in the job.
+        size: usize,
+        /// What it did not do, and where.
+        detail: String,
+    },
     /// The output folder already holds a run.
     #[error(
         "{dir} already holds a run with checkpoints: pass --resume to continue it, --fresh to start over (the earlier run is moved aside to {dir}.previous-N), or choose another output.dir"

@@ -1,4 +1,5 @@
-//! MCAP episodes: writer, validating streaming reader with 30 Hz synchronization, and index.
+//! MCAP episodes: writer, a validating reader (the whole file in memory, its frames decoded one
+//! at a time) with 30 Hz synchronization, and index.
 //!
 //! Layout and encodings: [`crate::schema`] and `docs/data-format.md`.
 

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use burn::module::Module;
-use burn::optim::ModuleOptimizer;
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
 use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
 use losses::objective::{Stage1Weights, stage1_loss};
@@ -19,6 +19,7 @@ use tactile_io::stats::DatasetStats;
 
 use super::config::Stage1Config;
 use super::data::{LoadOptions, Stage1Batch, TactileDataset, episode_files, epoch_order, split_by_task};
+use crate::distributed::{Collective, Patience};
 use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
@@ -167,55 +168,66 @@ pub struct StepOutput {
     pub lr: f64,
 }
 
-/// One Stage 1 optimizer step on `batch` (on an autodiff device): forward in `precision`,
-/// SmoothL1 objective in f32, backward (over the data-parallel shards of `workers`; every term is
-/// a mean over the batch's frames, so shard `s` of `n_s` frames weighs `n_s / n`), global-norm
-/// clipping to `max_grad_norm`, AdamW update with `lr` on the f32 weights.
+/// One Stage 1 optimizer step, this rank's part of it: `batch` holds this rank's rows of a
+/// global batch of `global` frames ([`crate::distributed::rank_rows`]; all of it on one
+/// process). Forward in `precision`, SmoothL1 objective in f32, backward over the data-parallel
+/// shards of `workers` (every term is a mean over the global batch's frames, so a shard of
+/// `n_s` frames weighs `n_s / global`), the gradients and terms summed over the ranks of
+/// `world`, global-norm clipping to `max_grad_norm`, AdamW update with `lr` on the f32 weights
+/// (the same update on every rank).
 #[allow(clippy::too_many_arguments)]
 pub fn train_step(
+    world: &dyn Collective,
     workers: &Workers,
     appearance: &Appearance,
     precision: Precision,
     model: SafAutoencoder,
     optim: &mut ModuleOptimizer,
     batch: Stage1Batch,
+    global: usize,
     weights: Stage1Weights,
     max_grad_norm: f32,
     lr: f64,
-) -> (SafAutoencoder, StepOutput) {
+) -> Result<(SafAutoencoder, StepOutput), TrainError> {
     let n = batch.len();
-    let (mut grads, shards) = workers
-        .gradients(&model, n, precision, |replica, rows| {
-            let share = rows.len() as f64 / n as f64;
-            let shard = batch.rows(rows);
-            let c = |x| to_compute(x, precision);
-            let input =
-                SafInput { image: c(shard.input.image), force: c(shard.input.force), flow: c(shard.input.flow) };
-            let (_, recon) = replica.forward(appearance, input);
-            let pred = losses::objective::TactileRecon {
-                force: to_f32(recon.force),
-                flow: to_f32(recon.flow),
-                wrench: to_f32(recon.wrench),
-            };
-            let t = stage1_loss(pred, shard.target, weights);
-            let terms = [
-                t.total.clone().into_scalar::<f32>(),
-                t.force.into_scalar::<f32>(),
-                t.wrench.into_scalar::<f32>(),
-                t.flow.into_scalar::<f32>(),
-            ];
-            Ok::<_, std::convert::Infallible>((t.total.mul_scalar(share), (terms, share)))
-        })
-        .unwrap_or_else(|never| match never {});
-    let mut terms = [0f32; 4];
+    let (grads, shards) = if n == 0 {
+        (GradientsParams::new(), Vec::new())
+    } else {
+        workers
+            .gradients(&model, n, precision, |replica, rows| {
+                let share = rows.len() as f64 / global.max(1) as f64;
+                let shard = batch.rows(rows);
+                let c = |x| to_compute(x, precision);
+                let input =
+                    SafInput { image: c(shard.input.image), force: c(shard.input.force), flow: c(shard.input.flow) };
+                let (_, recon) = replica.forward(appearance, input);
+                let pred = losses::objective::TactileRecon {
+                    force: to_f32(recon.force),
+                    flow: to_f32(recon.flow),
+                    wrench: to_f32(recon.wrench),
+                };
+                let t = stage1_loss(pred, shard.target, weights);
+                let terms = [
+                    t.total.clone().into_scalar::<f32>(),
+                    t.force.into_scalar::<f32>(),
+                    t.wrench.into_scalar::<f32>(),
+                    t.flow.into_scalar::<f32>(),
+                ];
+                Ok::<_, std::convert::Infallible>((t.total.mul_scalar(share), (terms, share)))
+            })
+            .unwrap_or_else(|never| match never {})
+    };
+    let mut terms = [0f64; 4];
     for (t, share) in shards {
         for (acc, v) in terms.iter_mut().zip(t) {
-            *acc += share as f32 * v;
+            *acc += share * f64::from(v);
         }
     }
+    world.all_reduce_sum_f64("the Stage 1 loss all-reduce", &mut terms)?;
+    let mut grads = crate::distributed::all_reduce_gradients(&model, grads, world)?;
     let grad_norm = clip_global_norm(&model, &mut grads, max_grad_norm);
     let model = optim.step(lr, model, grads);
-    (model, StepOutput { terms, grad_norm, lr })
+    Ok((model, StepOutput { terms: terms.map(|t| t as f32), grad_norm, lr }))
 }
 
 /// Statistics for a run: the configured file, else the dataset's `stats.json`, else computed
@@ -246,6 +258,11 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     let run_dir = PathBuf::from(&cfg.output.dir);
     let ckpts = CheckpointSet::new(run_dir.join("checkpoints"));
     let resume_from = check_run_dir(&run_dir, &ckpts, opts)?;
+    // The job's ranks (one without `mpirun`): every rank reads the run folder before rank 0 may
+    // claim it; rank 0 alone writes the run folder, metrics, checkpoints and figures.
+    let world = crate::distributed::world();
+    let root = world.is_root();
+    world.barrier("the start of Stage 1", Patience::Step)?;
     let config_toml = config::to_toml(cfg)?;
 
     // Data and split, read and validated before the run folder is touched.
@@ -258,7 +275,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     };
     let train_paths: Vec<PathBuf> = train_eps.iter().map(|&i| episodes[i].clone()).collect();
     let (stats, computed) = run_stats(cfg, &train_paths)?;
-    let bar = progress_bar(opts.progress, episodes.len() as u64, "loading episodes");
+    let bar = progress_bar(opts.progress && root, episodes.len() as u64, "loading episodes");
     let options = LoadOptions {
         contact: ContactThreshold { force_n: cfg.data.contact_threshold_n },
         stride: cfg.data.frame_stride as usize,
@@ -285,15 +302,18 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     };
     let ad = opts.device.clone().autodiff();
     let (appearance_train, appearance_eval) = (build(&ad)?, build(&opts.device)?);
-    claim_run_dir(&run_dir, opts)?;
-    std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(|source| TrainError::Io {
-        path: run_dir.join("config.toml"),
-        op: "writing",
-        source,
-    })?;
-    if computed {
-        stats.save(run_dir.join(tactile_io::stats::STATS_FILE))?;
+    if root {
+        claim_run_dir(&run_dir, opts)?;
+        std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(|source| TrainError::Io {
+            path: run_dir.join("config.toml"),
+            op: "writing",
+            source,
+        })?;
+        if computed {
+            stats.save(run_dir.join(tactile_io::stats::STATS_FILE))?;
+        }
     }
+    world.barrier("rank 0's run folder", Patience::Step)?;
 
     // Model and optimizer.
     let mut model = init::seeded(cfg.saf().init_autoencoder(&ad), cfg.train.seed)?;
@@ -308,17 +328,16 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     let total = total_steps(cfg.train.epochs, cfg.train.max_steps, steps_per_epoch);
     let weights = cfg.weights();
     let resume_after = resume_from.as_ref().map(|_| step);
-    let mut train_log = MetricsLog::open(&run_dir, "train", &TRAIN_COLUMNS, resume_after)?;
-    let mut eval_log = MetricsLog::open(&run_dir, "eval", &EVAL_COLUMNS, resume_after)?;
+    let mut train_log = root.then(|| MetricsLog::open(&run_dir, "train", &TRAIN_COLUMNS, resume_after)).transpose()?;
+    let mut eval_log = root.then(|| MetricsLog::open(&run_dir, "eval", &EVAL_COLUMNS, resume_after)).transpose()?;
     let (eval_frames, evaluated_on) =
         if held_frames.is_empty() { (&train_frames, "training") } else { (&held_frames, "held-out") };
     let eval_now = |model: &SafAutoencoder| {
         held_out_loss(&model.valid(), &appearance_eval, &data, eval_frames, weights, &opts.device)
     };
 
-    if step == 0 {
-        let e = eval_now(&model);
-        eval_log.write(&eval_row(0, &e))?;
+    if let (0, Some(log)) = (step, eval_log.as_mut()) {
+        log.write(&eval_row(0, &eval_now(&model)))?;
     }
     let save = |model: &SafAutoencoder, optim: &ModuleOptimizer, step: u64, last: Option<EvalLoss>| {
         let mut info = CheckpointInfo::new("stage1", step, step / steps_per_epoch);
@@ -329,7 +348,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         Ok::<_, TrainError>(ckpts.save_with_files(&info, model, &config_toml, &stats, Some(&bytes), keep, &files)?)
     };
 
-    let bar = progress_bar(opts.progress, total, "stage 1");
+    let bar = progress_bar(opts.progress && root, total, "stage 1");
     bar.set_position(step);
     let (mut order_epoch, mut order) = (u64::MAX, Vec::new());
     let (mut trained, mut train_time) = (0usize, 0f64);
@@ -348,18 +367,22 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         let idx: Vec<usize> =
             order[pos * bs..((pos + 1) * bs).min(order.len())].iter().map(|&i| train_frames[i]).collect();
         let t0 = Instant::now();
-        let batch = data.batch(&idx, &ad);
+        // This rank's rows of the global batch.
+        let mine = crate::distributed::rank_rows(idx.len(), world.rank(), world.size());
+        let batch = data.batch(&idx[mine], &ad);
         let (next, out) = train_step(
+            world,
             &workers,
             &appearance_train,
             precision,
             model,
             &mut optim,
             batch,
+            idx.len(),
             weights,
             cfg.optim.max_grad_norm,
             cfg.optim.lr_at(step, total),
-        );
+        )?;
         model = next;
         let (values, grad_norm, lr) = (out.terms, out.grad_norm, out.lr);
         if !values[0].is_finite() {
@@ -370,7 +393,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         trained += idx.len();
         train_time += dt;
         let sps = idx.len() as f64 / dt.max(1e-9);
-        train_log.write(&[
+        let row: Row = vec![
             ("step".into(), step as f64),
             ("epoch".into(), epoch as f64),
             ("lr".into(), lr),
@@ -380,24 +403,38 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
             ("flow".into(), f64::from(values[3])),
             ("grad_norm".into(), f64::from(grad_norm)),
             ("samples_per_s".into(), sps),
-        ])?;
+        ];
+        if let Some(log) = train_log.as_mut() {
+            log.write(&row)?;
+        }
         bar.set_position(step);
         bar.set_message(format!("epoch {epoch} | loss {:.4} | {:.0} frames/s", values[0], trained as f64 / train_time));
         let at_end = step == stop;
-        if at_end || (cfg.train.eval_every > 0 && step.is_multiple_of(cfg.train.eval_every)) {
+        if let Some(log) = eval_log.as_mut()
+            && (at_end || (cfg.train.eval_every > 0 && step.is_multiple_of(cfg.train.eval_every)))
+        {
             let e = eval_now(&model);
-            eval_log.write(&eval_row(step, &e))?;
+            log.write(&eval_row(step, &e))?;
             last_eval = Some(e);
         }
-        if at_end || (cfg.train.checkpoint_every > 0 && step.is_multiple_of(cfg.train.checkpoint_every)) {
-            train_log.flush()?;
-            eval_log.flush()?;
+        if root && (at_end || (cfg.train.checkpoint_every > 0 && step.is_multiple_of(cfg.train.checkpoint_every))) {
+            for log in [&mut train_log, &mut eval_log].into_iter().flatten() {
+                log.flush()?;
+            }
             last_ckpt = Some(save(&model, &optim, step, last_eval)?);
         }
     }
     bar.finish_and_clear();
-    train_log.flush()?;
-    eval_log.flush()?;
+    if !root {
+        // Rank 0 writes the checkpoint, the figures and the report; every rank returns it.
+        world.barrier("rank 0's Stage 1 report", Patience::Phase)?;
+        let path = run_dir.join("report.json");
+        let text = std::fs::read_to_string(&path).map_err(crate::io(&path, "reading"))?;
+        return serde_json::from_str(&text).map_err(crate::caused(path.display().to_string()));
+    }
+    for log in [&mut train_log, &mut eval_log].into_iter().flatten() {
+        log.flush()?;
+    }
     let last_ckpt = match last_ckpt {
         Some(c) => c,
         None => save(&model, &optim, step, last_eval)?,
@@ -424,6 +461,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         op: "writing",
         source,
     })?;
+    world.barrier("rank 0's Stage 1 report", Patience::Phase)?;
     Ok(report)
 }
 

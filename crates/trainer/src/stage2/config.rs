@@ -67,8 +67,8 @@ pub struct Stage2Model {
     /// The camera pair's video encoder (`saf::appearance::VideoEncoder`): `pixel_unshuffle`
     /// (the default, parameter-free: each of a chunk's 9 subsampled frames on its own, with
     /// `model.video_pool`) or `wan_vae` (the Wan2.2 VAE: the chunk's 33 frames causally to 9
-    /// latents, SPEC 4.3; weights from `model.video_weights`). Recorded in the checkpoint's
-    /// `PolicySpec`; the VAE's weights ride in every policy checkpoint.
+    /// latents, as the paper's video branch does; weights from `model.video_weights`). Recorded
+    /// in the checkpoint's `PolicySpec`; the VAE's weights ride in every policy checkpoint.
     #[serde(default = "default_video_encoder")]
     pub video_encoder: String,
     /// The VAE's weights for `video_encoder = "wan_vae"`: an import folder

@@ -181,7 +181,7 @@ fn all_reduce_terms(sum: Terms, world: &dyn crate::distributed::Collective) -> R
     // terms; an idle rank has none): a term is kept where some rank has it.
     let mut values: Vec<f64> = TERMS.iter().map(|k| sum.get(*k).copied().unwrap_or(0.0)).collect();
     values.extend(TERMS.iter().map(|k| if sum.contains_key(*k) { 1.0 } else { 0.0 }));
-    world.all_reduce_sum_f64(&mut values)?;
+    world.all_reduce_sum_f64("the loss all-reduce", &mut values)?;
     let (sums, present) = values.split_at(TERMS.len());
     Ok(TERMS.iter().zip(sums).zip(present).filter(|(_, p)| **p > 0.0).map(|((k, v), _)| (k.to_string(), *v)).collect())
 }
@@ -314,7 +314,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     // may claim it; rank 0 alone writes checkpoints, metrics, figures and the cache.
     let world = crate::distributed::world();
     let root = world.is_root();
-    world.barrier()?;
+    world.barrier("the start of Stage 2", crate::distributed::Patience::Step)?;
     let config_toml = config::to_toml(cfg)?;
 
     // Frozen Stage 1 modules.
@@ -394,7 +394,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     };
     // Rank 0 builds the cache; the others read it once it is complete.
     if !root {
-        world.barrier()?;
+        world.barrier("rank 0's latent cache", crate::distributed::Patience::Phase)?;
     }
     let mut cache = LatentCache::open(&cfg.data.cache_dir, &key)?;
     let contact = ContactThreshold { force_n: cfg.data.contact_threshold_n };
@@ -424,7 +424,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         .collect::<Result<Vec<_>, _>>()?;
     bar.finish_and_clear();
     if root {
-        world.barrier()?;
+        world.barrier("rank 0's latent cache", crate::distributed::Patience::Phase)?;
     }
     let tasks: Vec<String> = latents.iter().map(|e| e.task.clone()).collect();
     let (train_eps, held_eps) = split_by_task(&tasks, cfg.data.held_out_fraction, cfg.train.seed);
@@ -520,7 +520,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         std::fs::write(run_dir.join("config.toml"), &config_toml)
             .map_err(crate::io(&run_dir, "writing config.toml"))?;
     }
-    world.barrier()?;
+    world.barrier("rank 0's run folder", crate::distributed::Patience::Step)?;
 
     // Model and optimizer.
     let mut model = init::seeded(Stage2Model::new(mot_cfg, variant, cfg.model.text_len, &ad), cfg.train.seed)?;
@@ -741,7 +741,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
                     (g, [v * share])
                 }
             };
-            world.all_reduce_sum_f64(&mut value)?;
+            world.all_reduce_sum_f64("the action-only loss all-reduce", &mut value)?;
             let value = value[0];
             if !value.is_finite() {
                 return Err(TrainError::Diverged { step, loss: value as f32 });
@@ -789,7 +789,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     bar.finish_and_clear();
     if !root {
         // Rank 0 writes the checkpoint, the figures and the report; every rank returns it.
-        world.barrier()?;
+        world.barrier("rank 0's report", crate::distributed::Patience::Phase)?;
         let path = run_dir.join("report.json");
         let text = std::fs::read_to_string(&path).map_err(crate::io(&path, "reading"))?;
         return serde_json::from_str(&text).map_err(crate::caused(path.display().to_string()));
@@ -819,7 +819,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     };
     let json = serde_json::to_string_pretty(&report).map_err(crate::caused("report"))?;
     std::fs::write(run_dir.join("report.json"), json).map_err(crate::io(&run_dir, "writing report.json"))?;
-    world.barrier()?;
+    world.barrier("rank 0's report", crate::distributed::Patience::Phase)?;
     Ok(report)
 }
 
