@@ -11,23 +11,23 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use tactile_io::demo::DemoConfig;
-use tactile_io::episode::{EpisodeWriter, WriterConfig};
-use tactile_io::payload::EpisodeOutcome;
 use trainer::stage1::{RunOptions, Stage1Config};
 use trainer::stage2::Stage2Config;
+
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use common::stage2_on;
 
 const ROOT: &str = "TACWAM_RANKS_BENCH_ROOT";
 const OUT: &str = "TACWAM_RANKS_BENCH_OUT";
 const STEPS: u64 = 40;
 
 fn config(root: &Path, out: &str, workers: usize) -> Stage2Config {
-    let mut c = Stage2Config::cpu();
-    c.data.dir = root.join("data").display().to_string();
-    c.data.stage1 = root.join("stage1").display().to_string();
-    c.data.cache_dir = root.join("cache").display().to_string();
+    let mut c = stage2_on(root, Stage2Config::cpu(), out, workers);
     c.data.held_out_fraction = 0.0;
     c.data.eval_samples = 1;
+    c.data.chunk_stride = 2;
     c.train.batch_size = 8;
     c.train.grad_accumulation = 1;
     c.train.max_steps = STEPS;
@@ -35,9 +35,6 @@ fn config(root: &Path, out: &str, workers: usize) -> Stage2Config {
     c.train.action_steps = 0;
     c.train.eval_every = 0;
     c.train.checkpoint_every = 0;
-    c.train.workers = workers;
-    c.train.threads = 1;
-    c.output_dir = root.join(out).display().to_string();
     c
 }
 
@@ -51,17 +48,7 @@ fn main() {
     }
     let tmp = tempfile::tempdir().expect("temp dir");
     let root = tmp.path();
-    let data = root.join("data");
-    std::fs::create_dir_all(&data).expect("data folder");
-    for i in 0..4u64 {
-        let demo = DemoConfig { n_frames: 80, seed: i, ..DemoConfig::tiny() };
-        let mut w = EpisodeWriter::create(data.join(format!("demo_{i}.mcap")), demo.meta(), &WriterConfig::default())
-            .expect("episode");
-        for f in demo.frames() {
-            w.write_frame(&f).expect("frame");
-        }
-        w.finish(&EpisodeOutcome { success: Some(true), failure_reason: None }).expect("finish");
-    }
+    let data = common::episodes(root);
     let mut s1 = Stage1Config::smoke();
     s1.data.dir = data.display().to_string();
     s1.data.held_out_fraction = 0.0;
@@ -71,7 +58,8 @@ fn main() {
     // The latent cache, built once, outside the measurements.
     let mut warm = config(root, "warm", 1);
     warm.train.max_steps = 1;
-    trainer::stage2::train(&warm, &RunOptions::quiet_cpu()).expect("the cache");
+    let warm = trainer::stage2::train(&warm, &RunOptions::quiet_cpu()).expect("the cache");
+    assert!(warm.samples[0] >= 8, "{} training chunks: fewer than a batch", warm.samples[0]);
 
     let exe = std::env::current_exe().expect("this binary");
     let median = |out: &str| -> f64 {

@@ -12,7 +12,7 @@ mod common;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use common::episodes;
+use common::{episodes, stage2_on};
 use trainer::stage1::{RunOptions, Stage1Config};
 use trainer::stage2::{Stage2Config, train};
 
@@ -22,10 +22,7 @@ const MODE: &str = "TACWAM_MPI_TEST_MODE";
 
 /// The Stage 2 run under `root` (its data and Stage 1 written by the parent), into `out`.
 fn config(root: &Path, out: &str, workers: usize) -> Stage2Config {
-    let mut c = Stage2Config::smoke();
-    c.data.dir = root.join("data").display().to_string();
-    c.data.stage1 = root.join("stage1").display().to_string();
-    c.data.cache_dir = root.join("cache").display().to_string();
+    let mut c = stage2_on(root, Stage2Config::smoke(), out, workers);
     c.data.held_out_fraction = 0.5;
     c.data.chunk_stride = 8;
     c.train.batch_size = 4;
@@ -33,9 +30,6 @@ fn config(root: &Path, out: &str, workers: usize) -> Stage2Config {
     c.train.max_steps = 3;
     c.train.epochs = 10;
     c.train.action_steps = 1;
-    c.train.workers = workers;
-    c.train.threads = 1;
-    c.output_dir = root.join(out).display().to_string();
     c
 }
 
@@ -83,6 +77,18 @@ fn relative_difference(a: &Path, b: &Path) -> f32 {
 fn logged(run: &Path, column: &str) -> Vec<f64> {
     let text = std::fs::read_to_string(run.join("train.jsonl")).unwrap();
     text.lines().map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()[column].as_f64().unwrap()).collect()
+}
+
+/// Asserts that run `b` ended where run `a` did (weights within 1e-6 relative) after `steps`
+/// logged steps of the same `column` values.
+fn assert_same_run(a: &Path, b: &Path, column: &str, steps: usize) {
+    let worst = relative_difference(a, b);
+    assert!(worst <= 1e-6, "{} vs {}: relative weight difference {worst}", a.display(), b.display());
+    let (one, two) = (logged(a, column), logged(b, column));
+    assert_eq!((one.len(), two.len()), (steps, steps));
+    for (x, y) in one.iter().zip(&two) {
+        assert!((x - y).abs() <= 1e-6 * x.abs().max(1.0), "{column}: {x} vs {y}");
+    }
 }
 
 /// `np` ranks of this binary's `rank_child` on `root` doing `mode`; their output, stdout then
@@ -151,13 +157,7 @@ fn stage1_on_two_ranks_makes_the_one_process_update() {
     trainer::stage1::train(&stage1_config(root, "stage1-single", 2), &RunOptions::quiet_cpu()).unwrap();
     let (ok, text) = mpirun(root, 2, "stage1", &[]);
     assert!(ok, "mpirun: {text}");
-    let worst = relative_difference(&root.join("stage1-single"), &root.join("stage1-ranks"));
-    assert!(worst <= 1e-6, "relative weight difference {worst}");
-    let (one, two) = (logged(&root.join("stage1-single"), "loss"), logged(&root.join("stage1-ranks"), "loss"));
-    assert_eq!(one.len(), 2);
-    for (a, b) in one.iter().zip(&two) {
-        assert!((a - b).abs() <= 1e-6 * a.abs().max(1.0), "{a} vs {b}");
-    }
+    assert_same_run(&root.join("stage1-single"), &root.join("stage1-ranks"), "loss", 2);
 }
 
 #[test]
@@ -174,14 +174,8 @@ fn stage2_on_two_ranks_makes_the_one_process_update_resumes_on_another_count_and
 
     let (ok, text) = mpirun(root, 2, "stage2", &[]);
     assert!(ok, "mpirun: {text}");
-    let worst = relative_difference(&root.join("single"), &root.join("ranks"));
-    assert!(worst <= 1e-6, "relative weight difference {worst}");
     // The training log is rank 0's and has the same losses.
-    let (t1, t2) = (logged(&root.join("single"), "total"), logged(&root.join("ranks"), "total"));
-    assert_eq!(t1.len(), 3);
-    for (a, b) in t1.iter().zip(&t2) {
-        assert!((a - b).abs() <= 1e-6 * a.abs().max(1.0), "{a} vs {b}");
-    }
+    assert_same_run(&root.join("single"), &root.join("ranks"), "total", 3);
 
     // Resume across counts: step 1 on one process, step 2 on two ranks, step 3 on one process
     // again, ends where the uninterrupted run ends.

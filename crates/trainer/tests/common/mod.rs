@@ -1,10 +1,12 @@
-//! What several integration tests of the trainer share: small procedural episodes.
+//! What several integration tests (and the `ranks` bench) of the trainer share: small
+//! procedural episodes, and a Stage 2 run on them.
 
 use std::path::{Path, PathBuf};
 
 use tactile_io::demo::DemoConfig;
 use tactile_io::episode::{EpisodeWriter, WriterConfig};
 use tactile_io::payload::EpisodeOutcome;
+use trainer::stage2::Stage2Config;
 
 /// Four 40-frame episodes of two tasks (`a`, `b`) in `<dir>/data`; returns that folder.
 pub(crate) fn episodes(dir: &Path) -> PathBuf {
@@ -22,4 +24,18 @@ pub(crate) fn episodes(dir: &Path) -> PathBuf {
         w.finish(&EpisodeOutcome { success: Some(true), failure_reason: None }).unwrap();
     }
     data
+}
+
+/// `base` run on `root`'s episodes (`<root>/data`, see [`episodes`]), its Stage 1 run
+/// (`<root>/stage1`) and cache (`<root>/cache`), into `<root>/<out>`, on `workers` thread
+/// workers of one thread each.
+#[allow(dead_code, reason = "not every test crate that includes this module runs Stage 2 on it")]
+pub(crate) fn stage2_on(root: &Path, mut base: Stage2Config, out: &str, workers: usize) -> Stage2Config {
+    base.data.dir = root.join("data").display().to_string();
+    base.data.stage1 = root.join("stage1").display().to_string();
+    base.data.cache_dir = root.join("cache").display().to_string();
+    base.train.workers = workers;
+    base.train.threads = 1;
+    base.output_dir = root.join(out).display().to_string();
+    base
 }
