@@ -35,6 +35,9 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     if !args.tests_only {
         cargo(&["fmt", "--all", "--", "--check"])?;
         cargo(&["clippy", "--workspace", "--all-targets", "--release", "--", "-D", "warnings"])?;
+        // The GPU backends compile (they cannot run here): wgpu and CUDA. `DOCS_RS` is the switch
+        // by which cubecl-cuda's LLVM bundler skips downloading LLVM, which a check never links.
+        cargo_with(&["check", "-p", "xtask", "--features", "gpu,cuda", "--release"], &[("DOCS_RS", "1")])?;
     }
     // Release profile: the tests share their build with `cargo xtask` itself (one burn build).
     cargo(&["test", "--workspace", "--release"])?;

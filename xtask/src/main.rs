@@ -9,6 +9,7 @@ mod eval_stage1;
 mod eval_trials;
 mod gen_broken_corpus;
 mod gen_demos;
+mod gpu_check;
 mod hardware;
 mod import_weights;
 mod info;
@@ -34,6 +35,9 @@ struct Cli {
 enum Command {
     /// Recompute the FastWAM parity case and compare every output (exit 1 above 1e-4).
     CheckParity(check_parity::Args),
+    /// For a machine with a GPU: the parity fixture on the device, then a training step and an
+    /// action chunk at the tiny, small and paper presets; one JSON line.
+    GpuCheck(gpu_check::Args),
     /// Format check, clippy with warnings denied, and the full test suite (what CI runs).
     Ci(ci::Args),
     /// One round of DAgger on the simulator: a policy's trials taken over by the expert at a
@@ -83,6 +87,7 @@ fn main() -> anyhow::Result<()> {
         Command::DemoEpisode(args) => demo_episode::run(&args),
         Command::GenBrokenCorpus(args) => gen_broken_corpus::run(&args),
         Command::GenDemos(args) => gen_demos::run(&args),
+        Command::GpuCheck(args) => gpu_check::run(&args),
         Command::Info(args) => info::run(&args),
         Command::ImportWeights(args) => import_weights::run(&args),
         Command::MotInfo(args) => mot_info::run(&args),

@@ -78,10 +78,26 @@ impl MotConfig {
         }
     }
 
-    /// A preset by name (`paper`, `tiny`).
+    /// The `small` preset, for experiments on one GPU: video 1024 / 4096, tactile and action
+    /// 512 / 2048, 12 layers, 8 heads x 128, text 1024 (371 M parameters with touch).
+    pub fn small() -> Self {
+        Self {
+            video: ExpertConfig { hidden: 1024, ffn: 4096, io_dim: 48 },
+            tactile: Some(ExpertConfig { hidden: 512, ffn: 2048, io_dim: 128 }),
+            action: ExpertConfig { hidden: 512, ffn: 2048, io_dim: 7 },
+            layers: 12,
+            heads: 8,
+            head_dim: 128,
+            text_dim: 1024,
+            ..Self::paper()
+        }
+    }
+
+    /// A preset by name (`paper`, `small`, `tiny`).
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
+            "small" => Some(Self::small()),
             "tiny" => Some(Self::tiny()),
             _ => None,
         }

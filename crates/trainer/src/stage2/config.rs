@@ -362,8 +362,9 @@ impl Stage2Config {
     pub fn generator_config(&self) -> Result<mot_generator::config::MotConfig, crate::config::ConfigError> {
         use crate::config::ConfigError;
         let m = &self.model;
-        let mut cfg = mot_generator::config::MotConfig::preset(&m.preset)
-            .ok_or_else(|| ConfigError::Invalid(format!("model.preset {:?}: expected tiny or paper", m.preset)))?;
+        let mut cfg = mot_generator::config::MotConfig::preset(&m.preset).ok_or_else(|| {
+            ConfigError::Invalid(format!("model.preset {:?}: expected tiny, small or paper", m.preset))
+        })?;
         match m.action_width[..] {
             [] => {}
             [hidden, ffn] if hidden > 0 && ffn > 0 => {
