@@ -74,7 +74,7 @@ impl Case {
         let mut map = HashMap::new();
         for (name, v) in st.tensors() {
             let data: Vec<f32> = match v.dtype() {
-                Dtype::F32 => v.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
+                Dtype::F32 => tensor_values::f32_values(Dtype::F32, v.data()).unwrap_or_default(),
                 Dtype::U8 => v.data().iter().map(|&b| f32::from(b)).collect(),
                 other => return Err(ParityError::Case(format!("{name}: unsupported dtype {other:?}"))),
             };

@@ -8,7 +8,7 @@ use std::collections::HashMap;
 use burn::module::Module;
 use burn::nn::{Embedding, EmbeddingConfig};
 use burn::tensor::{Device, Int, Tensor, TensorData};
-use safetensors::{Dtype, SafeTensors};
+use safetensors::SafeTensors;
 
 /// Why prompts could not be encoded.
 #[derive(Debug, thiserror::Error)]
@@ -53,13 +53,14 @@ impl PrecomputedText {
         let mut map = HashMap::new();
         let mut shape: Option<Vec<usize>> = None;
         for (name, v) in st.tensors() {
-            if v.dtype() != Dtype::F32 || v.shape().len() != 2 {
+            let values = tensor_values::f32_values(v.dtype(), v.data());
+            let Some(values) = values.filter(|_| v.shape().len() == 2) else {
                 return Err(TextError::Format(format!(
                     "{name:?}: expected an f32 [L, text_dim] tensor, got {:?} {:?}",
                     v.dtype(),
                     v.shape()
                 )));
-            }
+            };
             match &shape {
                 Some(s) if s.as_slice() != v.shape() => {
                     return Err(TextError::Format(format!("{name:?}: shape {:?} differs from {s:?}", v.shape())));
@@ -67,7 +68,7 @@ impl PrecomputedText {
                 None => shape = Some(v.shape().to_vec()),
                 _ => {}
             }
-            map.insert(name, v.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect());
+            map.insert(name, values);
         }
         let s = shape.ok_or_else(|| TextError::Format("no embeddings".into()))?;
         Ok(Self { map, len: s[0], dim: s[1] })
@@ -179,7 +180,7 @@ mod tests {
     #[test]
     fn precomputed_embeddings_and_unknown_prompts() {
         let data: Vec<u8> = (0..12).flat_map(|i| (i as f32).to_le_bytes()).collect();
-        let view = safetensors::tensor::TensorView::new(Dtype::F32, vec![3, 4], &data).unwrap();
+        let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![3, 4], &data).unwrap();
         let bytes = safetensors::serialize(vec![("wipe the board", view)], None).unwrap();
         let p = PrecomputedText::from_safetensors(&bytes).unwrap();
         let device = Device::flex();

@@ -93,19 +93,8 @@ struct Tensors {
 }
 
 /// The values of a safetensors tensor of a float dtype (f32, f64, f16, bf16) as f32; `None`
-/// for other dtypes. Little-endian, as safetensors stores them.
-pub fn float_values(dtype: Dtype, data: &[u8]) -> Option<Vec<f32>> {
-    Some(match dtype {
-        Dtype::F32 => data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
-        Dtype::F64 => data
-            .chunks_exact(8)
-            .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32)
-            .collect(),
-        Dtype::BF16 => data.chunks_exact(2).map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
-        Dtype::F16 => data.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
-        _ => return None,
-    })
-}
+/// for other dtypes (`tensor_values::float_values`).
+pub use tensor_values::float_values;
 
 fn read(bytes: &[u8], source: &str) -> Result<Tensors, WeightsError> {
     let st =

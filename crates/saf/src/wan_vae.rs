@@ -36,7 +36,7 @@ use burn::tensor::activation::{silu, softmax};
 use burn::tensor::module::{conv2d, conv3d};
 use burn::tensor::ops::ConvOptions;
 use burn::tensor::{Device, Tensor, TensorData};
-use safetensors::{Dtype, SafeTensors};
+use safetensors::SafeTensors;
 
 use crate::appearance::AppearanceEncoder;
 
@@ -390,7 +390,7 @@ impl WanVaeEncoder {
                 refused.insert(name);
                 continue;
             }
-            match floats(view.dtype(), view.data()) {
+            match tensor_values::float_values(view.dtype(), view.data()) {
                 Some(v) => {
                     weights.insert(name, (shape.clone(), v));
                 }
@@ -689,19 +689,6 @@ impl AppearanceEncoder for WanVaeEncoder {
     }
 }
 
-fn floats(dtype: Dtype, data: &[u8]) -> Option<Vec<f32>> {
-    Some(match dtype {
-        Dtype::F32 => data.chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect(),
-        Dtype::F64 => data
-            .chunks_exact(8)
-            .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32)
-            .collect(),
-        Dtype::BF16 => data.chunks_exact(2).map(|b| half::bf16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
-        Dtype::F16 => data.chunks_exact(2).map(|b| half::f16::from_le_bytes([b[0], b[1]]).to_f32()).collect(),
-        _ => return None,
-    })
-}
-
 /// 2 x 2 space-to-depth: channel `4c + 2r + q` holds colour `c` at row offset `q`, column offset
 /// `r` (the column offset is the slower index, as the reference's rearrange writes it).
 fn patchify(x: Tensor<5>) -> Tensor<5> {
@@ -852,7 +839,8 @@ pub fn compare_fixture(weights: &[u8], case: &[u8], device: &Device) -> Result<V
         SafeTensors::deserialize(case).map_err(|source| WanVaeError::Format { source_name: "case".into(), source })?;
     let get = |k: &str| -> Result<(Vec<usize>, Vec<f32>), WanVaeError> {
         let v = st.tensor(k).map_err(|e| WanVaeError::Case(format!("{k}: {e}")))?;
-        let data = floats(v.dtype(), v.data()).ok_or_else(|| WanVaeError::Case(format!("{k}: not a float tensor")))?;
+        let data = tensor_values::float_values(v.dtype(), v.data())
+            .ok_or_else(|| WanVaeError::Case(format!("{k}: not a float tensor")))?;
         Ok((v.shape().to_vec(), data))
     };
     let input = |k: &str| -> Result<Tensor<5>, WanVaeError> {

@@ -256,13 +256,10 @@ fn read_shard(path: &Path) -> Result<Shard, TrainError> {
     let (_, header) = SafeTensors::read_metadata(&bytes).map_err(bad)?;
     let mut shard = Shard::default();
     for (name, v) in st.tensors() {
-        if v.dtype() != Dtype::F32 {
-            return Err(TrainError::Data {
-                what: path.display().to_string(),
-                detail: format!("{name}: dtype {:?}", v.dtype()),
-            });
-        }
-        let data = v.data().chunks_exact(4).map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]])).collect();
+        let data = tensor_values::f32_values(v.dtype(), v.data()).ok_or_else(|| TrainError::Data {
+            what: path.display().to_string(),
+            detail: format!("{name}: dtype {:?}", v.dtype()),
+        })?;
         shard.tensors.insert(name, (v.shape().to_vec(), data));
     }
     if let Some(m) = header.metadata() {
