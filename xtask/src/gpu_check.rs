@@ -105,22 +105,10 @@ fn parity(device: &Device) -> anyhow::Result<Value> {
     }))
 }
 
-/// Random generator inputs at batch `b`: the video latent of a 64 x 128 camera pair at `tiny`
+/// Random generator inputs at batch `b`: the video latents of a 64 x 128 camera pair at `tiny`
 /// (9 x 4 x 8), of a 224 x 448 pair otherwise (9 x 14 x 28).
 fn input(cfg: &MotConfig, preset: &str, b: usize, device: &Device) -> JointInput {
-    let n = |s: [usize; 3]| Tensor::<3>::random(s, Distribution::Normal(0.0, 1.0), device);
-    let (h, w) = if preset == "tiny" { (4, 8) } else { (14, 28) };
-    JointInput {
-        video: Tensor::random([b, 48, 9, h, w], Distribution::Normal(0.0, 1.0), device),
-        video_t: vec![700.0; b],
-        tactile: cfg.tactile.map(|t| n([b, 33, t.io_dim])),
-        tactile_t: vec![400.0; b],
-        action: n([b, 32, 7]),
-        action_t: vec![300.0; b],
-        context: n([b, 16, cfg.text_dim]),
-        proprio: Tensor::random([b, 7], Distribution::Normal(0.0, 1.0), device),
-        history: cfg.tactile.map(|_| Tensor::random([b, cfg.history_dim], Distribution::Normal(0.0, 1.0), device)),
-    }
+    JointInput::random(cfg, b, 9, if preset == "tiny" { [4, 8] } else { [14, 28] }, device)
 }
 
 /// Median of `repeats` runs of `f` after one warm-up, ms; `f` must wait for the device.
@@ -157,13 +145,7 @@ fn time_preset(
     let params = model.num_params();
     let model = if precision.is_mixed() { replica(&model, precision) } else { model };
     let x = input(&cfg, name, 1, device);
-    let query = ActionQuery {
-        video0: x.video.clone().narrow(2, 0, 1),
-        tactile0: x.tactile.clone().map(|t| t.narrow(1, 0, 1)),
-        noise: x.action.clone(),
-        context: x.context.clone(),
-        proprio: x.proprio.clone(),
-    };
+    let query = ActionQuery::anchors_of(&x);
     let schedule = FlowMatching::default().inference_schedule(20);
     let chunk_ms = median_ms(args.repeats, || {
         let actions = sample_actions(&model, query.clone(), &schedule, mixing)?;

@@ -19,18 +19,7 @@ use mot_generator::model::{JointInput, Mixing, MotModel};
 use mot_generator::sampler::{ActionQuery, sample_actions, sample_joint};
 
 fn input(cfg: &MotConfig, b: usize, device: &Device) -> JointInput {
-    let n = |s: [usize; 3]| Tensor::<3>::random(s, Distribution::Normal(0.0, 1.0), device);
-    JointInput {
-        video: Tensor::random([b, 48, 9, 4, 8], Distribution::Normal(0.0, 1.0), device),
-        video_t: vec![700.0; b],
-        tactile: cfg.tactile.map(|t| n([b, 33, t.io_dim])),
-        tactile_t: vec![400.0; b],
-        action: n([b, 32, 7]),
-        action_t: vec![300.0; b],
-        context: n([b, 16, cfg.text_dim]),
-        proprio: Tensor::random([b, 7], Distribution::Normal(0.0, 1.0), device),
-        history: cfg.tactile.map(|_| Tensor::random([b, 256], Distribution::Normal(0.0, 1.0), device)),
-    }
+    JointInput::random(cfg, b, 9, [4, 8], device)
 }
 
 fn shard(x: &JointInput, r: std::ops::Range<usize>) -> JointInput {
@@ -60,13 +49,7 @@ fn bench(c: &mut Criterion) {
         let device = Device::flex();
         let model = MotModel::new(cfg, &device);
         let x = input(&cfg, 1, &device);
-        let query = ActionQuery {
-            video0: x.video.clone().narrow(2, 0, 1),
-            tactile0: x.tactile.clone().map(|t| t.narrow(1, 0, 1)),
-            noise: x.action.clone(),
-            context: x.context.clone(),
-            proprio: x.proprio.clone(),
-        };
+        let query = ActionQuery::anchors_of(&x);
         let mut g = c.benchmark_group(format!("mot_tiny_{name}"));
         g.sample_size(20);
         g.bench_function("joint_step_b1", |b| {

@@ -81,6 +81,30 @@ pub struct JointInput {
     pub history: Option<Tensor<2>>,
 }
 
+impl JointInput {
+    /// Standard-normal inputs of the shapes `cfg` takes, for benchmarks and device checks:
+    /// `batch` samples of `frames` video latents of `latent_hw` (48 channels), 33 tactile tokens
+    /// (with touch), 32 actions, 16 context tokens and the history context; timesteps 700
+    /// (video), 400 (touch) and 300 (actions).
+    pub fn random(cfg: &MotConfig, batch: usize, frames: usize, latent_hw: [usize; 2], device: &Device) -> Self {
+        use burn::tensor::Distribution::Normal;
+        let n3 = |s: [usize; 3]| Tensor::<3>::random(s, Normal(0.0, 1.0), device);
+        let n2 = |s: [usize; 2]| Tensor::<2>::random(s, Normal(0.0, 1.0), device);
+        let [h, w] = latent_hw;
+        Self {
+            video: Tensor::random([batch, 48, frames, h, w], Normal(0.0, 1.0), device),
+            video_t: vec![700.0; batch],
+            tactile: cfg.tactile.map(|t| n3([batch, 33, t.io_dim])),
+            tactile_t: vec![400.0; batch],
+            action: n3([batch, 32, cfg.action.io_dim]),
+            action_t: vec![300.0; batch],
+            context: n3([batch, 16, cfg.text_dim]),
+            proprio: n2([batch, cfg.proprio_dim]),
+            history: cfg.tactile.map(|_| n2([batch, cfg.history_dim])),
+        }
+    }
+}
+
 /// Velocities predicted by a joint pass (anchor positions included, as FastWAM returns them).
 #[derive(Clone, Debug)]
 pub struct JointOutput {

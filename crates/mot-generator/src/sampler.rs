@@ -69,6 +69,21 @@ pub struct ActionQuery {
     pub proprio: Tensor<2>,
 }
 
+impl ActionQuery {
+    /// The fast path's query for the chunk of a joint input: its anchors (video frame 0, tactile
+    /// token 0), its actions as the initial noise, its context and proprioception; the fast
+    /// path then samples what the joint sampler samples from `x`.
+    pub fn anchors_of(x: &JointInput) -> Self {
+        Self {
+            video0: x.video.clone().narrow(2, 0, 1),
+            tactile0: x.tactile.clone().map(|t| t.narrow(1, 0, 1)),
+            noise: x.action.clone(),
+            context: x.context.clone(),
+            proprio: x.proprio.clone(),
+        }
+    }
+}
+
 /// The action-only fast path; `on_step(k, x_k, v_k)` sees each step's state and velocity.
 pub fn sample_actions_with(
     model: &MotModel,

@@ -127,13 +127,7 @@ fn fast_vs_joint(cfg: MotConfig, frames: usize, steps: usize, variant: Variant) 
     let schedule = FlowMatching::default().inference_schedule(steps);
     let mixing = Mixing::new(variant);
     let joint = sample_joint(&s.model, x.clone(), &schedule, mixing).unwrap();
-    let query = ActionQuery {
-        video0: x.video.clone().narrow(2, 0, 1),
-        tactile0: x.tactile.clone().map(|t| t.narrow(1, 0, 1)),
-        noise: x.action.clone(),
-        context: x.context.clone(),
-        proprio: x.proprio.clone(),
-    };
+    let query = ActionQuery::anchors_of(&x);
     let fast = sample_actions(&s.model, query, &schedule, mixing).unwrap();
     let d = max_diff(&fast, &joint.action);
     eprintln!("{variant} {frames} frames {steps} steps: fast vs joint max abs {d:e}");
