@@ -274,32 +274,25 @@ fn run_piper(
                 let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
                 let d = done.clone();
                 let keys = std::thread::spawn(move || -> anyhow::Result<()> {
-                    use crossterm::event::{self, Event, KeyCode};
+                    use crate::hardware::OperatorKey;
                     // Restored however the thread ends (an event error returns early).
                     let _raw = crate::hardware::RawMode::on()?;
                     while !d.load(std::sync::atomic::Ordering::SeqCst) {
-                        if event::poll(Duration::from_millis(50))?
-                            && let Event::Key(k) = event::read()?
-                        {
-                            let ctrl_c = k.code == KeyCode::Char('c')
-                                && k.modifiers.contains(crossterm::event::KeyModifiers::CONTROL);
-                            if ctrl_c {
-                                ab.store(true, std::sync::atomic::Ordering::SeqCst);
-                            }
-                            let success = match k.code {
-                                KeyCode::Char('s') => Some(true),
-                                KeyCode::Char('f') => Some(false),
-                                _ if ctrl_c => Some(false),
-                                _ => None,
-                            };
-                            if let Some(success) = success {
-                                *v.lock().unwrap_or_else(|p| p.into_inner()) =
-                                    Some(tactile_io::payload::EpisodeOutcome {
-                                        success: Some(success),
-                                        failure_reason: (!success).then(|| "operator: failure".to_string()),
-                                    });
-                                break;
-                            }
+                        let key = OperatorKey::next(Duration::from_millis(50))?;
+                        if key == Some(OperatorKey::Interrupt) {
+                            ab.store(true, std::sync::atomic::Ordering::SeqCst);
+                        }
+                        let success = match key {
+                            Some(OperatorKey::Success) => Some(true),
+                            Some(OperatorKey::Failure | OperatorKey::Interrupt) => Some(false),
+                            _ => None,
+                        };
+                        if let Some(success) = success {
+                            *v.lock().unwrap_or_else(|p| p.into_inner()) = Some(tactile_io::payload::EpisodeOutcome {
+                                success: Some(success),
+                                failure_reason: (!success).then(|| "operator: failure".to_string()),
+                            });
+                            break;
                         }
                     }
                     Ok(())

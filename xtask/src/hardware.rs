@@ -4,6 +4,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use anyhow::Context;
+use crossterm::event::{self, Event, KeyCode, KeyEvent, KeyModifiers};
 use tactile_io::camera::{CameraSource, V4l2Camera};
 use tactile_io::payload::Side;
 use tactile_io::recorder::SensorHub;
@@ -75,6 +76,55 @@ fn parse_tactile_size(arg: &str) -> anyhow::Result<(u32, u32)> {
     Ok((h, w))
 }
 
+/// An operator's key on the rig's terminal (read in raw mode, see [`RawMode`]): what `record`
+/// and `eval-trials --robot piper` understand.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum OperatorKey {
+    /// Space: start or stop recording.
+    Toggle,
+    /// `s`: the episode or trial succeeded.
+    Success,
+    /// `f`: it failed.
+    Failure,
+    /// `d`: discard the episode.
+    Discard,
+    /// `z`: re-zero the tactile sensors.
+    Rezero,
+    /// `q` or Esc.
+    Quit,
+    /// Ctrl-C (raw mode turns it into a key).
+    Interrupt,
+}
+
+impl OperatorKey {
+    /// What a key press means; `None` for any other key.
+    pub(crate) fn of(code: KeyCode, modifiers: KeyModifiers) -> Option<Self> {
+        Some(match code {
+            KeyCode::Char('c') if modifiers.contains(KeyModifiers::CONTROL) => Self::Interrupt,
+            KeyCode::Char(' ') => Self::Toggle,
+            KeyCode::Char('s') => Self::Success,
+            KeyCode::Char('f') => Self::Failure,
+            KeyCode::Char('d') => Self::Discard,
+            KeyCode::Char('z') => Self::Rezero,
+            KeyCode::Char('q') | KeyCode::Esc => Self::Quit,
+            _ => return None,
+        })
+    }
+
+    /// The next key pressed within `wait` (zero: only one already waiting), skipping other
+    /// terminal events; `None` when there is none, or it means nothing.
+    pub(crate) fn next(wait: Duration) -> anyhow::Result<Option<Self>> {
+        let mut wait = wait;
+        while event::poll(wait)? {
+            if let Event::Key(KeyEvent { code, modifiers, .. }) = event::read()? {
+                return Ok(Self::of(code, modifiers));
+            }
+            wait = Duration::ZERO;
+        }
+        Ok(None)
+    }
+}
+
 /// The terminal in raw mode (keys without Enter) for as long as the guard lives: dropping it,
 /// on success, error or panic alike, gives the operator's shell its line mode back.
 pub(crate) struct RawMode {
@@ -107,6 +157,26 @@ impl Drop for RawMode {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn operator_keys_mean_what_the_screens_say() {
+        let none = KeyModifiers::NONE;
+        let cases = [
+            (KeyCode::Char(' '), none, Some(OperatorKey::Toggle)),
+            (KeyCode::Char('s'), none, Some(OperatorKey::Success)),
+            (KeyCode::Char('f'), none, Some(OperatorKey::Failure)),
+            (KeyCode::Char('d'), none, Some(OperatorKey::Discard)),
+            (KeyCode::Char('z'), none, Some(OperatorKey::Rezero)),
+            (KeyCode::Char('q'), none, Some(OperatorKey::Quit)),
+            (KeyCode::Esc, none, Some(OperatorKey::Quit)),
+            (KeyCode::Char('c'), KeyModifiers::CONTROL, Some(OperatorKey::Interrupt)),
+            (KeyCode::Char('c'), none, None),
+            (KeyCode::Enter, none, None),
+        ];
+        for (code, modifiers, meaning) in cases {
+            assert_eq!(OperatorKey::of(code, modifiers), meaning, "{code:?} {modifiers:?}");
+        }
+    }
 
     #[test]
     fn the_terminal_leaves_raw_mode_on_error_and_on_panic_and_is_untouched_when_it_never_entered() {

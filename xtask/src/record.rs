@@ -9,10 +9,11 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use crossterm::event::{self, Event, KeyCode, KeyEvent, KeyModifiers};
 use sim::tasks::TaskKind;
 use tactile_io::payload::{EpisodeMeta, EpisodeOutcome};
 use tactile_io::recorder::{RecordingRig, Session};
+
+use crate::hardware::OperatorKey;
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
@@ -57,33 +58,6 @@ fn hardware_rig(args: &Args) -> anyhow::Result<Box<dyn RecordingRig>> {
         fps: 30.0,
     };
     Ok(Box::new(tactile_io::recorder::HardwareRig::with_hub(hub, listener, meta)))
-}
-
-enum Key {
-    Toggle,
-    Success,
-    Failure,
-    Discard,
-    Rezero,
-    Quit,
-}
-
-fn key() -> anyhow::Result<Option<Key>> {
-    while event::poll(Duration::ZERO)? {
-        if let Event::Key(KeyEvent { code, modifiers, .. }) = event::read()? {
-            return Ok(match code {
-                KeyCode::Char(' ') => Some(Key::Toggle),
-                KeyCode::Char('s') => Some(Key::Success),
-                KeyCode::Char('f') => Some(Key::Failure),
-                KeyCode::Char('d') => Some(Key::Discard),
-                KeyCode::Char('z') => Some(Key::Rezero),
-                KeyCode::Char('q') | KeyCode::Esc => Some(Key::Quit),
-                KeyCode::Char('c') if modifiers.contains(KeyModifiers::CONTROL) => Some(Key::Quit),
-                _ => None,
-            });
-        }
-    }
-    Ok(None)
 }
 
 pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
@@ -137,26 +111,26 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             }
             Ok(())
         };
-        match key()? {
-            Some(Key::Toggle) if !session.recording() => {
+        match OperatorKey::next(Duration::ZERO)? {
+            Some(OperatorKey::Toggle) if !session.recording() => {
                 let meta = rig.begin(index)?;
                 index += 1;
                 session.start(meta)?;
             }
-            Some(Key::Toggle) => stop(&mut session, None)?,
-            Some(Key::Success) => stop(&mut session, Some(true))?,
-            Some(Key::Failure) => stop(&mut session, Some(false))?,
-            Some(Key::Discard) => session.discard()?,
+            Some(OperatorKey::Toggle) => stop(&mut session, None)?,
+            Some(OperatorKey::Success) => stop(&mut session, Some(true))?,
+            Some(OperatorKey::Failure) => stop(&mut session, Some(false))?,
+            Some(OperatorKey::Discard) => session.discard()?,
             // A zero step inside an episode would be recorded as a force change.
-            Some(Key::Rezero) if session.recording() => {
+            Some(OperatorKey::Rezero) if session.recording() => {
                 write!(out.lock(), "\r\x1b[2Kre-zero: stop the episode first (the pads must be free)\r\n")?
             }
-            Some(Key::Rezero) => {
+            Some(OperatorKey::Rezero) => {
                 let what =
                     if rig.rezero() { "re-zero requested: keep the pads free" } else { "nothing to re-zero here" };
                 write!(out.lock(), "\r\x1b[2K{what}\r\n")?
             }
-            Some(Key::Quit) => {
+            Some(OperatorKey::Quit | OperatorKey::Interrupt) => {
                 session.discard()?;
                 break;
             }
