@@ -299,34 +299,32 @@ fn dagger_rounds(args: &Args, rounds: u32, cfg: &Stage2Config, first: &Path, opt
             let r = trainer::stage2::train(&c, &RunOptions { resume: true, fresh: false, ..opts.clone() })
                 .with_context(|| format!("dagger round {round}: fine-tuning"))?;
             print_stage2(&r);
-        } else if !trainer::distributed::world().is_root() {
-            // Rank 0 runs the take-overs; every rank fine-tunes on them.
-            trainer::distributed::world().barrier("rank 0's DAgger take-overs", Patience::Phase)?;
-            let c = round_config(cfg, &policy, &episodes, &run, args.dagger_steps);
-            trainer::stage2::train(&c, &RunOptions { resume: false, ..opts.clone() })
-                .with_context(|| format!("dagger round {round}: fine-tuning"))?;
         } else {
-            if episodes.exists() {
-                // Take-overs of an earlier policy must not mix with this one's.
-                let aside = trainer::run::move_aside(&episodes)?;
-                say!("dagger round {round}: earlier take-overs moved aside to {}", aside.display());
+            let world = trainer::distributed::world();
+            // Rank 0 runs the take-overs; every rank fine-tunes on them.
+            if world.is_root() {
+                if episodes.exists() {
+                    // Take-overs of an earlier policy must not mix with this one's.
+                    let aside = trainer::run::move_aside(&episodes)?;
+                    say!("dagger round {round}: earlier take-overs moved aside to {}", aside.display());
+                }
+                say!("dagger round {round}: take-overs of {} into {}", policy.display(), episodes.display());
+                crate::dagger::run(&crate::dagger::Args {
+                    checkpoint: policy.clone(),
+                    tasks: crate::dagger::DEFAULT_TASKS.into(),
+                    episodes: args.dagger_episodes,
+                    seed: 1000 * u64::from(round),
+                    out: episodes.clone(),
+                    demos: Some(data.clone()),
+                    expert: sim::expert::Policy::Expert,
+                    n_action_steps: 10,
+                    temporal_ensemble: crate::eval_trials::EnsembleK(Some(0.01)),
+                    samples: 4,
+                    threads: 0,
+                })
+                .with_context(|| format!("dagger round {round}"))?;
             }
-            say!("dagger round {round}: take-overs of {} into {}", policy.display(), episodes.display());
-            crate::dagger::run(&crate::dagger::Args {
-                checkpoint: policy.clone(),
-                tasks: crate::dagger::DEFAULT_TASKS.into(),
-                episodes: args.dagger_episodes,
-                seed: 1000 * u64::from(round),
-                out: episodes.clone(),
-                demos: Some(data.clone()),
-                expert: sim::expert::Policy::Expert,
-                n_action_steps: 10,
-                temporal_ensemble: crate::eval_trials::EnsembleK(Some(0.01)),
-                samples: 4,
-                threads: 0,
-            })
-            .with_context(|| format!("dagger round {round}"))?;
-            trainer::distributed::world().barrier("rank 0's DAgger take-overs", Patience::Phase)?;
+            world.barrier("rank 0's DAgger take-overs", Patience::Phase)?;
             let c = round_config(cfg, &policy, &episodes, &run, args.dagger_steps);
             let r = trainer::stage2::train(&c, &RunOptions { resume: false, ..opts.clone() })
                 .with_context(|| format!("dagger round {round}: fine-tuning"))?;

@@ -74,9 +74,9 @@ impl Case {
         let mut map = HashMap::new();
         for (name, v) in st.tensors() {
             let data: Vec<f32> = match v.dtype() {
-                Dtype::F32 => tensor_values::f32_values(Dtype::F32, v.data()).unwrap_or_default(),
                 Dtype::U8 => v.data().iter().map(|&b| f32::from(b)).collect(),
-                other => return Err(ParityError::Case(format!("{name}: unsupported dtype {other:?}"))),
+                other => tensor_values::f32_values(other, v.data())
+                    .ok_or_else(|| ParityError::Case(format!("{name}: unsupported dtype {other:?}")))?,
             };
             map.insert(name, (v.shape().to_vec(), data));
         }
