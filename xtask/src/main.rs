@@ -13,6 +13,7 @@ mod gpu_check;
 mod hardware;
 mod import_weights;
 mod info;
+mod lerobot_io;
 mod mot_info;
 mod record;
 mod replay_check;
@@ -73,6 +74,10 @@ enum Command {
     /// Import published weights (Wan2.2-TI2V-5B DiT, FastWAM ActionDiT, Wan2.2 VAE) into an
     /// import folder that `train.init_from` starts Stage 2 from; `--dry-run` prints the mapping.
     ImportWeights(import_weights::Args),
+    /// Read a LeRobot v3.0 dataset into MCAP episodes + stats.json (`--map` names the streams).
+    ImportLerobot(lerobot_io::ImportArgs),
+    /// Write MCAP episodes as a LeRobot v3.0 dataset that LeRobot's own loader reads.
+    ExportLerobot(lerobot_io::ExportArgs),
     /// The generator presets' widths and parameter counts.
     MotInfo(mot_info::Args),
     /// Show the compute device a run would use, and check it with a small computation.
@@ -90,6 +95,8 @@ fn main() -> anyhow::Result<()> {
         Command::GpuCheck(args) => gpu_check::run(&args),
         Command::Info(args) => info::run(&args),
         Command::ImportWeights(args) => import_weights::run(&args),
+        Command::ImportLerobot(args) => lerobot_io::import(&args),
+        Command::ExportLerobot(args) => lerobot_io::export(&args),
         Command::MotInfo(args) => mot_info::run(&args),
         Command::Record(args) => record::run(&args),
         Command::Train(args) => train::run(&args),

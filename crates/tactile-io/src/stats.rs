@@ -247,6 +247,11 @@ impl StatsAccumulator {
         self.n_frames += 1;
     }
 
+    /// Counts one episode whose frames were added with [`StatsAccumulator::add_frame`].
+    pub fn end_episode(&mut self) {
+        self.n_episodes += 1;
+    }
+
     /// Adds every synchronized frame of one episode.
     pub fn add_episode(&mut self, reader: &EpisodeReader, sync: SyncConfig) -> Result<(), StatsError> {
         for frame in reader.frames(sync)? {

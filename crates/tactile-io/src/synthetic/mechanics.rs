@@ -54,6 +54,27 @@ pub fn node_xy(params: &PadParams, row: usize, col: usize) -> (f64, f64) {
     ((col as f64 + 0.5) * px - params.short_mm / 2.0, (row as f64 + 0.5) * py - params.long_mm / 2.0)
 }
 
+/// The resultant wrench about the pad's origin of per-node forces (N): `[Fx, Fy, Fz]` and the
+/// torques `[Tx, Ty, Tz]` in N*m of each node's force at its position on the pad
+/// ([`node_xy`]), the pad's normal along z.
+pub fn resultant(params: &PadParams, force: impl Fn(usize) -> [f64; 3]) -> [f64; 6] {
+    let mut wrench = [0.0f64; 6];
+    for r in 0..GRID_ROWS {
+        for c in 0..GRID_COLS {
+            let f = force(r * GRID_COLS + c);
+            let (x, y) = node_xy(params, r, c);
+            let (xm, ym) = (x * 1e-3, y * 1e-3);
+            wrench[0] += f[0];
+            wrench[1] += f[1];
+            wrench[2] += f[2];
+            wrench[3] += ym * f[2];
+            wrench[4] += -xm * f[2];
+            wrench[5] += xm * f[1] - ym * f[0];
+        }
+    }
+    wrench
+}
+
 /// Stateful pad mechanics (the stick state of the shear springs).
 #[derive(Clone, Debug)]
 pub struct PadState {
@@ -186,26 +207,18 @@ impl PadState {
 
         let mut force = vec![0.0f32; GRID_LEN];
         let mut flow = vec![0.0f32; GRID_LEN];
-        let mut wrench = [0.0f64; 6];
         let mut peak = 0.0f64;
         for r in 0..GRID_ROWS {
             for c in 0..GRID_COLS {
                 let n = r * GRID_COLS + c;
-                let (x, y) = node_xy(&p, r, c);
                 let f = [shear[n][0], shear[n][1], fz[n]];
                 force[3 * n..3 * n + 3].copy_from_slice(&[f[0] as f32, f[1] as f32, f[2] as f32]);
                 let depth = mean_depth[n].max(sag[n]);
                 flow[3 * n..3 * n + 3].copy_from_slice(&[ux[n] as f32, uy[n] as f32, -depth as f32]);
-                let (xm, ym) = (x * 1e-3, y * 1e-3);
-                wrench[0] += f[0];
-                wrench[1] += f[1];
-                wrench[2] += f[2];
-                wrench[3] += ym * f[2];
-                wrench[4] += -xm * f[2];
-                wrench[5] += xm * f[1] - ym * f[0];
                 peak = peak.max(k * mean_depth[n] * 1e3);
             }
         }
+        let wrench = resultant(&p, |n| [shear[n][0], shear[n][1], fz[n]]);
         PadMechanics { force, flow, wrench, contact_area_mm2: area, peak_pressure_kpa: peak, n_slipping }
     }
 }
