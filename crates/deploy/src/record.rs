@@ -34,8 +34,13 @@ pub struct TrialRecorder {
 impl TrialRecorder {
     /// Starts `path` (written as `path.partial` until [`TrialRecorder::finish`]).
     pub fn create(path: &Path, meta: EpisodeMeta) -> Result<Self, DeployError> {
+        Self::create_with(path, meta, &WriterConfig::default())
+    }
+
+    /// [`TrialRecorder::create`] with the writer's settings (the clock, the cameras' mounts for `/tf`).
+    pub fn create_with(path: &Path, meta: EpisodeMeta, config: &WriterConfig) -> Result<Self, DeployError> {
         let period_s = 1.0 / meta.fps;
-        let mut w = EpisodeWriter::create(path, meta, &WriterConfig::default()).map_err(Box::new)?;
+        let mut w = EpisodeWriter::create(path, meta, config).map_err(Box::new)?;
         let events = w.add_json_channel("/deploy/events", "tacwam.Intervention", EVENT_SCHEMA).map_err(Box::new)?;
         let chunks = w.add_json_channel("/deploy/chunk", "tacwam.Chunk", CHUNK_SCHEMA).map_err(Box::new)?;
         let predictions = w

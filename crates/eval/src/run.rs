@@ -200,7 +200,11 @@ pub fn robot_trial(
     let path = cfg.out_dir.join(&rel);
     let mut recorder = match cfg.record {
         RecordMode::None => None,
-        _ => Some(TrialRecorder::create(&path, meta.clone())?),
+        _ => {
+            let mounts = sim::rig::Rig::camera_mounts(cfg.env.framing);
+            let config = tactile_io::episode::WriterConfig { mounts, ..Default::default() };
+            Some(TrialRecorder::create_with(&path, meta.clone(), &config)?)
+        }
     };
     let sink: &mut dyn TickSink = match recorder.as_mut() {
         Some(r) => r,

@@ -224,14 +224,7 @@ pub fn import_dataset(root: &Path, out: &Path, mapping: &Mapping) -> Result<Impo
             "is not empty (choose a new folder; nothing is overwritten)",
         ));
     }
-    let mut partial = out.as_os_str().to_owned();
-    partial.push(".partial");
-    let partial = PathBuf::from(partial);
-    if partial.exists() {
-        std::fs::remove_dir_all(&partial)
-            .map_err(LeRobotError::io(&partial, "removing an earlier unfinished import"))?;
-    }
-    std::fs::create_dir_all(&partial).map_err(LeRobotError::io(&partial, "creating"))?;
+    let partial = crate::fresh_partial_dir(out, "removing an earlier unfinished import")?;
 
     let fps = ds.info().fps;
     let pad = PadParams::default();

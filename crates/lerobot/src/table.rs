@@ -266,13 +266,7 @@ pub fn nested(leaf: ArrayRef, shape: &[usize]) -> ArrayRef {
         let dt = leaf.data_type().clone();
         return Arc::new(FixedSizeListArray::new(item(dt), *n as i32, leaf, None));
     }
-    let mut arr = leaf;
-    for &n in shape.iter().rev() {
-        let rows = arr.len() / n;
-        let dt = arr.data_type().clone();
-        arr = Arc::new(ListArray::new(item(dt), OffsetBuffer::from_lengths(std::iter::repeat_n(n, rows)), arr, None));
-    }
-    arr
+    list_all(leaf, shape)
 }
 
 /// A column of `shape`-sized f32 values, and its field (with the `datasets` extension name and
@@ -347,9 +341,7 @@ impl ParquetStream {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(LeRobotError::io(dir, "creating"))?;
         }
-        let mut partial = path.as_os_str().to_owned();
-        partial.push(".partial");
-        let partial = PathBuf::from(partial);
+        let partial = crate::partial_path(path);
         let fields: Vec<Field> = columns.iter().map(|(f, _)| f.clone()).collect();
         let schema = Arc::new(Schema::new(fields).with_metadata(metadata));
         let file = File::create(&partial).map_err(LeRobotError::io(&partial, "creating"))?;

@@ -238,9 +238,7 @@ impl Encoder {
         if let Some(dir) = path.parent() {
             std::fs::create_dir_all(dir).map_err(LeRobotError::io(dir, "creating the video folder"))?;
         }
-        let mut partial = path.as_os_str().to_owned();
-        partial.push(".partial");
-        let partial = PathBuf::from(partial);
+        let partial = crate::partial_path(path);
         let mut cmd = Command::new("ffmpeg");
         cmd.args(["-nostdin", "-v", "error", "-y", "-f", "rawvideo", "-pix_fmt", "rgb24"])
             .args(["-s", &format!("{width}x{height}"), "-r", &fps.to_string(), "-i", "pipe:0"])

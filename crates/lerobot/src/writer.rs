@@ -90,14 +90,7 @@ impl DatasetWriter {
                 "exists already (choose a new folder; nothing is overwritten)",
             ));
         }
-        let mut partial = root.as_os_str().to_owned();
-        partial.push(".partial");
-        let partial = PathBuf::from(partial);
-        if partial.exists() {
-            std::fs::remove_dir_all(&partial)
-                .map_err(LeRobotError::io(&partial, "removing an earlier unfinished export"))?;
-        }
-        std::fs::create_dir_all(partial.join("meta")).map_err(LeRobotError::io(&partial, "creating"))?;
+        let partial = crate::fresh_partial_dir(&root, "removing an earlier unfinished export")?;
         let mut features = config.features.clone();
         for (name, dtype) in INDEX_FEATURES {
             if features.iter().any(|(k, _)| k == name) {

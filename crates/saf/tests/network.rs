@@ -7,6 +7,14 @@ use burn::tensor::{Device, Distribution, Tensor};
 use saf::appearance::PixelUnshuffleEncoder;
 use saf::network::{SafConfig, SafInput};
 
+/// burn's seeded generator is process-wide: tests of this file that draw from it run one at a
+/// time, so that a seeded test sees its own stream and not one interleaved with its neighbours'.
+static RNG: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn rng_lock() -> std::sync::MutexGuard<'static, ()> {
+    RNG.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn input(b: usize, h: usize, w: usize, device: &Device) -> SafInput {
     SafInput {
         image: Tensor::random([b, 2, 3, h, w], Distribution::Uniform(0.0, 1.0), device),
@@ -17,6 +25,7 @@ fn input(b: usize, h: usize, w: usize, device: &Device) -> SafInput {
 
 #[test]
 fn shapes_at_the_tiny_and_paper_image_sizes() {
+    let _rng = rng_lock();
     let device = Device::flex();
     let cfg = SafConfig::paper();
     let (enc, dec) = (cfg.init_encoder(&device), cfg.init_decoder(&device));
@@ -30,6 +39,7 @@ fn shapes_at_the_tiny_and_paper_image_sizes() {
 
 #[test]
 fn swapping_the_sides_swaps_the_per_side_features() {
+    let _rng = rng_lock();
     // One set of per-side weights: the left features of the swapped input are exactly the right
     // features of the original. The bilateral fusion then knows which side is which.
     let device = Device::flex();
@@ -51,6 +61,7 @@ fn swapping_the_sides_swaps_the_per_side_features() {
 
 #[test]
 fn a_frozen_decoder_passes_gradients_to_its_input_only() {
+    let _rng = rng_lock();
     let device = Device::flex().autodiff();
     let dec = SafConfig::paper().init_decoder(&device).freeze();
     let z = Tensor::<2>::random([2, 128], Distribution::Normal(0.0, 1.0), &device).require_grad();
@@ -64,6 +75,7 @@ fn a_frozen_decoder_passes_gradients_to_its_input_only() {
 
 #[test]
 fn the_encoder_trains_end_to_end() {
+    let _rng = rng_lock();
     // Gradients of the reconstruction reach the encoder, and Adam steps on them fit one batch:
     // the reconstruction error of force, flow and wrench (random targets, 16,824 values from a
     // 128-wide latent) falls by a fifth or more (a step that changes nothing leaves it where
@@ -99,6 +111,7 @@ fn the_encoder_trains_end_to_end() {
 
 #[test]
 fn the_folded_decoder_is_the_decoder() {
+    let _rng = rng_lock();
     // The fold changes only the order of the sums: the reconstruction and the gradient it
     // sends back to the latent (what Stage 2's consistency term uses) agree to rounding.
     use saf::network::Reconstruct;

@@ -72,6 +72,12 @@ pub fn record_demo(
     record_demo_perturbed(task, policy, seed, config, ActionNoise::NONE, path)
 }
 
+/// The writer settings of a simulated episode: episode-relative time, and the `/tf` camera
+/// frames where `config`'s rig puts its cameras.
+fn writer_config(config: &EnvConfig) -> WriterConfig {
+    WriterConfig { mounts: crate::rig::Rig::camera_mounts(config.framing), ..WriterConfig::default() }
+}
+
 /// [`record_demo`] with the executed actions perturbed by `noise` (see [`ActionNoise`]); the
 /// file records the controller's own actions.
 pub fn record_demo_perturbed(
@@ -83,7 +89,7 @@ pub fn record_demo_perturbed(
     path: &Path,
 ) -> Result<TrialResult, DemoError> {
     let meta = EpisodeMeta { robot: robot_description(&config), ..episode_meta(task, seed) };
-    let mut writer = EpisodeWriter::create(path, meta, &WriterConfig::default())?;
+    let mut writer = EpisodeWriter::create(path, meta, &writer_config(&config))?;
     let mut write_err: Option<EpisodeError> = None;
     let mut index = 0u32;
     let result = run_trial_perturbed(task, policy, seed, config, noise, |obs, action| {
@@ -113,7 +119,7 @@ pub fn write_episode(
     outcome: Result<(), FailureReason>,
 ) -> Result<(), DemoError> {
     let meta = EpisodeMeta { robot: robot_description(config), ..meta };
-    let mut writer = EpisodeWriter::create(path, meta, &WriterConfig::default())?;
+    let mut writer = EpisodeWriter::create(path, meta, &writer_config(config))?;
     for (index, (obs, action)) in (0u32..).zip(frames) {
         writer.write_frame(&frame(index, obs, action))?;
     }

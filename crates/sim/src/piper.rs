@@ -3,64 +3,15 @@
 //! with speed limits and a first-order tracking lag. Lengths in mm, angles in rad; the gripper
 //! opening (joint 7 of the action) in m, like the recorded joint state.
 
-use nalgebra::{Isometry3, Matrix6, Translation3, UnitQuaternion, Vector3, Vector6};
+use nalgebra::{Isometry3, Matrix6, Vector6};
 
-/// One row of the modified (Craig) DH table: `T_i = RotX(alpha) TransX(a) RotZ(theta + offset) TransZ(d)`.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct DhRow {
-    /// `alpha_{i-1}`, rad.
-    pub alpha: f64,
-    /// `a_{i-1}`, mm.
-    pub a: f64,
-    /// `d_i`, mm.
-    pub d: f64,
-    /// Joint offset, rad.
-    pub offset: f64,
-}
+pub use tactile_io::kinematics::{DhRow, FINGER_ORIGIN_MM, PIPER_DH, forward_kinematics, link_poses, tcp_pose};
 
-const FRAC_PI_2: f64 = std::f64::consts::FRAC_PI_2;
-
-/// The Piper's DH table (from agilexrobotics/piper_sdk).
-pub const PIPER_DH: [DhRow; 6] = [
-    DhRow { alpha: 0.0, a: 0.0, d: 123.0, offset: 0.0 },
-    DhRow { alpha: -FRAC_PI_2, a: 0.0, d: 0.0, offset: -172.22 * std::f64::consts::PI / 180.0 },
-    DhRow { alpha: 0.0, a: 285.03, d: 0.0, offset: -102.78 * std::f64::consts::PI / 180.0 },
-    DhRow { alpha: FRAC_PI_2, a: -21.98, d: 250.75, offset: 0.0 },
-    DhRow { alpha: -FRAC_PI_2, a: 0.0, d: 0.0, offset: 0.0 },
-    DhRow { alpha: FRAC_PI_2, a: 0.0, d: 91.0, offset: 0.0 },
-];
-
-/// Distance from the flange (link 6) to the finger origin and the pad centres along link 6's z, mm.
-pub const FINGER_ORIGIN_MM: f64 = 135.03;
 /// Largest gripper opening, m (each finger travels 0..35 mm of its 38 mm joint).
 pub const GRIPPER_MAX_M: f64 = tactile_io::robot::PIPER_GRIPPER_MAX_M;
 
 /// The Piper's joint limits (they live with the `Robot` trait in `tactile-io`).
 pub use tactile_io::robot::JointLimits;
-
-/// Base-from-link transforms of links 1..6 (index 0 = link 1), mm.
-pub fn link_poses(q: &[f64; 6]) -> [Isometry3<f64>; 6] {
-    let mut t = Isometry3::identity();
-    let mut out = [Isometry3::identity(); 6];
-    for (i, row) in PIPER_DH.iter().enumerate() {
-        t *= UnitQuaternion::from_axis_angle(&Vector3::x_axis(), row.alpha)
-            * Translation3::new(row.a, 0.0, 0.0)
-            * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), q[i] + row.offset)
-            * Translation3::new(0.0, 0.0, row.d);
-        out[i] = t;
-    }
-    out
-}
-
-/// Base-from-flange (link 6) transform, mm.
-pub fn forward_kinematics(q: &[f64; 6]) -> Isometry3<f64> {
-    link_poses(q)[5]
-}
-
-/// Base-from-TCP: the point between the finger pads, on link 6's z axis.
-pub fn tcp_pose(q: &[f64; 6]) -> Isometry3<f64> {
-    forward_kinematics(q) * Translation3::new(0.0, 0.0, FINGER_ORIGIN_MM)
-}
 
 /// Why inverse kinematics failed.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]

@@ -264,12 +264,7 @@ impl Camera {
         width: u32,
         height: u32,
     ) -> Self {
-        let z = (target - eye).normalize();
-        let x = z.cross(&up).normalize();
-        let x = if x.iter().all(|v| v.is_finite()) { x } else { Vector3::x() };
-        let y = z.cross(&x);
-        let rot = nalgebra::Rotation3::from_basis_unchecked(&[x, y, z]);
-        let pose = Isometry3::from_parts(eye.coords.into(), nalgebra::UnitQuaternion::from_rotation_matrix(&rot));
+        let pose = tactile_io::kinematics::look_at(eye, target, up);
         Self { pose, fov_x_rad: fov_x_deg.to_radians(), width: width.max(1), height: height.max(1) }
     }
 

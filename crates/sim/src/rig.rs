@@ -1,7 +1,7 @@
 //! The simulated rig: the Piper with its two-finger gripper, the two tactile pads on the inner
 //! finger faces, and the overhead and wrist cameras.
 
-use nalgebra::{Isometry3, Point3, Translation3, UnitQuaternion, Vector3};
+use nalgebra::{Isometry3, Point3, Translation3, Vector3};
 use tactile_io::payload::Side;
 use tactile_io::synthetic::Indenter;
 
@@ -11,7 +11,8 @@ use crate::render::{Camera, Object, Shape};
 /// Finger half extents (x, y = thickness, z = length) in link-6 axes, mm (est.).
 pub const FINGER_HALF_MM: [f64; 3] = [10.0, 4.0, 22.0];
 /// Wrist camera position in the flange frame, mm (est.: above the gripper, looking along the tool axis).
-pub const WRIST_CAMERA_MM: [f64; 3] = [-70.0, 0.0, 70.0];
+pub use tactile_io::kinematics::WRIST_CAMERA_MM;
+use tactile_io::kinematics::{OVERHEAD_WIDE_EYE_MM, OVERHEAD_WIDE_TARGET_MM};
 
 /// Where the fixed overhead camera stands and how much it sees.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -80,14 +81,7 @@ impl Rig {
     /// World-from-pad pose of one tactile pad: origin at the centre of its undeformed surface,
     /// `z` its normal (towards the other finger), `y` along the finger (the pad's long side).
     pub fn pad_pose(&self, side: Side) -> Isometry3<f64> {
-        let tcp = tcp_pose(&self.arm.arm());
-        let half = self.opening_mm() / 2.0;
-        // Link-6 axes: the fingers open along y; the left one sits at +y.
-        let (offset, rot) = match side {
-            Side::Left => (half, UnitQuaternion::from_basis_unchecked(&[Vector3::x(), Vector3::z(), -Vector3::y()])),
-            Side::Right => (-half, UnitQuaternion::from_basis_unchecked(&[-Vector3::x(), Vector3::z(), Vector3::y()])),
-        };
-        tcp * Isometry3::from_parts(Translation3::new(0.0, offset, 0.0), rot)
+        tcp_pose(&self.arm.arm()) * tactile_io::kinematics::pad_in_tcp(side, self.opening_mm())
     }
 
     /// A world-frame sphere as an indenter in one pad's frame.
@@ -138,10 +132,18 @@ impl Rig {
         Self::overhead_camera_framed(Framing::Wide, width, height)
     }
 
+    /// The mounts of the cameras under `framing`, for the `/tf` frames of the recordings.
+    pub fn camera_mounts(framing: Framing) -> tactile_io::kinematics::CameraMounts {
+        tactile_io::kinematics::CameraMounts {
+            overhead_in_base: Self::overhead_camera_framed(framing, 1, 1).pose,
+            wrist_in_flange: tactile_io::kinematics::CameraMounts::wrist_mount(),
+        }
+    }
+
     /// The fixed overhead camera in the placement `framing`.
     pub fn overhead_camera_framed(framing: Framing, width: u32, height: u32) -> Camera {
         let (eye, target, fov) = match framing {
-            Framing::Wide => (Point3::new(560.0, -300.0, 420.0), Point3::new(230.0, 0.0, 40.0), 60.0),
+            Framing::Wide => (Point3::from(OVERHEAD_WIDE_EYE_MM), Point3::from(OVERHEAD_WIDE_TARGET_MM), 60.0),
             Framing::Workspace => (Point3::new(520.0, 20.0, 400.0), Point3::new(255.0, 20.0, 20.0), 36.0),
         };
         Camera::look_at(eye, target, Vector3::z(), fov, width, height)

@@ -124,9 +124,14 @@ mod tests {
         let read = |p: &std::path::Path| -> Vec<_> {
             EpisodeReader::open(p).unwrap().frames(SyncConfig::default()).unwrap().map(|f| f.unwrap()).collect()
         };
-        let (a, b) = (read(&session.saved[1]), read(&demo));
+        let (mut a, b) = (read(&session.saved[1]), read(&demo));
         assert_eq!(a.len(), b.len());
+        // A live recording is on the wall clock; the frames are the demonstration's, shifted.
+        let t0 = a[0].time.0;
+        assert!(t0 > 1_600_000_000_000_000_000, "wall-clock ns, got {t0}");
+        a.iter_mut().for_each(|f| f.time.0 -= t0);
         assert_eq!(a, b);
+        assert_eq!(EpisodeReader::open(&session.saved[1]).unwrap().index().clock, tactile_io::episode::Clock::Unix);
         let meta = EpisodeReader::open(&session.saved[1]).unwrap().index().clone();
         assert_eq!(meta.meta.seed, 8);
         assert_eq!(session.counters().iter().map(|c| c.dropped).sum::<u64>(), 0);

@@ -115,7 +115,13 @@ fn craft(tw: &Tweaks) -> Vec<u8> {
     }
     if !tw.no_metadata {
         let outcome = EpisodeOutcome { success: Some(true), failure_reason: None };
-        let rec = crate::episode::metadata_record(&demo.meta(), &outcome, demo.start_ns, u64::from(N_FRAMES));
+        let rec = crate::episode::metadata_record(
+            &demo.meta(),
+            &outcome,
+            demo.start_ns,
+            u64::from(N_FRAMES),
+            crate::episode::Clock::Episode,
+        );
         w.write_metadata(&rec).unwrap_or_else(|e| unreachable!("{e}"));
     }
     w.finish().unwrap_or_else(|e| unreachable!("{e}"));

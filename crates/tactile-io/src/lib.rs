@@ -40,6 +40,7 @@ pub mod camera;
 pub mod corpus;
 pub mod demo;
 pub mod episode;
+pub mod kinematics;
 pub mod payload;
 pub mod piper;
 #[cfg(unix)]

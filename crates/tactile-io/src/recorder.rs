@@ -111,6 +111,8 @@ pub struct Session {
     dir: PathBuf,
     writer: Option<(EpisodeWriter<std::io::BufWriter<std::fs::File>>, PathBuf)>,
     start: Option<Timestamp>,
+    /// Wall-clock time of the episode's first frame, ns since the Unix epoch.
+    unix_start_ns: Option<u64>,
     frames: u32,
     missed_ticks: u64,
     counters: [StreamCounter; 4],
@@ -127,6 +129,7 @@ impl Session {
             dir: dir.into(),
             writer: None,
             start: None,
+            unix_start_ns: None,
             frames: 0,
             missed_ticks: 0,
             counters: Default::default(),
@@ -170,9 +173,12 @@ impl Session {
             self.discard()?;
         }
         let path = self.next_path(&meta.task);
-        let w = EpisodeWriter::create(&path, meta, &WriterConfig::default()).map_err(Box::new)?;
+        // A live recording carries wall-clock time (Foxglove places it on its timeline).
+        let config = WriterConfig { clock: crate::episode::Clock::Unix, ..WriterConfig::default() };
+        let w = EpisodeWriter::create(&path, meta, &config).map_err(Box::new)?;
         self.writer = Some((w, path.clone()));
         self.start = None;
+        self.unix_start_ns = None;
         self.frames = 0;
         self.missed_ticks = 0;
         self.counters = Default::default();
@@ -182,7 +188,12 @@ impl Session {
     /// Writes one tick (ignored when not recording).
     pub fn push(&mut self, s: &RigSample) -> Result<(), RecordError> {
         let Some((w, _)) = self.writer.as_mut() else { return Ok(()) };
+        // The first frame's sample time is pinned to the wall clock (to within one tick: the
+        // time between the sample and this call), and later frames keep the rig clock's spacing.
         let start = *self.start.get_or_insert(s.time);
+        let unix0 = *self.unix_start_ns.get_or_insert_with(|| {
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
+        });
         if self.frames > 0 {
             // Ticks missed before the episode's first frame are not in it.
             self.missed_ticks += u64::from(s.missed_ticks);
@@ -198,7 +209,7 @@ impl Session {
         let frame = Frame {
             // The slot: written frames plus the ticks missed between them.
             index: u32::try_from(u64::from(self.frames) + self.missed_ticks).unwrap_or(u32::MAX),
-            time: Timestamp(s.time.0.saturating_sub(start.0)),
+            time: Timestamp(unix0 + s.time.0.saturating_sub(start.0)),
             cameras: s.cameras.clone(),
             tactile: s.tactile.clone(),
             joints: s.joints,

@@ -156,3 +156,64 @@ fn extra_json_channels_are_written_and_skipped_by_the_reader() {
         EpisodeReader::open(&path).unwrap().frames(SyncConfig::default()).unwrap().map(|f| f.unwrap()).collect();
     assert_eq!(back, frames);
 }
+
+/// Foxglove's own conventions: `/joint_states` as `foxglove.JointStates` and `/tf` as
+/// `foxglove.FrameTransforms` beside every joint state, decoded here with Foxglove's message
+/// types from nothing but the file; the `clock` the metadata names.
+#[test]
+fn foxglove_channels_decode_with_foxglove_types() {
+    use prost::Message as _;
+    let demo = DemoConfig { seed: 3, n_frames: 5, ..DemoConfig::tiny() };
+    let config = WriterConfig { clock: tactile_io::episode::Clock::Unix, ..WriterConfig::default() };
+    let mut w = EpisodeWriter::new(std::io::Cursor::new(Vec::new()), "fox.mcap", demo.meta(), &config).unwrap();
+    let written: Vec<Frame> = demo.frames().collect();
+    for f in &written {
+        w.write_frame(f).unwrap();
+    }
+    let bytes = w.finish(&EpisodeOutcome::default()).unwrap().into_inner();
+    let reader = EpisodeReader::from_bytes("fox.mcap", bytes.clone()).unwrap();
+    assert_eq!(reader.index().clock, tactile_io::episode::Clock::Unix);
+    assert_eq!(
+        reader.frames(SyncConfig::default()).unwrap().count(),
+        5,
+        "the extra channels do not disturb the reader"
+    );
+
+    let summary = mcap::Summary::read(&bytes).unwrap().unwrap();
+    let schema_of = |topic: &str| {
+        let c = summary.channels.values().find(|c| c.topic == topic).unwrap();
+        c.schema.as_ref().unwrap().name.clone()
+    };
+    assert_eq!(schema_of("/joint_states"), "foxglove.JointStates");
+    assert_eq!(schema_of("/tf"), "foxglove.FrameTransforms");
+    let (mut js, mut tf) = (Vec::new(), Vec::new());
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        match m.channel.topic.as_str() {
+            "/joint_states" => js.push(foxglove::messages::JointStates::decode(&m.data[..]).unwrap()),
+            "/tf" => tf.push(foxglove::messages::FrameTransforms::decode(&m.data[..]).unwrap()),
+            _ => {}
+        }
+    }
+    assert_eq!((js.len(), tf.len()), (5, 5));
+    let q = written[2].joints.position();
+    let names: Vec<&str> = js[2].joints.iter().map(|j| j.name.as_str()).collect();
+    assert_eq!(names, ["joint1", "joint2", "joint3", "joint4", "joint5", "joint6", "joint7", "joint8", "gripper"]);
+    assert_eq!(js[2].joints[1].position, Some(f64::from(q[1])));
+    assert_eq!(js[2].joints[8].position, Some(f64::from(q[6])));
+    // link6 is where the forward kinematics puts the flange, in metres.
+    let arm = [0, 1, 2, 3, 4, 5].map(|i| f64::from(q[i]));
+    let flange = tactile_io::kinematics::forward_kinematics(&arm).translation.vector * 1e-3;
+    let link6 = tf[2].transforms.iter().find(|t| t.child_frame_id == "link6").unwrap();
+    assert_eq!(link6.parent_frame_id, "base_link");
+    let v = link6.translation.as_ref().unwrap();
+    assert!((v.x - flange.x).abs() < 1e-12 && (v.y - flange.y).abs() < 1e-12 && (v.z - flange.z).abs() < 1e-12);
+    // Every frame an image or field channel names has a transform.
+    for s in Stream::ALL {
+        assert!(
+            tf[0].transforms.iter().any(|t| t.child_frame_id == s.frame_id() || t.parent_frame_id == s.frame_id()),
+            "{}",
+            s.frame_id()
+        );
+    }
+}

@@ -36,6 +36,8 @@ pub struct EpisodeIndex {
     pub end_ns: u64,
     /// Frames the writer recorded (messages on the busiest stream).
     pub n_frames: u64,
+    /// What the sample times count from (`clock` in the metadata).
+    pub clock: super::Clock,
     /// Every channel present, in file order of channel id.
     pub streams: Vec<StreamIndex>,
     /// Bytes on disk.
@@ -83,6 +85,7 @@ impl EpisodeIndex {
             start_ns: stored.start_ns,
             end_ns,
             n_frames: stored.n_frames,
+            clock: stored.clock,
             streams,
             file_bytes: len,
         }

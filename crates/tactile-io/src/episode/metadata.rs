@@ -13,6 +13,7 @@ pub(crate) struct StoredMeta {
     pub(crate) format_version: u32,
     pub(crate) start_ns: u64,
     pub(crate) n_frames: u64,
+    pub(crate) clock: crate::episode::Clock,
 }
 
 pub(crate) fn to_record(
@@ -20,8 +21,10 @@ pub(crate) fn to_record(
     outcome: &EpisodeOutcome,
     start_ns: u64,
     n_frames: u64,
+    clock: crate::episode::Clock,
 ) -> mcap::records::Metadata {
     let mut m = BTreeMap::new();
+    m.insert("clock".into(), clock.name().into());
     m.insert("format_version".into(), FORMAT_VERSION.to_string());
     m.insert("task".into(), meta.task.clone());
     m.insert("prompt".into(), meta.prompt.clone());
@@ -74,7 +77,13 @@ pub(crate) fn from_record(record: &mcap::records::Metadata) -> Result<StoredMeta
     };
     let reason = get("failure_reason")?;
     let outcome = EpisodeOutcome { success, failure_reason: (!reason.is_empty()).then(|| reason.clone()) };
-    Ok(StoredMeta { meta, outcome, format_version, start_ns: num("start_time_ns")?, n_frames: num("n_frames")? })
+    // Files written before the key existed are episode-relative.
+    let clock = match m.get("clock").map(String::as_str) {
+        None | Some("episode") => crate::episode::Clock::Episode,
+        Some("unix") => crate::episode::Clock::Unix,
+        Some(other) => return Err(format!("key `clock`: `{other}` is neither `episode` nor `unix`")),
+    };
+    Ok(StoredMeta { meta, outcome, format_version, start_ns: num("start_time_ns")?, n_frames: num("n_frames")?, clock })
 }
 
 #[cfg(test)]
@@ -92,9 +101,10 @@ mod tests {
             fps: 30.0,
         };
         let outcome = EpisodeOutcome { success: Some(false), failure_reason: Some("lost contact".into()) };
-        let rec = to_record(&meta, &outcome, 7, 300);
+        let rec = to_record(&meta, &outcome, 7, 300, crate::episode::Clock::Unix);
         let back = from_record(&rec).unwrap();
         assert_eq!((back.meta, back.outcome, back.start_ns, back.n_frames), (meta, outcome, 7, 300));
+        assert_eq!(back.clock, crate::episode::Clock::Unix);
 
         let mut bad = rec.clone();
         bad.metadata.insert("seed".into(), "-1".into());

@@ -13,4 +13,4 @@ pub use error::{EpisodeError, ErrorKind, Location};
 pub use index::{EpisodeIndex, StreamIndex};
 pub(crate) use metadata::to_record as metadata_record;
 pub use reader::{EpisodeReader, Frames, Gap, GapPolicy, Sample, Samples, SyncConfig, SyncReport};
-pub use writer::{EpisodeWriter, ExtraChannel, WriterConfig};
+pub use writer::{Clock, EpisodeWriter, ExtraChannel, WriterConfig};

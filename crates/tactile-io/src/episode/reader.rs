@@ -236,6 +236,22 @@ fn check_data_crc(
         where_: Some("footer".into()),
         source: Box::new(e),
     })?;
+    // The summary's own CRC (covering the summary section and the footer up to the CRC field),
+    // so a damaged channel or chunk index cannot silently hide a stream.
+    let footer_crc_at = bytes.len().saturating_sub(8 + 4);
+    let summary_crc = bytes.get(footer_crc_at..footer_crc_at + 4).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]));
+    if let (Some(saved), Ok(start)) = (summary_crc, usize::try_from(footer.summary_start))
+        && saved != 0
+        && start > 0
+        && start < footer_crc_at
+        && crc32fast::hash(&bytes[start..footer_crc_at]) != saved
+    {
+        return Err(EpisodeError::Corrupt {
+            path: path.to_path_buf(),
+            where_: Some("summary section".into()),
+            source: "its CRC does not match (channel, schema or chunk index records are damaged)".into(),
+        });
+    }
     // DataEnd = opcode (1) + length (8) + crc (4), right before the summary section.
     let data_end = usize::try_from(footer.summary_start).ok().and_then(|s| s.checked_sub(13));
     let Some(data_end) = data_end.filter(|&d| d < bytes.len() && bytes[d] == 0x0F) else {

@@ -7,11 +7,34 @@ use std::path::{Path, PathBuf};
 
 use super::error::EpisodeError;
 use super::metadata;
+use crate::kinematics::CameraMounts;
 use crate::payload::{
     Action, Camera, EpisodeMeta, EpisodeOutcome, Frame, JointState, MonotonicClock, RgbImage, SensorReading, Side,
     Timestamp,
 };
 use crate::schema::{self, JointVectorMsg, Stream};
+
+/// What the sample times count from, recorded as `clock` in the episode metadata so that
+/// Foxglove users know where the timeline sits.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Clock {
+    /// Episode-relative: 0 at the first frame (the simulator, imported datasets).
+    #[default]
+    Episode,
+    /// Wall-clock: ns since the Unix epoch (recordings on the real rig).
+    Unix,
+}
+
+impl Clock {
+    /// `episode` or `unix`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Clock::Episode => "episode",
+            Clock::Unix => "unix",
+        }
+    }
+}
 
 /// Knobs of the MCAP writer.
 #[derive(Clone, Debug, PartialEq)]
@@ -20,11 +43,15 @@ pub struct WriterConfig {
     pub zstd_level: u32,
     /// Target uncompressed chunk size in bytes.
     pub chunk_size_bytes: u64,
+    /// What the sample times count from.
+    pub clock: Clock,
+    /// The cameras' mounts, for the `/tf` frames `camera_overhead` and `camera_wrist`.
+    pub mounts: CameraMounts,
 }
 
 impl Default for WriterConfig {
     fn default() -> Self {
-        Self { zstd_level: 1, chunk_size_bytes: 4 << 20 }
+        Self { zstd_level: 1, chunk_size_bytes: 4 << 20, clock: Clock::Episode, mounts: CameraMounts::default() }
     }
 }
 
@@ -43,6 +70,12 @@ pub struct EpisodeWriter<W: Write + Seek> {
     first_ns: Option<u64>,
     scratch: Vec<u8>,
     extras: Vec<Extra>,
+    /// `/joint_states` (foxglove.JointStates) and `/tf` (foxglove.FrameTransforms): what
+    /// Foxglove's 3D and plot panels read; written with each joint state, skipped by readers.
+    foxglove_ids: [u16; 2],
+    foxglove_seq: u32,
+    clock: Clock,
+    mounts: CameraMounts,
 }
 
 /// A channel outside the episode layout (e.g. a trial's interventions or predictions), with
@@ -136,7 +169,22 @@ impl<W: Write + Seek> EpisodeWriter<W> {
                 .add_channel(schema_id, stream.topic(), schema::MESSAGE_ENCODING, &chan_meta)
                 .map_err(|e| werr(stream.topic(), e))?;
         }
+        let mut foxglove_ids = [0u16; 2];
+        for (slot, (topic, schema_name, data)) in foxglove_ids.iter_mut().zip([
+            (schema::JOINT_STATES_TOPIC, schema::JOINT_STATES_SCHEMA, schema::joint_states_descriptor()),
+            (schema::TF_TOPIC, schema::FRAME_TRANSFORMS_SCHEMA, schema::frame_transforms_descriptor()),
+        ]) {
+            let schema_id =
+                mcap.add_schema(schema_name, schema::SCHEMA_ENCODING, &data).map_err(|e| werr(schema_name, e))?;
+            *slot = mcap
+                .add_channel(schema_id, topic, schema::MESSAGE_ENCODING, &BTreeMap::new())
+                .map_err(|e| werr(topic, e))?;
+        }
         Ok(Self {
+            foxglove_ids,
+            foxglove_seq: 0,
+            clock: config.clock,
+            mounts: config.mounts,
             name,
             rename_to: None,
             mcap,
@@ -268,10 +316,31 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         self.put(Stream::TactileField(side), t, &schema::tactile_field_msg(t.0, side, reading))
     }
 
-    /// Measured joints.
+    /// Measured joints; also as `foxglove.JointStates` on `/joint_states`, and the arm's
+    /// frames from the forward kinematics as `foxglove.FrameTransforms` on `/tf`.
     pub fn write_joints(&mut self, t: Timestamp, joints: &JointState) -> Result<(), EpisodeError> {
         let msg = JointVectorMsg { timestamp_ns: t.0, position: joints.position().to_vec() };
-        self.put(Stream::JointState, t, &msg)
+        self.put(Stream::JointState, t, &msg)?;
+        let header = |channel_id| mcap::records::MessageHeader {
+            channel_id,
+            sequence: self.foxglove_seq,
+            log_time: t.0,
+            publish_time: t.0,
+        };
+        let (js, tf) = (header(self.foxglove_ids[0]), header(self.foxglove_ids[1]));
+        let q = joints.position();
+        for (h, bytes, topic) in [
+            (js, prost::Message::encode_to_vec(&schema::joint_states_msg(t.0, &q)), schema::JOINT_STATES_TOPIC),
+            (tf, prost::Message::encode_to_vec(&schema::frame_transforms_msg(t.0, &q, &self.mounts)), schema::TF_TOPIC),
+        ] {
+            self.mcap.write_to_known_channel(&h, &bytes).map_err(|e| EpisodeError::Write {
+                path: self.name.clone(),
+                what: format!("{topic} message {}", self.foxglove_seq),
+                source: Box::new(e),
+            })?;
+        }
+        self.foxglove_seq += 1;
+        Ok(())
     }
 
     /// Commanded joint targets.
@@ -296,7 +365,7 @@ impl<W: Write + Seek> EpisodeWriter<W> {
     /// Returns the sink (for in-memory writers); a file-backed writer has renamed its file into place.
     pub fn finish(mut self, outcome: &EpisodeOutcome) -> Result<W, EpisodeError> {
         let n_frames = self.counts.iter().copied().max().unwrap_or(0);
-        let record = metadata::to_record(&self.meta, outcome, self.first_ns.unwrap_or(0), n_frames);
+        let record = metadata::to_record(&self.meta, outcome, self.first_ns.unwrap_or(0), n_frames, self.clock);
         self.mcap.write_metadata(&record).map_err(|e| EpisodeError::Write {
             path: self.name.clone(),
             what: "episode metadata".into(),
