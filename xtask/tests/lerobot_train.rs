@@ -15,8 +15,7 @@ fn run(dir: &Path, args: &[&str]) -> String {
 
 #[test]
 fn the_lerobot_fixture_imports_trains_and_exports() {
-    let have = Command::new("ffprobe").arg("-version").output().is_ok_and(|o| o.status.success());
-    if !have {
+    if !lerobot::video::available() {
         assert!(
             std::env::var_os("TACWAM_REQUIRE_FFMPEG").is_none(),
             "TACWAM_REQUIRE_FFMPEG is set but ffmpeg is missing"

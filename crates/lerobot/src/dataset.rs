@@ -78,13 +78,7 @@ impl EpisodeData {
     pub fn row(&self, feature: &str, f: usize) -> Option<Vec<f32>> {
         let c = self.columns.get(feature)?;
         let (a, b) = (*c.offsets.get(f)?, *c.offsets.get(f + 1)?);
-        Some(match &c.values {
-            crate::table::Values::F32(v) => v[a..b].to_vec(),
-            other => {
-                let all = other.to_f32();
-                all[a..b].to_vec()
-            }
-        })
+        Some(c.values.slice(a, b).to_f32())
     }
 }
 
@@ -175,31 +169,42 @@ impl Dataset {
             .ok_or_else(|| LeRobotError::invalid(&self.root, format!("episode {episode}"), "no such episode"))?
             .clone();
         let path = self.info.data_file(&self.root, e.data_file.0, e.data_file.1);
-        if cache.as_ref().is_none_or(|(k, _)| *k != e.data_file) {
-            *cache = Some((e.data_file, Table::read(&path)?));
-        }
-        let Some((_, table)) = cache.as_ref() else { unreachable!("filled above") };
+        let table = match cache {
+            Some((k, t)) if *k == e.data_file => t,
+            _ => &cache.insert((e.data_file, Table::read(&path)?)).1,
+        };
+        // Rows are in `index` order within a file (LeRobot slices episodes by their index range):
+        // the episode's rows start where its first index sits; each row's indices are checked below.
         let ep = table.ints(&path, "episode_index")?;
-        let rows: Vec<usize> = (0..table.rows).filter(|&r| ep[r] == e.index as i64).collect();
-        let what = |f: usize, col: &str| format!("episode {}, frame {f}, column {col}", e.index);
-        if rows.len() as u64 != e.length {
+        let index = table.ints(&path, "index")?;
+        let base = index.first().map_or(0, |&i| i);
+        let first = usize::try_from(e.from_index as i64 - base).ok().filter(|f| f + e.length as usize <= table.rows);
+        let Some(first) = first else {
             return Err(LeRobotError::invalid(
                 &path,
                 format!("episode {}", e.index),
-                format!("{} rows, meta/episodes says {}", rows.len(), e.length),
+                format!(
+                    "rows {}..{} are not in this file (its indices start at {base}, {} rows)",
+                    e.from_index, e.to_index, table.rows
+                ),
             ));
-        }
-        let (first, last) = (rows.first().copied().unwrap_or(0), rows.last().copied().unwrap_or(0));
-        if !rows.is_empty() && last - first + 1 != rows.len() {
-            return Err(LeRobotError::invalid(&path, format!("episode {}", e.index), "its rows are not contiguous"));
-        }
+        };
+        let rows: Vec<usize> = (first..first + e.length as usize).collect();
+        let last = first + rows.len().saturating_sub(1);
+        let what = |f: usize, col: &str| format!("episode {}, frame {f}, column {col}", e.index);
         let frame_index = table.ints(&path, "frame_index")?;
-        let index = table.ints(&path, "index")?;
         let ts_col = table.column(&path, "timestamp")?;
         let ts = ts_col.values.to_f64();
         let fps = f64::from(self.info.fps);
         let mut timestamps = Vec::with_capacity(rows.len());
         for (f, &r) in rows.iter().enumerate() {
+            if ep[r] != e.index as i64 {
+                return Err(LeRobotError::invalid(
+                    &path,
+                    what(f, "episode_index"),
+                    format!("{} (expected {})", ep[r], e.index),
+                ));
+            }
             if frame_index[r] != f as i64 {
                 return Err(LeRobotError::invalid(
                     &path,
@@ -225,12 +230,14 @@ impl Dataset {
             timestamps.push(t as f32);
         }
         let task_index = table.ints(&path, "task_index")?;
-        let task = rows
-            .first()
-            .and_then(|&r| usize::try_from(task_index[r]).ok())
-            .and_then(|t| self.tasks.get(t).cloned())
-            .or_else(|| e.tasks.first().cloned())
-            .unwrap_or_default();
+        let t = task_index[first];
+        let task = usize::try_from(t).ok().and_then(|t| self.tasks.get(t).cloned()).ok_or_else(|| {
+            LeRobotError::invalid(
+                &path,
+                what(0, "task_index"),
+                format!("{t}, but meta/tasks.parquet has {}", self.tasks.len()),
+            )
+        })?;
         let mut columns = BTreeMap::new();
         for (key, feature) in self.info.features.iter() {
             if feature.is_video() || feature.dtype == "image" || feature.dtype == "string" {
@@ -252,7 +259,7 @@ impl Dataset {
                 offsets.push(col.offsets[r] - start);
             }
             offsets.push(col.offsets[last + 1] - start);
-            let values = slice_values(&col.values, start, col.offsets[last + 1]);
+            let values = col.values.slice(start, col.offsets[last + 1]);
             columns.insert(key.to_string(), Column { values, offsets });
         }
         Ok(EpisodeData { info: e, task, timestamps, columns })
@@ -284,7 +291,9 @@ impl Dataset {
             probes.insert(path.clone(), video::probe(&path)?);
         }
         let probe = &probes[&path];
-        let [h, w, _] = feature.shape[..] else { unreachable!("checked by Info::load") };
+        let [h, w, _] = feature.shape[..] else {
+            return Err(LeRobotError::invalid(&path, format!("feature {key}"), format!("shape {:?}", feature.shape)));
+        };
         if (probe.height as usize, probe.width as usize) != (h, w) {
             return Err(LeRobotError::invalid(
                 &path,
@@ -322,15 +331,6 @@ impl Dataset {
             }
         }
         Decoder::open(&path, probe, first.unwrap_or(0), data.len())
-    }
-}
-
-fn slice_values(v: &crate::table::Values, a: usize, b: usize) -> crate::table::Values {
-    use crate::table::Values;
-    match v {
-        Values::F32(x) => Values::F32(x[a..b].to_vec()),
-        Values::F64(x) => Values::F64(x[a..b].to_vec()),
-        Values::I64(x) => Values::I64(x[a..b].to_vec()),
     }
 }
 

@@ -52,6 +52,15 @@ impl Values {
         Ok(())
     }
 
+    /// Values `a..b`.
+    pub fn slice(&self, a: usize, b: usize) -> Values {
+        match self {
+            Values::F32(v) => Values::F32(v[a..b].to_vec()),
+            Values::F64(v) => Values::F64(v[a..b].to_vec()),
+            Values::I64(v) => Values::I64(v[a..b].to_vec()),
+        }
+    }
+
     /// Number of values.
     pub fn len(&self) -> usize {
         match self {
@@ -204,6 +213,9 @@ fn string_rows(a: &dyn Array) -> Option<Result<Vec<Vec<String>>, String>> {
         && matches!(inner.data_type(), DataType::Utf8 | DataType::LargeUtf8 | DataType::Utf8View)
     {
         let l = a.as_list::<i32>();
+        if l.values().null_count() > 0 {
+            return Some(Err(format!("{} null strings", l.values().null_count())));
+        }
         let all = one(l.values().as_ref())?;
         let rows = l.value_offsets().windows(2).map(|w| all[w[0] as usize..w[1] as usize].to_vec()).collect();
         return Some(Ok(rows));

@@ -42,6 +42,11 @@ fn spawn(tool: &'static str, path: &Path, cmd: &mut Command) -> Result<Child, Le
     })
 }
 
+/// Whether the `ffmpeg` and `ffprobe` programs run on this machine.
+pub fn available() -> bool {
+    ["ffmpeg", "ffprobe"].iter().all(|t| Command::new(t).arg("-version").output().is_ok_and(|o| o.status.success()))
+}
+
 /// Reads the stream description and the packets' presentation times (no decoding).
 pub fn probe(path: &Path) -> Result<Probe, LeRobotError> {
     if !path.is_file() {

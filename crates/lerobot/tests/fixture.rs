@@ -20,9 +20,7 @@ fn expected() -> Value {
 /// Whether `ffmpeg` and `ffprobe` run here; without them the video tests are skipped, unless
 /// `TACWAM_REQUIRE_FFMPEG` is set (CI sets it), where their absence fails the test.
 fn have_ffmpeg() -> bool {
-    let ok = ["ffmpeg", "ffprobe"]
-        .iter()
-        .all(|t| std::process::Command::new(t).arg("-version").output().map(|o| o.status.success()).unwrap_or(false));
+    let ok = lerobot::video::available();
     if !ok {
         assert!(
             std::env::var_os("TACWAM_REQUIRE_FFMPEG").is_none(),

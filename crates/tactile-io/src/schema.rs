@@ -115,10 +115,10 @@ impl Stream {
     /// The schema's descriptor bytes (a serialized `FileDescriptorSet`).
     pub fn schema_data(self) -> Vec<u8> {
         match self {
-            Stream::CameraImage(_) | Stream::TactileImage(_) => raw_image_descriptor(),
-            Stream::TactileField(_) => tacwam_descriptor("TactileField"),
-            Stream::JointState => tacwam_descriptor("JointState"),
-            Stream::Action => tacwam_descriptor("JointCommand"),
+            Stream::CameraImage(_) | Stream::TactileImage(_) => foxglove_descriptor::<foxglove::messages::RawImage>(),
+            Stream::TactileField(_) => TACTILE_FIELD_FDS.to_vec(),
+            Stream::JointState => JOINT_STATE_FDS.to_vec(),
+            Stream::Action => JOINT_COMMAND_FDS.to_vec(),
         }
     }
 }
@@ -148,30 +148,16 @@ pub type TactileFieldMsg = proto::TactileField;
 /// equals field for field (so one type encodes both).
 pub type JointVectorMsg = proto::JointState;
 
-/// The descriptor of one `tacwam` message: a serialized `FileDescriptorSet` holding just the
-/// message's own `.proto` file (compiled by protox at build time), so tools that merge the
+/// The descriptors of the `tacwam` messages: each a serialized `FileDescriptorSet` holding just
+/// the message's own `.proto` file (compiled by protox at build time), so tools that merge the
 /// descriptor pools of several schemas never see a file twice.
-fn tacwam_descriptor(message: &str) -> Vec<u8> {
-    match message {
-        "TactileField" => include_bytes!(concat!(env!("OUT_DIR"), "/TactileField.fds")).to_vec(),
-        "JointState" => include_bytes!(concat!(env!("OUT_DIR"), "/JointState.fds")).to_vec(),
-        _ => include_bytes!(concat!(env!("OUT_DIR"), "/JointCommand.fds")).to_vec(),
-    }
-}
+const TACTILE_FIELD_FDS: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/TactileField.fds"));
+const JOINT_STATE_FDS: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/JointState.fds"));
+const JOINT_COMMAND_FDS: &[u8] = include_bytes!(concat!(env!("OUT_DIR"), "/JointCommand.fds"));
 
-fn raw_image_descriptor() -> Vec<u8> {
-    use foxglove::Encode;
-    foxglove::messages::RawImage::get_schema().map(|s| s.data.into_owned()).unwrap_or_default()
-}
-
-pub(crate) fn joint_states_descriptor() -> Vec<u8> {
-    use foxglove::Encode;
-    foxglove::messages::JointStates::get_schema().map(|s| s.data.into_owned()).unwrap_or_default()
-}
-
-pub(crate) fn frame_transforms_descriptor() -> Vec<u8> {
-    use foxglove::Encode;
-    foxglove::messages::FrameTransforms::get_schema().map(|s| s.data.into_owned()).unwrap_or_default()
+/// The descriptor of one of Foxglove's well-known messages, as the `foxglove` crate carries it.
+pub(crate) fn foxglove_descriptor<T: foxglove::Encode>() -> Vec<u8> {
+    T::get_schema().map(|s| s.data.into_owned()).unwrap_or_default()
 }
 
 fn stamp(t_ns: u64) -> foxglove::messages::Timestamp {
@@ -295,7 +281,7 @@ mod tests {
     /// The descriptor we publish must describe the bytes prost writes: same tags, same types.
     #[test]
     fn tactile_descriptor_matches_the_prost_message() {
-        let set = FileDescriptorSet::decode(tacwam_descriptor("TactileField").as_slice()).unwrap();
+        let set = FileDescriptorSet::decode(TACTILE_FIELD_FDS).unwrap();
         let msg = set.file[0].message_type.iter().find(|m| m.name() == "TactileField").unwrap();
         let by_name = |n: &str| msg.field.iter().find(|f| f.name() == n).unwrap();
         assert_eq!(by_name("force").number(), 5);

@@ -171,8 +171,16 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         }
         let mut foxglove_ids = [0u16; 2];
         for (slot, (topic, schema_name, data)) in foxglove_ids.iter_mut().zip([
-            (schema::JOINT_STATES_TOPIC, schema::JOINT_STATES_SCHEMA, schema::joint_states_descriptor()),
-            (schema::TF_TOPIC, schema::FRAME_TRANSFORMS_SCHEMA, schema::frame_transforms_descriptor()),
+            (
+                schema::JOINT_STATES_TOPIC,
+                schema::JOINT_STATES_SCHEMA,
+                schema::foxglove_descriptor::<foxglove::messages::JointStates>(),
+            ),
+            (
+                schema::TF_TOPIC,
+                schema::FRAME_TRANSFORMS_SCHEMA,
+                schema::foxglove_descriptor::<foxglove::messages::FrameTransforms>(),
+            ),
         ]) {
             let schema_id =
                 mcap.add_schema(schema_name, schema::SCHEMA_ENCODING, &data).map_err(|e| werr(schema_name, e))?;
@@ -254,16 +262,8 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             });
         }
         extra.last_ns = t.0;
-        let header = mcap::records::MessageHeader {
-            channel_id: extra.id,
-            sequence: extra.count as u32,
-            log_time: t.0,
-            publish_time: t.0,
-        };
-        self.mcap.write_to_known_channel(&header, json).map_err(|e| EpisodeError::Write {
-            path: self.name.clone(),
-            what: format!("{} message {}", extra.topic, extra.count),
-            source: Box::new(e),
+        write_message(&mut self.mcap, &self.name, (extra.id, extra.count as u32), t, json, || {
+            format!("{} message {}", extra.topic, extra.count)
         })?;
         extra.count += 1;
         Ok(())
@@ -287,16 +287,9 @@ impl<W: Write + Seek> EpisodeWriter<W> {
             what: stream.topic().into(),
             source: Box::new(e),
         })?;
-        let header = mcap::records::MessageHeader {
-            channel_id: self.channel_ids[i],
-            sequence: self.counts[i] as u32,
-            log_time: t.0,
-            publish_time: t.0,
-        };
-        self.mcap.write_to_known_channel(&header, &self.scratch).map_err(|e| EpisodeError::Write {
-            path: self.name.clone(),
-            what: format!("{} message {}", stream.topic(), self.counts[i]),
-            source: Box::new(e),
+        let n = self.counts[i];
+        write_message(&mut self.mcap, &self.name, (self.channel_ids[i], n as u32), t, &self.scratch, || {
+            format!("{} message {n}", stream.topic())
         })?;
         self.counts[i] += 1;
         self.first_ns = Some(self.first_ns.map_or(t.0, |f| f.min(t.0)));
@@ -321,23 +314,14 @@ impl<W: Write + Seek> EpisodeWriter<W> {
     pub fn write_joints(&mut self, t: Timestamp, joints: &JointState) -> Result<(), EpisodeError> {
         let msg = JointVectorMsg { timestamp_ns: t.0, position: joints.position().to_vec() };
         self.put(Stream::JointState, t, &msg)?;
-        let header = |channel_id| mcap::records::MessageHeader {
-            channel_id,
-            sequence: self.foxglove_seq,
-            log_time: t.0,
-            publish_time: t.0,
-        };
-        let (js, tf) = (header(self.foxglove_ids[0]), header(self.foxglove_ids[1]));
         let q = joints.position();
-        for (h, bytes, topic) in [
-            (js, prost::Message::encode_to_vec(&schema::joint_states_msg(t.0, &q)), schema::JOINT_STATES_TOPIC),
-            (tf, prost::Message::encode_to_vec(&schema::frame_transforms_msg(t.0, &q, &self.mounts)), schema::TF_TOPIC),
-        ] {
-            self.mcap.write_to_known_channel(&h, &bytes).map_err(|e| EpisodeError::Write {
-                path: self.name.clone(),
-                what: format!("{topic} message {}", self.foxglove_seq),
-                source: Box::new(e),
-            })?;
+        let seq = self.foxglove_seq;
+        let js = prost::Message::encode_to_vec(&schema::joint_states_msg(t.0, &q));
+        let tf = prost::Message::encode_to_vec(&schema::frame_transforms_msg(t.0, &q, &self.mounts));
+        for (id, bytes, topic) in
+            [(self.foxglove_ids[0], js, schema::JOINT_STATES_TOPIC), (self.foxglove_ids[1], tf, schema::TF_TOPIC)]
+        {
+            write_message(&mut self.mcap, &self.name, (id, seq), t, &bytes, || format!("{topic} message {seq}"))?;
         }
         self.foxglove_seq += 1;
         Ok(())
@@ -387,4 +371,21 @@ impl<W: Write + Seek> EpisodeWriter<W> {
         }
         Ok(sink)
     }
+}
+
+/// One message on a known channel (`(channel id, sequence)`) at `t`; `what` names it in errors.
+fn write_message<W: Write + Seek>(
+    mcap: &mut mcap::Writer<W>,
+    name: &Path,
+    (channel_id, sequence): (u16, u32),
+    t: Timestamp,
+    bytes: &[u8],
+    what: impl FnOnce() -> String,
+) -> Result<(), EpisodeError> {
+    let header = mcap::records::MessageHeader { channel_id, sequence, log_time: t.0, publish_time: t.0 };
+    mcap.write_to_known_channel(&header, bytes).map_err(|e| EpisodeError::Write {
+        path: name.to_path_buf(),
+        what: what(),
+        source: Box::new(e),
+    })
 }
