@@ -114,7 +114,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         let mut robot = TakeoverRobot::new(task, seed, env, at, args.expert);
         let config = LoopConfig {
             n_action_steps: args.n_action_steps,
-            temporal_ensemble: args.temporal_ensemble.0,
+            strategy: args.temporal_ensemble.strategy(),
             pacing: Pacing::Virtual,
             seed,
             ..LoopConfig::default()

@@ -74,6 +74,29 @@ pub(crate) struct Args {
     /// docs/policies.md).
     #[arg(long, default_value = "0.01", value_parser = ensemble_k)]
     temporal_ensemble: EnsembleK,
+    /// How chunks follow each other, comma-separated for a latency sweep: `sync` (the paper's
+    /// loop: hold while the next chunk is computed), `async` (the running chunk goes on, the new
+    /// one replaces it on arrival), `ensemble` (async, overlapping chunks averaged with
+    /// --temporal-ensemble's K), `rtc` (async with real-time chunking). Default: ensemble
+    /// (sync with --temporal-ensemble off).
+    #[arg(long, value_delimiter = ',')]
+    strategy: Vec<String>,
+    /// Inference delays injected into the simulated loop, in control ticks (a chunk requested
+    /// at tick t is adopted at t + d), comma-separated for a latency sweep. More than one
+    /// strategy or delay runs the sweep: every point into its own folder under --out, and
+    /// sweep.md / sweep.csv / success_vs_delay.png beside them (learned policies only).
+    #[arg(long, value_delimiter = ',', default_value = "0")]
+    delay_ticks: Vec<u64>,
+    /// RTC's mask over the actions after the frozen prefix: exp (the paper's), linear
+    /// (LeRobot's), hard (frozen prefix only).
+    #[arg(long, default_value = "exp")]
+    rtc_schedule: deploy::PrefixSchedule,
+    /// RTC's guidance-weight clip (beta; the paper's 5, 0 = frozen prefix without guidance).
+    #[arg(long, default_value_t = 5.0)]
+    rtc_max_guidance: f32,
+    /// RTC freezes the largest delay observed over this many chunks (the paper's b = 10).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..))]
+    rtc_delay_window: u64,
     /// With --touch-replan: actions of a chunk that always run before a cut.
     #[arg(long, default_value_t = 4, value_parser = clap::value_parser!(u64).range(1..))]
     touch_min_steps: u64,
@@ -122,6 +145,47 @@ fn positive_newtons(s: &str) -> Result<f32, String> {
 /// `--temporal-ensemble`: ACT's weight exponent, or `off`.
 #[derive(Clone, Copy, Debug)]
 pub(crate) struct EnsembleK(pub(crate) Option<f32>);
+
+impl EnsembleK {
+    /// The loop strategy it stands for without `--strategy`: ensembling with K, or (`off`) the
+    /// paper's synchronous loop.
+    pub(crate) fn strategy(self) -> deploy::Strategy {
+        match self.0 {
+            Some(k) => deploy::Strategy::Ensemble { k },
+            None => deploy::Strategy::Sync,
+        }
+    }
+}
+
+/// The strategies `--strategy` names (default: `--temporal-ensemble`'s).
+fn strategies(args: &Args) -> anyhow::Result<Vec<deploy::Strategy>> {
+    if args.strategy.is_empty() {
+        return Ok(vec![args.temporal_ensemble.strategy()]);
+    }
+    let rtc = deploy::RtcConfig {
+        schedule: args.rtc_schedule,
+        max_guidance: args.rtc_max_guidance,
+        delay_window: args.rtc_delay_window as usize,
+    };
+    anyhow::ensure!(
+        rtc.max_guidance.is_finite() && rtc.max_guidance >= 0.0,
+        "--rtc-max-guidance {}: expected a finite number, at least 0",
+        rtc.max_guidance
+    );
+    args.strategy
+        .iter()
+        .map(|s| match s.trim() {
+            "sync" => Ok(deploy::Strategy::Sync),
+            "async" => Ok(deploy::Strategy::Async),
+            "ensemble" => match args.temporal_ensemble.0 {
+                Some(k) => Ok(deploy::Strategy::Ensemble { k }),
+                None => anyhow::bail!("--strategy ensemble with --temporal-ensemble off: give ensembling a K"),
+            },
+            "rtc" => Ok(deploy::Strategy::Rtc(rtc)),
+            other => anyhow::bail!("--strategy `{other}`: expected sync, async, ensemble or rtc"),
+        })
+        .collect()
+}
 
 pub(crate) fn ensemble_k(s: &str) -> Result<EnsembleK, String> {
     if s == "off" {
@@ -346,6 +410,16 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         "none" => RecordMode::None,
         other => anyhow::bail!("--record `{other}`: expected all, failures or none"),
     };
+    let strategies = strategies(args)?;
+    let points: Vec<eval::sweep::SweepPoint> = strategies
+        .iter()
+        .flat_map(|&strategy| {
+            args.delay_ticks.iter().map(move |&delay_ticks| eval::sweep::SweepPoint { strategy, delay_ticks })
+        })
+        .collect();
+    anyhow::ensure!(!points.is_empty(), "--delay-ticks: no delay given");
+    let sweep = points.len() > 1;
+    anyhow::ensure!(!(sweep && args.robot == "piper"), "a latency sweep runs on the simulator only (--robot sim)");
     let paths = if args.checkpoints.is_empty() {
         default_checkpoints(&DEFAULT_ROOTS.map(Path::new))?
     } else {
@@ -365,7 +439,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         let policy: sim::expert::Policy = r.parse().map_err(|e| anyhow::anyhow!("--references: {e}"))?;
         methods.push(Method { name: r.to_string(), source: MethodSource::Scripted(policy) });
     }
-    if args.out.join("results.json").exists() {
+    if args.out.join("results.json").exists() || args.out.join("sweep.json").exists() {
         anyhow::ensure!(
             args.fresh,
             "{} already holds an evaluation: pass --fresh to replace it, or choose another --out",
@@ -415,7 +489,9 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             touch_replan: args
                 .touch_replan
                 .map(|force_delta_n| TouchReplan { force_delta_n, min_steps: args.touch_min_steps as usize }),
-            temporal_ensemble: args.temporal_ensemble.0,
+            strategy: points[0].strategy,
+            inference_delay: (points[0].delay_ticks > 0)
+                .then_some(deploy::InferenceDelay::Fixed(points[0].delay_ticks)),
             pacing: Pacing::Virtual,
             deadline_s: args.deadline_ms.map(|ms| ms / 1e3),
             ..LoopConfig::default()
@@ -423,6 +499,9 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         runtime: runtime_options(args),
         env,
     };
+    if sweep {
+        return run_sweep(args, &cfg, &points, &device, started);
+    }
     let names: Vec<&str> = methods.iter().map(|m| m.name.as_str()).collect();
     println!(
         "eval-trials: {} x {} tasks x {} trials, seed {}, into {}",
@@ -491,8 +570,9 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             args.touch_min_steps
         ));
     }
-    if let Some(k) = args.temporal_ensemble.0 {
-        sampling.push_str(&format!(", overlapping chunks ensembled (k = {k})"));
+    sampling.push_str(&strategy_note(points[0].strategy));
+    if points[0].delay_ticks > 0 {
+        sampling.push_str(&format!(", an inference delay of {} ticks injected", points[0].delay_ticks));
     }
     let header = format!(
         "Simulator, {} trials per task and method, condition seed {}{}, `n_action_steps` {}{}, virtual pacing{}. Wall time {:.0} s ({:.0} s of trials) on this machine.{}",
@@ -521,6 +601,66 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         println!("inference p99 per trial: up to {:.1} ms", lat.iter().copied().fold(0.0, f64::max));
     }
     println!("results in {} ({:.0} s)", args.out.display(), wall);
+    Ok(())
+}
+
+/// How a strategy reads in a results header.
+fn strategy_note(strategy: deploy::Strategy) -> String {
+    match strategy {
+        deploy::Strategy::Sync => ", synchronous inference".into(),
+        deploy::Strategy::Async => ", asynchronous inference".into(),
+        deploy::Strategy::Ensemble { k } => format!(", asynchronous inference, overlapping chunks ensembled (k = {k})"),
+        deploy::Strategy::Rtc(c) => format!(
+            ", real-time chunking ({:?} mask, beta {}, delay window {})",
+            c.schedule, c.max_guidance, c.delay_window
+        ),
+    }
+}
+
+/// The latency sweep: every learned policy at every (strategy, delay) point.
+fn run_sweep(
+    args: &Args,
+    cfg: &EvalConfig,
+    points: &[eval::sweep::SweepPoint],
+    device: &burn::tensor::Device,
+    started: Instant,
+) -> anyhow::Result<()> {
+    let learned = cfg.methods.iter().filter(|m| matches!(m.source, MethodSource::Checkpoint(_))).count();
+    anyhow::ensure!(learned > 0, "a latency sweep needs a learned policy (--checkpoints)");
+    let per_point = (learned * cfg.tasks.len()) as u64 * u64::from(args.trials);
+    println!(
+        "eval-trials sweep: {} points ({} policies x {} tasks x {} trials each), seed {}, into {}",
+        points.len(),
+        learned,
+        cfg.tasks.len(),
+        args.trials,
+        args.seed,
+        args.out.display()
+    );
+    let bar = trainer::run::progress_bar(true, per_point * points.len() as u64, "trials");
+    let finished = std::sync::atomic::AtomicU64::new(0);
+    let header = format!(
+        "Simulator, {} trials per task and policy, condition seed {}, `n_action_steps` {}, {} samples averaged per chunk, virtual pacing.",
+        args.trials, args.seed, args.n_action_steps, args.samples
+    );
+    let cells = eval::sweep::run_sweep(cfg, points, &header, device, &|p, _, _, row| {
+        let n = finished.fetch_add(1, std::sync::atomic::Ordering::SeqCst) + 1;
+        bar.set_position(n);
+        bar.set_message(format!("{} {} {} #{}", p.folder(), row.method, row.task, row.trial));
+    })?;
+    bar.finish_and_clear();
+    let wall = started.elapsed().as_secs_f64();
+    let notes: Vec<String> = points.iter().map(|p| p.strategy).fold(Vec::new(), |mut v, s| {
+        let n = format!("{}: {}", s.name(), strategy_note(s).trim_start_matches(", "));
+        if !v.contains(&n) {
+            v.push(n);
+        }
+        v
+    });
+    let header = format!("{header} Strategies: {}. Wall time {wall:.0} s on this machine.", notes.join("; "));
+    eval::sweep::write_sweep(&args.out, &cells, &header)?;
+    print!("{}", std::fs::read_to_string(args.out.join("sweep.md"))?);
+    println!("results in {} ({wall:.0} s)", args.out.display());
     Ok(())
 }
 

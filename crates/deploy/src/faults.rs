@@ -8,7 +8,7 @@ use tactile_io::payload::{EpisodeOutcome, Observation, TactileFrame, Timestamp};
 use tactile_io::robot::{JointLimits, Robot, RobotError, RobotObservation};
 
 use crate::DeployError;
-use crate::control::ChunkPolicy;
+use crate::control::{ChunkPolicy, ChunkRequest};
 use crate::runtime::Chunk;
 
 /// A policy whose inference calls number `stall_on` (0-based) take `stall` longer.
@@ -41,13 +41,17 @@ impl<P: ChunkPolicy> ChunkPolicy for StallingPolicy<P> {
         self.inner.observe(obs)
     }
 
-    fn infer(&mut self, obs: &Observation, seed: u64) -> Result<Chunk, DeployError> {
+    fn infer(&mut self, obs: &Observation, request: &ChunkRequest) -> Result<Chunk, DeployError> {
         let call = self.calls;
         self.calls += 1;
         if self.stall_on.contains(&call) {
             std::thread::sleep(self.stall);
         }
-        self.inner.infer(obs, seed)
+        self.inner.infer(obs, request)
+    }
+
+    fn guidable(&self) -> bool {
+        self.inner.guidable()
     }
 }
 

@@ -39,6 +39,7 @@ pub mod control;
 #[cfg(feature = "test-support")]
 pub mod faults;
 pub mod record;
+pub mod rtc;
 pub mod runtime;
 pub mod safety;
 #[cfg(feature = "test-support")]
@@ -46,7 +47,11 @@ pub mod scripted;
 #[cfg(feature = "test-support")]
 pub mod testing;
 
-pub use control::{ChunkPolicy, LoopConfig, LoopReport, Pacing, TouchReplan, run_loop};
+pub use control::{
+    Acceleration, ChunkPolicy, ChunkRequest, InferenceDelay, LoopConfig, LoopReport, Pacing, Strategy, TouchReplan,
+    run_loop,
+};
+pub use rtc::{ChunkGuide, PrefixSchedule, RtcConfig};
 pub use runtime::{AnchorInputs, Chunk, PolicyRuntime, RuntimeOptions, Sampler, TactilePrediction};
 pub use safety::{Intervention, InterventionKind, SafetyLayer};
 
@@ -147,6 +152,10 @@ pub enum DeployError {
     /// Writing the trial record failed.
     #[error(transparent)]
     Record(#[from] Box<tactile_io::episode::EpisodeError>),
+    /// The loop's settings cannot run (a guided strategy for a policy that ignores guidance,
+    /// an unusable number).
+    #[error("control loop: {0}")]
+    Config(String),
     /// The inference thread ended unexpectedly.
     #[error("the inference thread ended unexpectedly")]
     WorkerGone,

@@ -12,7 +12,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use checkpoint::Checkpoint;
 use losses::flow::{FlowMatching, Schedule, standard_normals};
 use mot_generator::model::{JointInput, Mixing};
-use mot_generator::sampler::{ActionQuery, sample_actions, sample_joint};
+use mot_generator::sampler::{ActionQuery, sample_actions_steered, sample_joint_steered};
 use mot_generator::text::TextEncoder;
 use policy::features::{TactileFeatures, camera_pair, saf_input};
 use policy::spec::STAGE1_WEIGHTS_FILE;
@@ -25,6 +25,7 @@ use tactile_io::payload::{Action, N_JOINTS, Observation, Timestamp};
 use tactile_io::stats::{DatasetStats, Quantity};
 
 use crate::DeployError;
+use crate::rtc::ChunkGuide;
 
 /// Which sampler produced a chunk.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -361,6 +362,22 @@ impl PolicyRuntime {
     /// The action chunk for `obs` (observed first if it is not the history's newest frame);
     /// `seed` fixes the sampler's initial noise.
     pub fn infer(&mut self, obs: &Observation, seed: u64) -> Result<Chunk, DeployError> {
+        self.infer_guided(obs, seed, None)
+    }
+
+    /// [`PolicyRuntime::infer`] with real-time chunking's guidance (`guide`, [`crate::rtc`]):
+    /// every Euler step of the actions, in either sampler, steps with the guided velocity
+    /// toward the running chunk's unexecuted actions (normalized as the sampler's actions,
+    /// relative to `obs`'s joints where the encoding is), and the returned chunk's first
+    /// `guide.frozen` actions are the running chunk's own: they execute before this chunk can,
+    /// whatever the sampler made of them. A guide with `max_guidance` 0 samples exactly what
+    /// the unguided call does, then freezes the prefix.
+    pub fn infer_guided(
+        &mut self,
+        obs: &Observation,
+        seed: u64,
+        guide: Option<&ChunkGuide>,
+    ) -> Result<Chunk, DeployError> {
         let started = Instant::now();
         if self.history.back().is_none_or(|h| h.time != obs.time) {
             self.observe(obs)?;
@@ -394,6 +411,27 @@ impl PolicyRuntime {
         let extra = self.options.samples.max(1) - 1;
         let mixing = Mixing::new(self.variant.mask());
         let has_tactile = self.variant.has_tactile();
+        // RTC: the target Y (normalized, zero-padded to the horizon), the mask W and beta.
+        let guidance = match guide {
+            Some(g) if g.config.max_guidance > 0.0 => Some(self.guidance_target(g, obs, ha)?),
+            _ => None,
+        };
+        let sigmas = self.schedule.sigmas.clone();
+        let mut steer_failed: Option<DeployError> = None;
+        let mut steer = |k: usize, x: &Tensor<3>, v: Tensor<3>| -> Tensor<3> {
+            let Some((target, weights, beta)) = &guidance else { return v };
+            let dims = v.dims();
+            match (host(x.clone(), "a sampler state"), host(v.clone(), "a sampler velocity")) {
+                (Ok(xh), Ok(vh)) => {
+                    let g = crate::rtc::guided_velocity(&xh, &vh, target, weights, sigmas[k], *beta);
+                    Tensor::<1>::from_floats(g.as_slice(), d).reshape(dims)
+                }
+                (Err(e), _) | (_, Err(e)) => {
+                    steer_failed.get_or_insert(e);
+                    v
+                }
+            }
+        };
 
         let (action, prediction) = match sampler {
             Sampler::Fast => {
@@ -415,7 +453,7 @@ impl PolicyRuntime {
                     context: repeat_batch(context, k),
                     proprio: repeat_batch(proprio, k),
                 };
-                let a = sample_actions(&self.model.mot, query, &self.schedule, mixing)?;
+                let a = sample_actions_steered(&self.model.mot, query, &self.schedule, mixing, &mut steer)?;
                 (a.mean_dim(0), None)
             }
             Sampler::Joint => {
@@ -449,7 +487,7 @@ impl PolicyRuntime {
                     proprio,
                     history: c_tac,
                 };
-                let out = sample_joint(&self.model.mot, start, &self.schedule, mixing)?;
+                let out = sample_joint_steered(&self.model.mot, start, &self.schedule, mixing, &mut steer)?;
                 let prediction = match (&out.tactile, self.options.predict_tactile) {
                     (Some(t), true) => Some(self.decode_future(t.clone(), contact_prob)?),
                     _ => None,
@@ -457,17 +495,43 @@ impl PolicyRuntime {
                 (out.action, prediction)
             }
         };
+        if let Some(e) = steer_failed {
+            return Err(e);
+        }
         let mut values = host(action, "the action chunk")?;
         self.spec
             .actions
             .decode(&self.stats, &mut values, &obs.joints.position())
             .map_err(|e| output("decoding the action chunk")(e.into()))?;
-        let actions = values
+        let mut actions = values
             .chunks(N_JOINTS)
             .enumerate()
             .map(|(i, a)| Action::new(a).map_err(|e| output(format!("action {i} of the chunk"))(e.into())))
             .collect::<Result<Vec<_>, _>>()?;
+        if let Some(g) = guide {
+            let n = g.frozen.min(g.prefix.len()).min(actions.len());
+            actions[..n].copy_from_slice(&g.prefix[..n]);
+        }
         Ok(Chunk { actions, prediction, sampler, compute_s: started.elapsed().as_secs_f64() })
+    }
+
+    /// RTC's target for a chunk of `horizon` actions: the guide's prefix encoded as the
+    /// sampler's actions are (relative to `obs`'s joints where the encoding is), zero-padded;
+    /// the mask; the weight clip.
+    fn guidance_target(
+        &self,
+        guide: &ChunkGuide,
+        obs: &Observation,
+        horizon: usize,
+    ) -> Result<(Vec<f32>, Vec<f32>, f32), DeployError> {
+        let n = guide.prefix.len().min(horizon);
+        let mut target: Vec<f32> = guide.prefix[..n].iter().flat_map(|a| a.target()).collect();
+        self.spec
+            .actions
+            .encode(&self.stats, &mut target, &obs.joints.position())
+            .map_err(|e| DeployError::Input { what: "the RTC prefix".into(), source: e.into() })?;
+        target.resize(horizon * N_JOINTS, 0.0);
+        Ok((target, guide.weights(horizon), guide.config.max_guidance))
     }
 
     /// The video anchor: the appearance encoder's latent of the camera pair, `[1, C, h, w]`,

@@ -6,7 +6,7 @@
 use tactile_io::payload::{Action, Observation};
 
 use crate::DeployError;
-use crate::control::ChunkPolicy;
+use crate::control::{ChunkPolicy, ChunkRequest};
 use crate::runtime::{Chunk, Sampler};
 
 /// Replays `actions[k]` at tick `k` (the last action once the script runs out).
@@ -32,7 +32,7 @@ impl ChunkPolicy for ScriptedChunks {
         Ok(())
     }
 
-    fn infer(&mut self, obs: &Observation, _seed: u64) -> Result<Chunk, DeployError> {
+    fn infer(&mut self, obs: &Observation, _request: &ChunkRequest) -> Result<Chunk, DeployError> {
         let Some(last) = self.actions.last() else {
             return Err(DeployError::Input { what: "script".into(), source: "no actions".into() });
         };

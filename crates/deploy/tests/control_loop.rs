@@ -190,9 +190,9 @@ impl deploy::control::ChunkPolicy for ForgetfulPolicy {
     fn infer(
         &mut self,
         obs: &tactile_io::payload::Observation,
-        seed: u64,
+        request: &deploy::ChunkRequest,
     ) -> Result<deploy::runtime::Chunk, deploy::DeployError> {
-        self.inner.infer(obs, seed)
+        self.inner.infer(obs, request)
     }
 }
 
@@ -316,7 +316,11 @@ impl deploy::ChunkPolicy for Counting {
         Ok(())
     }
 
-    fn infer(&mut self, _: &tactile_io::payload::Observation, _: u64) -> Result<deploy::Chunk, deploy::DeployError> {
+    fn infer(
+        &mut self,
+        _: &tactile_io::payload::Observation,
+        _: &deploy::ChunkRequest,
+    ) -> Result<deploy::Chunk, deploy::DeployError> {
         let n = self.calls as f32;
         self.calls += 1;
         let mut t = self.base;
@@ -337,7 +341,12 @@ fn temporal_ensembling_averages_the_overlapping_chunks_with_acts_weights() {
     let base = tactile_io::robot::Robot::observe(&mut robot).unwrap().obs.joints.position();
     // A new chunk every 10 ticks, each 32 long: tick t is covered by the chunks of the last
     // ceil(32 / 10) periods that reach it.
-    let config = LoopConfig { n_action_steps: 10, temporal_ensemble: Some(k), max_ticks: 60, ..LoopConfig::default() };
+    let config = LoopConfig {
+        n_action_steps: 10,
+        strategy: deploy::Strategy::Ensemble { k },
+        max_ticks: 60,
+        ..LoopConfig::default()
+    };
     let (report, _) = run_loop(&mut robot, Counting { calls: 0, base }, task.prompt(), &config, &mut NoSink).unwrap();
     assert_eq!(report.chunks.len(), 6, "a chunk every 10 ticks");
     assert_eq!(report.counts["speed"], 0, "steps of 0.01 rad stay under every speed limit");

@@ -308,3 +308,52 @@ fn trained_weights_load_from_beside_the_moving_average() {
     std::fs::copy(db.join(checkpoint::WEIGHTS_FILE), &raw).unwrap();
     assert!(max_diff(&chunk(trained), &main) > 1e-4, "the attached weights are the ones loaded");
 }
+
+#[test]
+fn real_time_chunking_guides_either_sampler_toward_the_running_chunk_and_freezes_its_prefix() {
+    use deploy::{ChunkGuide, PrefixSchedule, RtcConfig};
+    let device = backend::cpu();
+    let dir = tempfile::tempdir().unwrap();
+    let path = untrained_tacwam(dir.path(), &device);
+    let obs = observations(40);
+    let mut fast = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
+    let mut joint =
+        PolicyRuntime::load(&path, &device, RuntimeOptions { predict_tactile: true, ..Default::default() }).unwrap();
+    for rt in [&mut fast, &mut joint] {
+        rt.reset("pick up the chip").unwrap();
+        for o in &obs[..39] {
+            rt.observe(o).unwrap();
+        }
+    }
+    let o = &obs[39];
+    let plain = fast.infer(o, 7).unwrap().actions;
+    // The running chunk (another sample) has executed s = 10 of its 32 actions: 22 are left.
+    let running = fast.infer(o, 3).unwrap().actions;
+    let prefix = running[10..].to_vec();
+    let guide = |frozen, max_guidance| ChunkGuide {
+        prefix: prefix.clone(),
+        frozen,
+        config: RtcConfig { max_guidance, schedule: PrefixSchedule::Exp, delay_window: 10 },
+    };
+    // Guidance off: the plain sample, its first d actions replaced by the running chunk's.
+    let off = fast.infer_guided(o, 7, Some(&guide(4, 0.0))).unwrap().actions;
+    assert_eq!(max_diff(&off[..4], &prefix[..4]), 0.0);
+    assert_eq!(max_diff(&off[4..], &plain[4..]), 0.0);
+    assert_eq!(max_diff(&fast.infer_guided(o, 7, None).unwrap().actions, &plain), 0.0);
+    // Guidance on: the frozen prefix is the running chunk's to 1e-4, the guided span is pulled
+    // toward it, and the two samplers still agree.
+    let on = fast.infer_guided(o, 7, Some(&guide(4, 5.0))).unwrap().actions;
+    let on_joint = joint.infer_guided(o, 7, Some(&guide(4, 5.0))).unwrap().actions;
+    assert!(max_diff(&on[..4], &prefix[..4]) <= 1e-4);
+    let d = max_diff(&on, &on_joint);
+    assert!(d <= 1e-4, "guided fast path vs guided joint sampler: {d}");
+    let dist = |a: &[tactile_io::payload::Action]| -> f32 {
+        a[4..14]
+            .iter()
+            .zip(&prefix[4..14])
+            .flat_map(|(x, y)| x.target().into_iter().zip(y.target()).map(|(p, q)| (p - q) * (p - q)))
+            .sum::<f32>()
+            .sqrt()
+    };
+    assert!(dist(&on) < 0.5 * dist(&plain), "guided {} against unguided {}", dist(&on), dist(&plain));
+}

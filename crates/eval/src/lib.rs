@@ -2,7 +2,8 @@
 //! method meets the same seeded sequence of test conditions ([`conditions`]), runs in the
 //! deployment loop with its safety layer and MCAP trial records ([`run`]), and the run folder
 //! gets `results.json` / `results.csv`, `tables.md` shaped like the paper's success tables with
-//! Wilson 95% intervals ([`report`], [`wilson`]) and force-rollout figures ([`rollout`]).
+//! Wilson 95% intervals ([`report`], [`wilson`]) and force-rollout figures ([`rollout`]);
+//! [`sweep`] runs the methods under each chunk strategy at each injected inference delay.
 //! [`replay`] is the open-loop check on recorded episodes, with reference predictors.
 //!
 //! Main design decision: trials run in virtual time (the world waits for the policy), each
@@ -27,6 +28,7 @@ pub mod replay;
 pub mod report;
 pub mod rollout;
 pub mod run;
+pub mod sweep;
 pub mod wilson;
 
 /// Why an evaluation stopped.

@@ -183,6 +183,11 @@ pub fn write_results(dir: &Path, rows: &[TrialRow], tasks: &[TaskKind], header: 
         "latency_p50_ms",
         "latency_p99_ms",
         "latency_max_ms",
+        "delay_ticks",
+        "accel_boundary_mean",
+        "accel_boundary_max",
+        "accel_mean",
+        "accel_max",
         "wall_s",
         "record",
     ])
@@ -209,6 +214,11 @@ pub fn write_results(dir: &Path, rows: &[TrialRow], tasks: &[TaskKind], header: 
             format!("{:.3}", r.latency.p50_ms),
             format!("{:.3}", r.latency.p99_ms),
             format!("{:.3}", r.latency.max_ms),
+            format!("{:.3}", r.delay_ticks),
+            format!("{:.3}", r.accel.boundary_mean),
+            format!("{:.3}", r.accel.boundary_max),
+            format!("{:.3}", r.accel.mean),
+            format!("{:.3}", r.accel.max),
             format!("{:.3}", r.wall_s),
             r.record.clone().unwrap_or_default(),
         ])
@@ -240,6 +250,8 @@ mod tests {
             chunks: 3,
             touch_replans: 1,
             latency: Default::default(),
+            delay_ticks: 0.0,
+            accel: Default::default(),
             wall_s: 0.5,
             record: Some("records/a,b.mcap".into()),
         };

@@ -138,6 +138,11 @@ pub struct TrialRow {
     pub touch_replans: u64,
     /// Inference latency.
     pub latency: LatencyStats,
+    /// Mean ticks from a chunk's observation to its first executed action (the delay the loop
+    /// measured; 0 for a scripted controller).
+    pub delay_ticks: f64,
+    /// The arm's commanded accelerations, at chunk boundaries and overall (rad/s²).
+    pub accel: deploy::Acceleration,
     /// Wall time of the trial, s.
     pub wall_s: f64,
     /// The trial's MCAP record (relative to the run folder), if written.
@@ -166,6 +171,8 @@ fn scripted_trial(method: &Method, policy: Scripted, c: Condition, env: EnvConfi
         chunks: 0,
         touch_replans: 0,
         latency: LatencyStats::default(),
+        delay_ticks: 0.0,
+        accel: deploy::Acceleration::default(),
         wall_s: t.elapsed().as_secs_f64(),
         record: None,
     })
@@ -235,6 +242,11 @@ pub fn robot_trial(
         chunks: report.chunks.len() as u64,
         touch_replans: report.touch_replans,
         latency: LatencyStats::of(&latencies),
+        delay_ticks: match report.chunks.len() {
+            0 => 0.0,
+            n => report.chunks.iter().map(|c| c.delay_ticks() as f64).sum::<f64>() / n as f64,
+        },
+        accel: report.acceleration(loop_config.period_s()),
         wall_s: t.elapsed().as_secs_f64(),
         record,
     };

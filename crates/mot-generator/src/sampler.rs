@@ -36,6 +36,19 @@ pub fn sample_joint(
     schedule: &Schedule,
     mixing: Mixing,
 ) -> Result<JointSample, MotError> {
+    sample_joint_steered(model, start, schedule, mixing, |_, _, v| v)
+}
+
+/// Joint sampling whose action stream steps with `steer(k, x_k, v_k)` instead of the network's
+/// velocity `v_k` (guidance such as real-time chunking's; the video and tactile streams step
+/// with their own velocities).
+pub fn sample_joint_steered(
+    model: &MotModel,
+    start: JointInput,
+    schedule: &Schedule,
+    mixing: Mixing,
+    mut steer: impl FnMut(usize, &Tensor<3>, Tensor<3>) -> Tensor<3>,
+) -> Result<JointSample, MotError> {
     let b = start.action.dims()[0];
     let mut x = start;
     for (k, &t) in schedule.timesteps.iter().enumerate() {
@@ -49,7 +62,8 @@ pub fn sample_joint(
             (Some(t), Some(vt)) => Some(step_future(t, vt, 1, delta)),
             (t, _) => t,
         };
-        x.action = x.action + v.action.mul_scalar(delta);
+        let va = steer(k, &x.action, v.action);
+        x.action = x.action + va.mul_scalar(delta);
     }
     Ok(JointSample { action: x.action, video: x.video, tactile: x.tactile })
 }
@@ -92,6 +106,21 @@ pub fn sample_actions_with(
     mixing: Mixing,
     mut on_step: impl FnMut(usize, &Tensor<3>, &Tensor<3>),
 ) -> Result<Tensor<3>, MotError> {
+    sample_actions_steered(model, query, schedule, mixing, |k, x, v| {
+        on_step(k, x, &v);
+        v
+    })
+}
+
+/// The action-only fast path stepping with `steer(k, x_k, v_k)` instead of the network's
+/// velocity `v_k` (guidance such as real-time chunking's).
+pub fn sample_actions_steered(
+    model: &MotModel,
+    query: ActionQuery,
+    schedule: &Schedule,
+    mixing: Mixing,
+    mut steer: impl FnMut(usize, &Tensor<3>, Tensor<3>) -> Tensor<3>,
+) -> Result<Tensor<3>, MotError> {
     let [b, h, _] = query.noise.dims();
     let cache = model.prefill(query.video0, query.tactile0, query.context, query.proprio, mixing, h)?;
     let rope = model.action_rope(h);
@@ -99,8 +128,7 @@ pub fn sample_actions_with(
     let mods: Vec<Tensor<4>> = schedule.timesteps.iter().map(|&t| model.action_t_mod(&vec![t; b])).collect();
     let mut x = query.noise;
     for (k, t_mod) in mods.into_iter().enumerate() {
-        let v = model.action_step(&cache, x.clone(), t_mod, &rope);
-        on_step(k, &x, &v);
+        let v = steer(k, &x, model.action_step(&cache, x.clone(), t_mod, &rope));
         x = x + v.mul_scalar(schedule.deltas[k]);
     }
     Ok(x)

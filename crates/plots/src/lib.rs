@@ -110,6 +110,8 @@ pub struct LineChart {
     pub y_label: String,
     /// Logarithmic y axis (loss curves).
     pub log_y: bool,
+    /// A y interval the axis always covers (linear axes; e.g. 0..100 for a rate in %).
+    pub y_includes: Option<(f64, f64)>,
     /// Size in pixels (PNG) or user units (SVG).
     pub size: (u32, u32),
     /// The lines.
@@ -135,6 +137,7 @@ impl LineChart {
             x_label: x_label.into(),
             y_label: y_label.into(),
             log_y: false,
+            y_includes: None,
             size: (900, 540),
             series: Vec::new(),
         }
@@ -143,6 +146,12 @@ impl LineChart {
     /// Switches the y axis to a log scale.
     pub fn log_y(mut self) -> Self {
         self.log_y = true;
+        self
+    }
+
+    /// Makes the (linear) y axis cover `lo..hi` whatever the data.
+    pub fn y_includes(mut self, lo: f64, hi: f64) -> Self {
+        self.y_includes = Some((lo, hi));
         self
     }
 
@@ -222,7 +231,14 @@ impl LineChart {
         if self.log_y {
             (y0, y1) = (y0 / 1.25, y1 * 1.25);
         } else {
-            let pad = ((y1 - y0) * 0.05).max(1e-9);
+            if let Some((lo, hi)) = self.y_includes {
+                (y0, y1) = (y0.min(lo), y1.max(hi));
+            }
+            if y1 - y0 < 1e-12 {
+                // A flat line: a unit band around it, not an axis of identical labels.
+                (y0, y1) = (y0 - 0.5, y1 + 0.5);
+            }
+            let pad = (y1 - y0) * 0.05;
             (y0, y1) = (y0 - pad, y1 + pad);
         }
         Ok(((x0, x1), (y0, y1)))
@@ -339,6 +355,15 @@ mod tests {
         assert!(buf.chunks(3).any(|p| p == [31, 119, 180]));
         // And dark text pixels exist (axis labels drawn with the embedded font).
         assert!(buf.chunks(3).filter(|p| p.iter().all(|&c| c < 60)).count() > 100);
+    }
+
+    #[test]
+    fn a_flat_line_gets_a_band_and_a_required_interval_is_covered() {
+        let flat = LineChart::new("f", "x", "y").with(Series::new("s", vec![(0.0, 0.0), (4.0, 0.0)]));
+        let (_, (y0, y1)) = flat.bounds().unwrap();
+        assert!(y0 <= -0.5 && y1 >= 0.5, "{y0} {y1}");
+        let (_, (y0, y1)) = flat.y_includes(0.0, 100.0).bounds().unwrap();
+        assert!(y0 <= 0.0 && (100.0..106.0).contains(&y1), "{y0} {y1}");
     }
 
     #[test]
