@@ -220,3 +220,30 @@ fn the_boundary_acceleration_is_the_second_difference_around_each_switch() {
     assert!((a.boundary_mean - 9.0).abs() < 1e-3 && (a.boundary_max - 9.0).abs() < 1e-3, "{a:?}");
     assert!((a.mean - 4.5).abs() < 1e-3 && (a.max - 9.0).abs() < 1e-3, "{a:?}");
 }
+
+#[test]
+fn asynchronous_inference_in_real_time_runs_the_current_chunk_through_a_stalled_call() {
+    use deploy::Pacing;
+    use deploy::faults::StallingPolicy;
+    let (mut robot, base) = start(TaskKind::Twirling, 2);
+    // The second chunk (requested at tick 10) takes 200 ms, about 6 periods; chunk 0 still has
+    // 22 actions then.
+    let policy = StallingPolicy::new(Planner::new(base), vec![1], std::time::Duration::from_millis(200));
+    let config = LoopConfig {
+        n_action_steps: 10,
+        strategy: Strategy::Async,
+        pacing: Pacing::RealTime,
+        max_ticks: 40,
+        ..LoopConfig::default()
+    };
+    let (report, _) = run_loop(&mut robot, policy, "twirl", &config, &mut NoSink).unwrap();
+    let second = &report.chunks[1];
+    assert_eq!(second.requested_tick, 10);
+    assert!(second.latency_s >= 0.2 && second.adopted_tick >= 15, "{second:?}");
+    let held = held_ticks(&report);
+    assert!(held.iter().all(|&t| t < 10 || t >= second.adopted_tick), "held while chunk 0 could run: {held:?}");
+    for t in 10..second.adopted_tick.min(32) as usize {
+        let want = base[0] + J1_PER_TICK * t as f32;
+        assert!((report.commands[t].target()[0] - want).abs() < 1e-5, "tick {t} ran chunk 0's action for it");
+    }
+}
