@@ -40,22 +40,33 @@ fn max_diff(a: &[tactile_io::payload::Action], b: &[tactile_io::payload::Action]
         .fold(0.0, f32::max)
 }
 
+/// The policy at `path` twice, on the fast path and with joint sampling and predictions, each
+/// reset and having observed `seen`.
+fn fast_and_joint(
+    path: &std::path::Path,
+    device: &burn::tensor::Device,
+    seen: &[tactile_io::payload::Observation],
+) -> (PolicyRuntime, PolicyRuntime) {
+    let mut fast = PolicyRuntime::load(path, device, RuntimeOptions::default()).unwrap();
+    let mut joint =
+        PolicyRuntime::load(path, device, RuntimeOptions { predict_tactile: true, ..Default::default() }).unwrap();
+    for rt in [&mut fast, &mut joint] {
+        rt.reset("pick up the chip").unwrap();
+        for o in seen {
+            rt.observe(o).unwrap();
+        }
+    }
+    (fast, joint)
+}
+
 #[test]
 fn the_fast_path_equals_joint_sampling_and_joint_sampling_predicts_forces() {
     let device = backend::cpu();
     let dir = tempfile::tempdir().unwrap();
     let path = untrained_tacwam(dir.path(), &device);
     let obs = observations(40);
-    let mut fast = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
-    let mut joint =
-        PolicyRuntime::load(&path, &device, RuntimeOptions { predict_tactile: true, ..Default::default() }).unwrap();
+    let (mut fast, mut joint) = fast_and_joint(&path, &device, &obs[..39]);
     assert_eq!((fast.sampler(), joint.sampler()), (Sampler::Fast, Sampler::Joint));
-    for rt in [&mut fast, &mut joint] {
-        rt.reset("pick up the chip").unwrap();
-        for o in &obs[..39] {
-            rt.observe(o).unwrap();
-        }
-    }
     let a = fast.infer(&obs[39], 7).unwrap();
     let b = joint.infer(&obs[39], 7).unwrap();
     assert_eq!(a.actions.len(), 32);
@@ -316,15 +327,7 @@ fn real_time_chunking_guides_either_sampler_toward_the_running_chunk_and_freezes
     let dir = tempfile::tempdir().unwrap();
     let path = untrained_tacwam(dir.path(), &device);
     let obs = observations(40);
-    let mut fast = PolicyRuntime::load(&path, &device, RuntimeOptions::default()).unwrap();
-    let mut joint =
-        PolicyRuntime::load(&path, &device, RuntimeOptions { predict_tactile: true, ..Default::default() }).unwrap();
-    for rt in [&mut fast, &mut joint] {
-        rt.reset("pick up the chip").unwrap();
-        for o in &obs[..39] {
-            rt.observe(o).unwrap();
-        }
-    }
+    let (mut fast, mut joint) = fast_and_joint(&path, &device, &obs[..39]);
     let o = &obs[39];
     let plain = fast.infer(o, 7).unwrap().actions;
     // The running chunk (another sample) has executed s = 10 of its 32 actions: 22 are left.

@@ -151,20 +151,29 @@ pub fn tables_markdown(rows: &[TrialRow], tasks: &[TaskKind], header: &str) -> S
     s
 }
 
+/// Writes `value` as pretty JSON to `path`.
+pub fn write_json<T: Serialize + ?Sized>(path: &Path, value: &T) -> Result<(), EvalError> {
+    let json = serde_json::to_string_pretty(value).map_err(|source| EvalError::Json { path: path.into(), source })?;
+    std::fs::write(path, json).map_err(|source| EvalError::Io { path: path.into(), source })
+}
+
+/// Writes a CSV table to `path` through the csv crate (a cell with a comma or quote stays one
+/// cell).
+pub fn write_csv(path: &Path, header: &[&str], rows: impl IntoIterator<Item = Vec<String>>) -> Result<(), EvalError> {
+    let csv_err = |source| EvalError::Csv { path: path.into(), source };
+    let mut csv = csv::Writer::from_writer(Vec::new());
+    csv.write_record(header).map_err(csv_err)?;
+    for r in rows {
+        csv.write_record(&r).map_err(csv_err)?;
+    }
+    let bytes = csv.into_inner().map_err(|e| csv_err(e.into_error().into()))?;
+    std::fs::write(path, bytes).map_err(|source| EvalError::Io { path: path.into(), source })
+}
+
 /// Writes `results.json`, `results.csv` and `tables.md` into `dir`.
 pub fn write_results(dir: &Path, rows: &[TrialRow], tasks: &[TaskKind], header: &str) -> Result<(), EvalError> {
-    let io = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source: std::io::Error| EvalError::Io { path, source }
-    };
-    let p = dir.join("results.json");
-    let json = serde_json::to_string_pretty(rows).map_err(|source| EvalError::Json { path: p.clone(), source })?;
-    std::fs::write(&p, json).map_err(io(&p))?;
-    // Through the csv crate: a method name or record path with a comma or quote stays one cell.
-    let p = dir.join("results.csv");
-    let csv_err = |source| EvalError::Csv { path: p.clone(), source };
-    let mut csv = csv::Writer::from_writer(Vec::new());
-    csv.write_record([
+    write_json(&dir.join("results.json"), rows)?;
+    let columns = [
         "method",
         "task",
         "trial",
@@ -190,12 +199,11 @@ pub fn write_results(dir: &Path, rows: &[TrialRow], tasks: &[TaskKind], header: 
         "accel_max",
         "wall_s",
         "record",
-    ])
-    .map_err(csv_err)?;
-    for r in rows {
+    ];
+    let cells = rows.iter().map(|r| {
         let n = |k: &str| r.interventions.get(k).copied().unwrap_or(0).to_string();
         let total: u64 = r.interventions.values().sum();
-        csv.write_record([
+        vec![
             r.method.clone(),
             r.task.clone(),
             r.trial.to_string(),
@@ -221,13 +229,12 @@ pub fn write_results(dir: &Path, rows: &[TrialRow], tasks: &[TaskKind], header: 
             format!("{:.3}", r.accel.max),
             format!("{:.3}", r.wall_s),
             r.record.clone().unwrap_or_default(),
-        ])
-        .map_err(csv_err)?;
-    }
-    let bytes = csv.into_inner().map_err(|e| csv_err(e.into_error().into()))?;
-    std::fs::write(&p, bytes).map_err(io(&p))?;
+        ]
+    });
+    write_csv(&dir.join("results.csv"), &columns, cells)?;
     let p = dir.join("tables.md");
-    std::fs::write(&p, tables_markdown(rows, tasks, header)).map_err(io(&p))?;
+    std::fs::write(&p, tables_markdown(rows, tasks, header))
+        .map_err(|source| EvalError::Io { path: p.clone(), source })?;
     Ok(())
 }
 

@@ -154,72 +154,46 @@ pub fn sweep_markdown(cells: &[SweepCell], header: &str) -> String {
     let cols: String = delays.iter().map(|d| format!(" d = {d} |")).collect();
     let rule = "---|".repeat(delays.len() + 1);
     for m in distinct(cells, |c| c.method.clone()) {
-        let find = |st: &str, d: u64| cells.iter().find(|c| c.method == m && c.strategy == st && c.delay_ticks == d);
-        let _ = writeln!(s, "## {}\n\n### Success\n\n| strategy |{cols}\n|{rule}", display_name(&m));
-        for st in &strategies {
-            let _ = write!(s, "| {st} |");
-            for &d in &delays {
-                match find(st, d) {
-                    Some(c) => {
-                        let _ = write!(
-                            s,
-                            " {}/{} {:.1}% [{:.1}, {:.1}] |",
-                            c.successes,
-                            c.trials,
-                            100.0 * c.rate(),
-                            100.0 * c.wilson.0,
-                            100.0 * c.wilson.1
-                        );
+        let _ = writeln!(s, "## {}\n", display_name(&m));
+        // One table: a row per strategy, a column per delay, `cell` formatting each point.
+        let mut table = |title: &str, cell: &dyn Fn(&SweepCell) -> String| {
+            let _ = writeln!(s, "### {title}\n\n| strategy |{cols}\n|{rule}");
+            for st in &strategies {
+                let _ = write!(s, "| {st} |");
+                for &d in &delays {
+                    match cells.iter().find(|c| c.method == m && &c.strategy == st && c.delay_ticks == d) {
+                        Some(c) => {
+                            let _ = write!(s, " {} |", cell(c));
+                        }
+                        None => s.push_str(" - |"),
                     }
-                    None => s.push_str(" - |"),
                 }
+                s.push('\n');
             }
             s.push('\n');
-        }
-        let _ = writeln!(s, "\n### Boundary acceleration (mean / max, rad/s²)\n\n| strategy |{cols}\n|{rule}");
-        for st in &strategies {
-            let _ = write!(s, "| {st} |");
-            for &d in &delays {
-                match find(st, d) {
-                    Some(c) => {
-                        let _ = write!(s, " {:.1} / {:.1} |", c.accel_boundary_mean, c.accel_boundary_max);
-                    }
-                    None => s.push_str(" - |"),
-                }
-            }
-            s.push('\n');
-        }
-        let _ = writeln!(s, "\n### Held ticks per trial (no action ready)\n\n| strategy |{cols}\n|{rule}");
-        for st in &strategies {
-            let _ = write!(s, "| {st} |");
-            for &d in &delays {
-                match find(st, d) {
-                    Some(c) => {
-                        let _ = write!(s, " {:.1} |", c.held_per_trial);
-                    }
-                    None => s.push_str(" - |"),
-                }
-            }
-            s.push('\n');
-        }
-        s.push('\n');
+        };
+        table("Success", &|c| {
+            format!(
+                "{}/{} {:.1}% [{:.1}, {:.1}]",
+                c.successes,
+                c.trials,
+                100.0 * c.rate(),
+                100.0 * c.wilson.0,
+                100.0 * c.wilson.1
+            )
+        });
+        table("Boundary acceleration (mean / max, rad/s²)", &|c| {
+            format!("{:.1} / {:.1}", c.accel_boundary_mean, c.accel_boundary_max)
+        });
+        table("Held ticks per trial (no action ready)", &|c| format!("{:.1}", c.held_per_trial));
     }
     s
 }
 
 /// Writes `sweep.md`, `sweep.csv`, `sweep.json` and the two figures into `dir`.
 pub fn write_sweep(dir: &Path, cells: &[SweepCell], header: &str) -> Result<(), EvalError> {
-    let io = |path: &Path| {
-        let path = path.to_path_buf();
-        move |source: std::io::Error| EvalError::Io { path, source }
-    };
-    let p = dir.join("sweep.json");
-    let json = serde_json::to_string_pretty(cells).map_err(|source| EvalError::Json { path: p.clone(), source })?;
-    std::fs::write(&p, json).map_err(io(&p))?;
-    let p = dir.join("sweep.csv");
-    let csv_err = |source| EvalError::Csv { path: p.clone(), source };
-    let mut csv = csv::Writer::from_writer(Vec::new());
-    csv.write_record([
+    crate::report::write_json(&dir.join("sweep.json"), cells)?;
+    let columns = [
         "method",
         "strategy",
         "delay_ticks",
@@ -232,10 +206,9 @@ pub fn write_sweep(dir: &Path, cells: &[SweepCell], header: &str) -> Result<(), 
         "accel_boundary_max",
         "delay_measured",
         "held_per_trial",
-    ])
-    .map_err(csv_err)?;
-    for c in cells {
-        csv.write_record([
+    ];
+    let rows = cells.iter().map(|c| {
+        vec![
             c.method.clone(),
             c.strategy.clone(),
             c.delay_ticks.to_string(),
@@ -248,13 +221,11 @@ pub fn write_sweep(dir: &Path, cells: &[SweepCell], header: &str) -> Result<(), 
             format!("{:.3}", c.accel_boundary_max),
             format!("{:.3}", c.delay_measured),
             format!("{:.3}", c.held_per_trial),
-        ])
-        .map_err(csv_err)?;
-    }
-    let bytes = csv.into_inner().map_err(|e| csv_err(e.into_error().into()))?;
-    std::fs::write(&p, bytes).map_err(io(&p))?;
+        ]
+    });
+    crate::report::write_csv(&dir.join("sweep.csv"), &columns, rows)?;
     let p = dir.join("sweep.md");
-    std::fs::write(&p, sweep_markdown(cells, header)).map_err(io(&p))?;
+    std::fs::write(&p, sweep_markdown(cells, header)).map_err(|source| EvalError::Io { path: p.clone(), source })?;
     let methods = distinct(cells, |c| c.method.clone());
     let series = |y: &dyn Fn(&SweepCell) -> f64| -> Vec<plots::Series> {
         let mut out = Vec::new();
