@@ -17,6 +17,8 @@
 //! held out from the demonstrations, 30-d for the two pads; or RDP's force variant, the two
 //! 6-D wrenches (12-d). See the module for why.
 //!
+//! The tokenizer's weights read and write under RDP's state-dict names ([`weights`]).
+//!
 //! Sizes: the tokenizer is RDP's exactly (about 10k parameters, already CPU-sized). The slow
 //! policy is shrunk for a 2-core CPU the way `RdpConfig::cpu` records: UNet levels 64 / 128 / 256
 //! (RDP: 512 / 1024 / 2048) with a 64-wide step embedding (RDP: 128), and a four-stage residual
@@ -47,11 +49,13 @@ pub mod ldp;
 pub mod tactile;
 pub mod tokenizer;
 pub mod unet;
+pub mod weights;
 
 pub use ddim::Ddim;
 pub use ldp::{CameraEncoderConfig, LatentDiffusionPolicy, LdpConfig};
 pub use tactile::{PcaEmbedding, RangeNormalizer, TactileInput};
 pub use tokenizer::{Tokenizer, TokenizerConfig};
+pub use weights::NamedTensor;
 
 /// Why an RDP model cannot be built or run.
 #[derive(Debug, thiserror::Error)]

@@ -150,24 +150,24 @@ fn orthonormalize(m: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 /// The action encoder (RDP's `EncoderCNN`).
 #[derive(Module, Debug)]
 pub struct Encoder {
-    conv_in: Conv1d,
-    conv_out: Conv1d,
+    pub(crate) conv_in: Conv1d,
+    pub(crate) conv_out: Conv1d,
 }
 
 /// The causal decoder (RDP's `DecoderRNN`).
 #[derive(Module, Debug)]
 pub struct Decoder {
-    gru: Gru,
-    out: Linear,
+    pub(crate) gru: Gru,
+    pub(crate) out: Linear,
 }
 
 /// The asymmetric tokenizer.
 #[derive(Module, Debug)]
 pub struct Tokenizer {
-    encoder: Encoder,
-    quant: Conv1d,
-    post_quant: Conv1d,
-    decoder: Decoder,
+    pub(crate) encoder: Encoder,
+    pub(crate) quant: Conv1d,
+    pub(crate) post_quant: Conv1d,
+    pub(crate) decoder: Decoder,
     embed_channels: usize,
     kl_weight: f64,
 }

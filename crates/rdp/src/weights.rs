@@ -1,0 +1,188 @@
+//! The tokenizer's weights under RDP's own state-dict names, so a checkpoint moves between this
+//! crate and RDP's PyTorch code: RDP's `VAE.state_dict()` is the dict `{encoder, decoder, quant,
+//! post_quant}` of its modules' state dicts; flattened with dots its keys are
+//! `encoder.encoder.{0,2}.{weight,bias}`, `quant.*`, `post_quant.*`,
+//! `decoder.rnn.{weight_ih_l0, weight_hh_l0, bias_ih_l0, bias_hh_l0}` and `decoder.fc.*`.
+//! Convolution weights have PyTorch's layout (`[out, in, k]`) in burn too; linear weights are
+//! transposed (burn stores `[in, out]`); the GRU's three gates are stacked in PyTorch's order
+//! (reset, update, new) along the first axis.
+
+use burn::module::Param;
+use burn::nn::conv::Conv1d;
+use burn::nn::{GateController, Linear};
+use burn::tensor::{Tensor, TensorData};
+
+use crate::RdpError;
+use crate::tokenizer::Tokenizer;
+
+/// One tensor under its reference name, row-major.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NamedTensor {
+    /// The reference key.
+    pub name: String,
+    /// PyTorch's shape.
+    pub shape: Vec<usize>,
+    /// Values.
+    pub values: Vec<f32>,
+}
+
+fn host<const D: usize>(t: Tensor<D>, name: &str) -> Result<(Vec<usize>, Vec<f32>), RdpError> {
+    let shape = t.dims().to_vec();
+    let values = t
+        .into_data()
+        .convert::<f32>()
+        .try_into_vec::<f32>()
+        .map_err(|e| RdpError::Shape(format!("{name}: reading values back: {e:?}")))?;
+    Ok((shape, values))
+}
+
+/// `[rows, cols]` row-major transposed.
+fn transpose(v: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut out = vec![0.0; v.len()];
+    for r in 0..rows {
+        for c in 0..cols {
+            out[c * rows + r] = v[r * cols + c];
+        }
+    }
+    out
+}
+
+struct Writer(Vec<NamedTensor>);
+
+impl Writer {
+    fn put(&mut self, name: &str, shape: Vec<usize>, values: Vec<f32>) {
+        self.0.push(NamedTensor { name: name.into(), shape, values });
+    }
+
+    fn conv(&mut self, prefix: &str, c: &Conv1d) -> Result<(), RdpError> {
+        let (s, v) = host(c.weight.val(), prefix)?;
+        self.put(&format!("{prefix}.weight"), s, v);
+        if let Some(b) = &c.bias {
+            let (s, v) = host(b.val(), prefix)?;
+            self.put(&format!("{prefix}.bias"), s, v);
+        }
+        Ok(())
+    }
+
+    fn linear(&mut self, prefix: &str, l: &Linear) -> Result<(), RdpError> {
+        let (s, v) = host(l.weight.val(), prefix)?;
+        self.put(&format!("{prefix}.weight"), vec![s[1], s[0]], transpose(&v, s[0], s[1]));
+        if let Some(b) = &l.bias {
+            let (s, v) = host(b.val(), prefix)?;
+            self.put(&format!("{prefix}.bias"), s, v);
+        }
+        Ok(())
+    }
+}
+
+/// PyTorch's gate order in a GRU's stacked tensors.
+fn gates(gru: &burn::nn::Gru) -> [&GateController; 3] {
+    [&gru.reset_gate, &gru.update_gate, &gru.new_gate]
+}
+
+fn gates_mut(gru: &mut burn::nn::Gru) -> [&mut GateController; 3] {
+    [&mut gru.reset_gate, &mut gru.update_gate, &mut gru.new_gate]
+}
+
+impl Tokenizer {
+    /// The weights under RDP's names and shapes, in its state dict's order.
+    pub fn reference_tensors(&self) -> Result<Vec<NamedTensor>, RdpError> {
+        let mut w = Writer(Vec::new());
+        w.conv("encoder.encoder.0", &self.encoder.conv_in)?;
+        w.conv("encoder.encoder.2", &self.encoder.conv_out)?;
+        let gru = &self.decoder.gru;
+        let mut biases = Vec::new();
+        for (kind, pick) in [("ih", true), ("hh", false)] {
+            let mut weight = Vec::new();
+            let mut bias = Vec::new();
+            let mut rows = 0;
+            let mut cols = 0;
+            for g in gates(gru) {
+                let l = if pick { &g.input_transform } else { &g.hidden_transform };
+                let (s, v) = host(l.weight.val(), "decoder.rnn")?;
+                weight.extend(transpose(&v, s[0], s[1]));
+                (rows, cols) = (rows + s[1], s[0]);
+                match &l.bias {
+                    Some(b) => bias.extend(host(b.val(), "decoder.rnn")?.1),
+                    None => bias.extend(std::iter::repeat_n(0.0, s[1])),
+                }
+            }
+            w.put(&format!("decoder.rnn.weight_{kind}_l0"), vec![rows, cols], weight);
+            biases.push((format!("decoder.rnn.bias_{kind}_l0"), rows, bias));
+        }
+        // PyTorch's order: both weights, then both biases.
+        for (name, rows, bias) in biases {
+            w.put(&name, vec![rows], bias);
+        }
+        w.linear("decoder.fc", &self.decoder.out)?;
+        w.conv("quant", &self.quant)?;
+        w.conv("post_quant", &self.post_quant)?;
+        // RDP's order: encoder, decoder, quant, post_quant.
+        Ok(w.0)
+    }
+
+    /// This tokenizer with the weights `tensors` (RDP's names and shapes; every key must be
+    /// present with its shape, and no other).
+    pub fn load_reference(mut self, tensors: &[NamedTensor]) -> Result<Self, RdpError> {
+        let want = self.reference_tensors()?;
+        if let Some(extra) = tensors.iter().find(|t| !want.iter().any(|w| w.name == t.name)) {
+            return Err(RdpError::Shape(format!("weights: unexpected key {}", extra.name)));
+        }
+        let get = |name: &str| -> Result<&NamedTensor, RdpError> {
+            let w = want.iter().find(|w| w.name == name).ok_or_else(|| RdpError::Shape(format!("{name}: unknown")))?;
+            let t = tensors
+                .iter()
+                .find(|t| t.name == name)
+                .ok_or_else(|| RdpError::Shape(format!("weights: missing key {name}")))?;
+            if t.shape != w.shape || t.values.len() != w.values.len() {
+                return Err(RdpError::Shape(format!(
+                    "weights: {name} has shape {:?} ({} values), the tokenizer's is {:?}",
+                    t.shape,
+                    t.values.len(),
+                    w.shape
+                )));
+            }
+            Ok(t)
+        };
+        let device = self.quant.weight.val().device();
+        let tensor = |v: &[f32], shape: &[usize]| -> Tensor<1> {
+            Tensor::<1>::from_data(TensorData::new(v.to_vec(), [v.len()]), &device)
+                .reshape([shape.iter().product::<usize>()])
+        };
+        let conv = |c: &mut Conv1d, prefix: &str| -> Result<(), RdpError> {
+            let w = get(&format!("{prefix}.weight"))?;
+            let [o, i, k] = [w.shape[0], w.shape[1], w.shape[2]];
+            c.weight = Param::from_tensor(tensor(&w.values, &w.shape).reshape([o, i, k]));
+            if c.bias.is_some() {
+                let b = get(&format!("{prefix}.bias"))?;
+                c.bias = Some(Param::from_tensor(tensor(&b.values, &b.shape)));
+            }
+            Ok(())
+        };
+        let linear = |l: &mut Linear, w: &[f32], rows: usize, cols: usize, bias: Option<&[f32]>| {
+            // Reference [rows = out, cols = in] -> burn [in, out].
+            l.weight = Param::from_tensor(tensor(&transpose(w, rows, cols), &[cols, rows]).reshape([cols, rows]));
+            if let (Some(b), true) = (bias, l.bias.is_some()) {
+                l.bias = Some(Param::from_tensor(tensor(b, &[b.len()])));
+            }
+        };
+        conv(&mut self.encoder.conv_in, "encoder.encoder.0")?;
+        conv(&mut self.encoder.conv_out, "encoder.encoder.2")?;
+        conv(&mut self.quant, "quant")?;
+        conv(&mut self.post_quant, "post_quant")?;
+        for (kind, pick) in [("ih", true), ("hh", false)] {
+            let w = get(&format!("decoder.rnn.weight_{kind}_l0"))?;
+            let b = get(&format!("decoder.rnn.bias_{kind}_l0"))?;
+            let (rows, cols) = (w.shape[0] / 3, w.shape[1]);
+            for (g, gate) in gates_mut(&mut self.decoder.gru).into_iter().enumerate() {
+                let l = if pick { &mut gate.input_transform } else { &mut gate.hidden_transform };
+                let part = &w.values[g * rows * cols..(g + 1) * rows * cols];
+                linear(l, part, rows, cols, Some(&b.values[g * rows..(g + 1) * rows]));
+            }
+        }
+        let w = get("decoder.fc.weight")?;
+        let b = get("decoder.fc.bias")?;
+        linear(&mut self.decoder.out, &w.values, w.shape[0], w.shape[1], Some(&b.values));
+        Ok(self)
+    }
+}
