@@ -141,7 +141,6 @@ pub struct ResidualBlock {
     block2: ConvBlock,
     cond: Linear,
     residual: Option<Conv1d>,
-    out_channels: usize,
 }
 
 impl ResidualBlock {
@@ -151,7 +150,6 @@ impl ResidualBlock {
             block2: ConvBlock::new(o, o, k, groups, device),
             cond: LinearConfig::new(cond_dim, 2 * o).init(device),
             residual: (i != o).then(|| Conv1dConfig::new(i, o, 1).init(device)),
-            out_channels: o,
         }
     }
 
@@ -166,7 +164,6 @@ impl ResidualBlock {
             Some(conv) => conv.forward(x),
             None => x,
         };
-        debug_assert_eq!(o, self.out_channels);
         h + skip
     }
 }
