@@ -14,8 +14,8 @@ use sim::tasks::TaskKind;
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Stage 2 checkpoints or run folders, comma-separated; default: every Stage 2 run under
-    /// runs/sim and runs/stage2 (not the `<run>.previous-N` folders `train --fresh` moved aside;
+    /// Policy checkpoints or run folders (Stage 2, or RDP's `<run>/ldp`), comma-separated;
+    /// default: every Stage 2 and RDP run under runs/sim and runs/stage2 (not the `<run>.previous-N` folders `train --fresh` moved aside;
     /// of a run and its `<run>-dagger<r>` rounds, only the last round).
     #[arg(long, value_delimiter = ',')]
     checkpoints: Vec<PathBuf>,
@@ -221,6 +221,11 @@ fn default_checkpoints(roots: &[&Path]) -> anyhow::Result<Vec<PathBuf>> {
                 continue;
             }
             // Only Stage 2 runs are policies (`runs/sim/stage1` is the Stage 1 run beside them).
+            // An RDP run (`cargo xtask train --variants rdp`) deploys its latent policy's folder.
+            if deploy::rdp::is_rdp(&p.join("ldp")) {
+                found.push(p.join("ldp"));
+                continue;
+            }
             let Some(dir) = checkpoint::resolve(&p).ok().flatten() else { continue };
             if checkpoint::Checkpoint::open(&dir).is_ok_and(|ck| ck.info.kind == "stage2") {
                 found.push(p);
@@ -323,7 +328,7 @@ fn run_piper(
     let stdin = std::io::stdin();
     for m in methods {
         let MethodSource::Checkpoint(path) = &m.source else { continue };
-        let mut runtime = Some(deploy::PolicyRuntime::load(path, device, runtime_options(args))?);
+        let mut runtime = Some(deploy::LoadedPolicy::load(path, device, runtime_options(args))?);
         for &task in tasks {
             for trial in 0..args.trials {
                 println!("{} / {} / trial {trial}: reset the scene, then Enter (q Enter quits)", m.name, task.name());
@@ -425,11 +430,19 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     } else {
         args.checkpoints.clone()
     };
-    // Each policy's spec, read once: its name, and the setup its demonstrations were recorded in.
-    let specs = paths.iter().map(|p| Ok((p.clone(), policy_spec(p)?))).collect::<anyhow::Result<Vec<_>>>()?;
+    // Each Stage 2 policy's spec, read once: its name, and the setup its demonstrations were
+    // recorded in (an RDP checkpoint has no such spec: its method is `rdp`).
+    let specs = paths
+        .iter()
+        .filter(|p| !deploy::rdp::is_rdp(p))
+        .map(|p| Ok((p.clone(), policy_spec(p)?)))
+        .collect::<anyhow::Result<Vec<_>>>()?;
     let mut methods = Vec::new();
-    for (p, spec) in &specs {
-        let mut name = spec.variant.clone();
+    for p in &paths {
+        let mut name = match specs.iter().find(|(q, _)| q == p) {
+            Some((_, spec)) => spec.variant.clone(),
+            None => "rdp".to_string(),
+        };
         if methods.iter().any(|m: &Method| m.name == name) {
             name = format!("{name}@{}", p.display());
         }
@@ -539,6 +552,8 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         let learned: Vec<(String, PathBuf)> = methods
             .iter()
             .filter_map(|m| match &m.source {
+                // Force rollouts read a world model's predicted touch; RDP predicts none.
+                MethodSource::Checkpoint(p) if deploy::rdp::is_rdp(p) => None,
                 MethodSource::Checkpoint(p) => Some((m.name.clone(), p.clone())),
                 MethodSource::Scripted(_) => None,
             })

@@ -26,8 +26,10 @@ pub(crate) struct Args {
     /// TOML file merged over the Stage 2 preset (over Stage 1's with `--stage 1`).
     #[arg(long)]
     config: Option<std::path::PathBuf>,
-    /// Stage 2 variants to train, comma-separated (tacwam, wo_history, wo_history_attn_at,
-    /// wo_history_attn_vt, fast_wam, vt_wam, vla).
+    /// Policies to train, comma-separated: Stage 2 variants (tacwam, wo_history,
+    /// wo_history_attn_at, wo_history_attn_vt, fast_wam, vt_wam, vla) and the RDP baseline
+    /// (`rdp`: its tokenizer, then its latent diffusion policy, into `<output>/rdp`, on the same
+    /// demonstrations and latent cache; overrides prefixed `rdp.`).
     #[arg(long, default_value = "tacwam")]
     variants: String,
     /// Episode folder for both stages.
@@ -140,6 +142,31 @@ fn stage2_config(args: &Args, variant: Stage2Variant, overrides: &[String]) -> a
     Ok(cfg)
 }
 
+fn rdp_config(args: &Args, s1: &Stage1Config, overrides: &[String]) -> anyhow::Result<trainer::rdp::RdpConfig> {
+    use trainer::rdp::RdpConfig;
+    let preset = RdpConfig::preset(&args.preset).with_context(|| {
+        format!("--preset `{}` for rdp: expected one of {}", args.preset, RdpConfig::PRESETS.join(", "))
+    })?;
+    let saved = Path::new(&preset.output_dir).join("tokenizer/config.toml");
+    let base = if args.resume && saved.exists() {
+        toml::from_str(&std::fs::read_to_string(&saved)?).with_context(|| saved.display().to_string())?
+    } else {
+        preset
+    };
+    let overrides: Vec<String> = overrides.iter().map(|o| o.trim_start_matches("rdp.").to_string()).collect();
+    let mut cfg = trainer::config::resolve(&base, None, &overrides)?;
+    if let Some(d) = &args.data {
+        cfg.data.dir = d.clone();
+    }
+    // The latent cache is the Stage 1 run's that this pipeline trains or reuses.
+    cfg.data.stage1 = s1.output.dir.clone();
+    if let Some(w) = args.workers {
+        cfg.tokenizer.workers = w;
+        cfg.ldp.workers = w;
+    }
+    Ok(cfg)
+}
+
 /// Prints on rank 0 only: every rank of a job launched by `mpirun` runs the same pipeline.
 macro_rules! say {
     ($($t:tt)*) => {
@@ -177,21 +204,30 @@ fn pipeline(args: &Args) -> anyhow::Result<()> {
         "all" => (true, true),
         other => anyhow::bail!("--stage `{other}`: expected 1, 2 or all"),
     };
-    let variants: Vec<Stage2Variant> = args
-        .variants
-        .split(',')
+    let names: Vec<&str> = args.variants.split(',').map(str::trim).collect();
+    let variants: Vec<Stage2Variant> = names
+        .iter()
+        .filter(|v| **v != "rdp")
         .map(|v| v.parse::<Stage2Variant>().map_err(anyhow::Error::msg))
         .collect::<Result<_, _>>()?;
     let (o1, o2) = split_overrides(args);
+    let (o_rdp, o2): (Vec<String>, Vec<String>) = o2.into_iter().partition(|o| o.starts_with("rdp."));
     let started = std::time::Instant::now();
     let s1 = stage1_config(args, &o1)?;
     let s2: Vec<Stage2Config> = variants.iter().map(|&v| stage2_config(args, v, &o2)).collect::<Result<_, _>>()?;
+    let rdp = match names.contains(&"rdp") {
+        true => Some(rdp_config(args, &s1, &o_rdp)?),
+        false => None,
+    };
     if args.print_config {
         if run1 {
             say!("# stage 1\n{}", trainer::config::to_toml(&s1)?);
         }
         for c in s2.iter().filter(|_| run2) {
             say!("# stage 2 ({})\n{}", c.variant, trainer::config::to_toml(c)?);
+        }
+        if let Some(c) = rdp.as_ref().filter(|_| run2) {
+            say!("# rdp\n{}", trainer::config::to_toml(c)?);
         }
         return Ok(());
     }
@@ -228,6 +264,32 @@ fn pipeline(args: &Args) -> anyhow::Result<()> {
             let r = trainer::stage2::train(cfg, &opts)?;
             print_stage2(&r);
             dagger_rounds(args, default_dagger_rounds(args), cfg, &r.run_dir, &opts)?;
+        }
+        if let Some(cfg) = &rdp {
+            say!(
+                "rdp: preset {}, tokenizer {} steps, latent policy {} steps ({} UNet), batch {}, {} tactile",
+                cfg.preset,
+                cfg.tokenizer.max_steps,
+                cfg.ldp.max_steps,
+                cfg.model.unet,
+                cfg.ldp.batch_size,
+                cfg.model.tactile
+            );
+            let r = trainer::rdp::train(cfg, &opts)?;
+            say!("rdp: {} training windows ({} held out) in {:.1} s", r.windows[0], r.windows[1], r.wall_s);
+            for (name, st) in [("tokenizer", &r.tokenizer), ("latent policy", &r.ldp)] {
+                let show =
+                    |v: &[(String, f64)]| v.iter().map(|(k, x)| format!("{k} {x:.4}")).collect::<Vec<_>>().join(", ");
+                say!(
+                    "  {name}: {} steps, {:.1} windows/s; {} {} -> {}",
+                    st.steps,
+                    st.samples_per_s,
+                    r.evaluated_on,
+                    show(&st.initial),
+                    show(&st.last)
+                );
+            }
+            say!("  policy     {}", r.ldp.checkpoint.display());
         }
     }
     say!("done in {:.1} s", started.elapsed().as_secs_f64());

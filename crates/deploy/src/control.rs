@@ -64,6 +64,39 @@ pub trait ChunkPolicy: Send {
     fn guidable(&self) -> bool {
         false
     }
+    /// Whether its chunks carry a fast level ([`Chunk::fast`]) that computes each tick's action
+    /// from the newest observation (RDP); the loop then runs only the newest chunk, under
+    /// `sync` or `async`.
+    fn fast_level(&self) -> bool {
+        false
+    }
+    /// The replanning interval the policy was built for, in control ticks (RDP: 16), which
+    /// replaces the loop's `n_action_steps`; `None`: the loop's.
+    fn action_steps(&self) -> Option<usize> {
+        None
+    }
+}
+
+/// A chunk's fast level: the action for its step `index` (0 = the tick of the observation it
+/// was planned from), computed on the control thread from `obs`, the newest observation
+/// (RDP's tactile-conditioned decoder). `None`: the chunk has no action for that step.
+pub trait FastLevel: Send {
+    /// The step's action.
+    fn act(&mut self, index: usize, obs: &Observation) -> Result<Option<Action>, DeployError>;
+    /// A copy (chunks are cloned).
+    fn box_clone(&self) -> Box<dyn FastLevel>;
+}
+
+impl Clone for Box<dyn FastLevel> {
+    fn clone(&self) -> Self {
+        self.box_clone()
+    }
+}
+
+impl std::fmt::Debug for dyn FastLevel {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("FastLevel")
+    }
 }
 
 impl ChunkPolicy for PolicyRuntime {
@@ -265,6 +298,9 @@ impl LoopConfig {
             Strategy::Ensemble { k } if !k.is_finite() => bad(format!("temporal ensembling k {k}: not finite")),
             Strategy::Rtc(rtc) if !(rtc.max_guidance.is_finite() && rtc.max_guidance >= 0.0) => {
                 bad(format!("RTC max_guidance {}: expected a finite number, at least 0", rtc.max_guidance))
+            }
+            Strategy::Ensemble { .. } | Strategy::Rtc(_) if policy.fast_level() => {
+                bad("this policy decodes every tick from its newest chunk (RDP's fast level): run it under the sync or async strategy".into())
             }
             Strategy::Rtc(_) if !policy.guidable() => {
                 bad("real-time chunking needs a policy whose sampler follows guidance (a flow-matching policy); \
@@ -492,6 +528,8 @@ struct Plan {
     /// Ran its `n_action_steps` (or was cut): the next chunk is due. Under synchronous
     /// inference a spent plan runs no more actions.
     spent: bool,
+    /// The chunk's fast level, which computes each tick's action in place of `actions`.
+    fast: Option<Box<dyn FastLevel>>,
 }
 
 impl Plan {
@@ -789,7 +827,13 @@ impl<'c> Control<'c> {
                 }
                 // A chunk computed from before a stall began is dropped.
                 if !watch.stalled() {
-                    let plan = Plan { actions: chunk.actions, start_tick: answer.tick, forces, spent: false };
+                    let plan = Plan {
+                        actions: chunk.actions,
+                        start_tick: answer.tick,
+                        forces,
+                        spent: false,
+                        fast: chunk.fast,
+                    };
                     if !matches!(self.config.strategy, Strategy::Ensemble { .. }) {
                         self.plans.clear();
                     }
@@ -814,6 +858,21 @@ impl<'c> Control<'c> {
         if watch.stalled() {
             let detail = format!("stale: {}", watch.stale.join(", "));
             return self.safety.hold(tick, InterventionKind::SensorStall, detail, measured);
+        }
+        // A fast level computes the newest chunk's action for the tick (the planned ones are
+        // its fallback only).
+        let asynchronous = self.config.strategy.asynchronous();
+        if let Some(p) = self.plans.last_mut().filter(|p| p.fast.is_some())
+            && p.action(tick).is_some()
+            && (asynchronous || !p.spent)
+            && let Some(fast) = p.fast.as_mut()
+        {
+            let proposed = fast.act((tick - p.start_tick) as usize, &ro.obs);
+            return match proposed {
+                Ok(Some(a)) => self.safety.filter(tick, &a, measured),
+                Ok(None) => self.safety.hold(tick, InterventionKind::LateChunk, "no action ready".into(), measured),
+                Err(e) => self.safety.hold(tick, InterventionKind::PolicyError, e.to_string(), measured),
+            };
         }
         let proposed = match (self.config.strategy, self.plans.last()) {
             (_, None) => None,
@@ -871,7 +930,10 @@ pub fn run_loop<P: ChunkPolicy + 'static>(
 ) -> Result<(LoopReport, P), DeployError> {
     config.check(&policy)?;
     policy.reset(prompt)?;
-    let mut control = Control::new(robot, config);
+    // A policy built for its own replanning interval (RDP) runs at it.
+    let adapted =
+        LoopConfig { n_action_steps: policy.action_steps().unwrap_or(config.n_action_steps), ..config.clone() };
+    let mut control = Control::new(robot, &adapted);
     let mut worker = Worker::start(policy, config.pacing);
     let mut failure = None;
     for tick in 0..config.max_ticks {

@@ -38,6 +38,8 @@ use std::path::PathBuf;
 pub mod control;
 #[cfg(feature = "test-support")]
 pub mod faults;
+pub mod loaded;
+pub mod rdp;
 pub mod record;
 pub mod rtc;
 pub mod runtime;
@@ -48,9 +50,10 @@ pub mod scripted;
 pub mod testing;
 
 pub use control::{
-    Acceleration, ChunkPolicy, ChunkRequest, InferenceDelay, LoopConfig, LoopReport, Pacing, Strategy, TouchReplan,
-    run_loop,
+    Acceleration, ChunkPolicy, ChunkRequest, FastLevel, InferenceDelay, LoopConfig, LoopReport, Pacing, Strategy,
+    TouchReplan, run_loop,
 };
+pub use loaded::LoadedPolicy;
 pub use rtc::{ChunkGuide, PrefixSchedule, RtcConfig};
 pub use runtime::{AnchorInputs, Chunk, PolicyRuntime, RuntimeOptions, Sampler, TactilePrediction};
 pub use safety::{Intervention, InterventionKind, SafetyLayer};

@@ -35,6 +35,8 @@ pub enum Sampler {
     Fast,
     /// All streams denoised together.
     Joint,
+    /// RDP's latent diffusion policy (its actions come from the fast level each tick).
+    Rdp,
 }
 
 /// Knobs of the runtime.
@@ -62,6 +64,19 @@ impl Default for RuntimeOptions {
     }
 }
 
+/// The checkpoint `path` names (a checkpoint folder, or a run folder's latest), refused unless
+/// it is of `kind` (`expected` says what a policy is, in the error).
+pub(crate) fn open_policy(path: &Path, kind: &str, expected: &str) -> Result<(PathBuf, Checkpoint), DeployError> {
+    let bad = |what: &Path, detail: String| DeployError::Checkpoint { path: what.to_path_buf(), detail };
+    let dir = checkpoint::resolve(path)?
+        .ok_or_else(|| bad(path, "neither a checkpoint folder nor a run folder with checkpoints".into()))?;
+    let ck = Checkpoint::open(&dir)?;
+    if ck.info.kind != kind {
+        return Err(bad(&dir, format!("a {:?} checkpoint; {expected}", ck.info.kind)));
+    }
+    Ok((dir, ck))
+}
+
 /// The decoded tactile future of one chunk.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub struct TactilePrediction {
@@ -83,6 +98,9 @@ pub struct Chunk {
     pub sampler: Sampler,
     /// Wall time of the call, s.
     pub compute_s: f64,
+    /// A slow-fast policy's fast level (RDP), which computes each tick's action from the newest
+    /// observation in place of `actions`; `None` for the chunk policies that plan every action.
+    pub fast: Option<Box<dyn crate::control::FastLevel>>,
 }
 
 /// The network inputs of one observation, as host values (see [`PolicyRuntime::anchor_inputs`]).
@@ -145,12 +163,7 @@ impl PolicyRuntime {
     /// carried them, the Stage 1 checkpoint it names), which must have the recorded hash.
     pub fn load(path: &Path, device: &Device, options: RuntimeOptions) -> Result<Self, DeployError> {
         let bad = |what: &Path, detail: String| DeployError::Checkpoint { path: what.to_path_buf(), detail };
-        let dir = checkpoint::resolve(path)?
-            .ok_or_else(|| bad(path, "neither a checkpoint folder nor a run folder with checkpoints".into()))?;
-        let ck = Checkpoint::open(&dir)?;
-        if ck.info.kind != "stage2" {
-            return Err(bad(&dir, format!("a {:?} checkpoint; a policy is a stage2 checkpoint", ck.info.kind)));
-        }
+        let (dir, ck) = open_policy(path, "stage2", "a policy is a stage2 checkpoint")?;
         let info = dir.join(checkpoint::INFO_FILE);
         let spec_err = |source| DeployError::Spec { path: info.clone(), source };
         let spec = PolicySpec::from_extra(&ck.info.extra).map_err(spec_err)?;
@@ -456,7 +469,8 @@ impl PolicyRuntime {
                 let a = sample_actions_steered(&self.model.mot, query, &self.schedule, mixing, &mut steer)?;
                 (a.mean_dim(0), None)
             }
-            Sampler::Joint => {
+            // `PolicyRuntime::sampler` picks the fast path or this; `Rdp` is another policy's.
+            Sampler::Joint | Sampler::Rdp => {
                 let vf = g.video_frames - 1;
                 let video_noise = Tensor::<1>::from_floats(standard_normals(&mut rng, c * vf * lh * lw).as_slice(), d)
                     .reshape([1, c, vf, lh, lw]);
@@ -512,7 +526,7 @@ impl PolicyRuntime {
             let n = g.frozen.min(g.prefix.len()).min(actions.len());
             actions[..n].copy_from_slice(&g.prefix[..n]);
         }
-        Ok(Chunk { actions, prediction, sampler, compute_s: started.elapsed().as_secs_f64() })
+        Ok(Chunk { actions, prediction, sampler, compute_s: started.elapsed().as_secs_f64(), fast: None })
     }
 
     /// RTC's target for a chunk of `horizon` actions: the guide's prefix encoded as the

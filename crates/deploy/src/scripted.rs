@@ -38,6 +38,6 @@ impl ChunkPolicy for ScriptedChunks {
         };
         let k = (obs.time.secs() * self.rate_hz).round() as usize;
         let actions = (k..k + self.horizon).map(|i| *self.actions.get(i).unwrap_or(last)).collect();
-        Ok(Chunk { actions, prediction: None, sampler: Sampler::Fast, compute_s: 0.0 })
+        Ok(Chunk { actions, prediction: None, sampler: Sampler::Fast, compute_s: 0.0, fast: None })
     }
 }

@@ -329,7 +329,13 @@ impl deploy::ChunkPolicy for Counting {
         }
         t[6] = (0.02 + 0.001 * n).min(0.035);
         let a = Action::new(&t).unwrap();
-        Ok(deploy::Chunk { actions: vec![a; 32], prediction: None, sampler: deploy::Sampler::Fast, compute_s: 0.0 })
+        Ok(deploy::Chunk {
+            actions: vec![a; 32],
+            prediction: None,
+            sampler: deploy::Sampler::Fast,
+            compute_s: 0.0,
+            fast: None,
+        })
     }
 }
 

@@ -53,7 +53,7 @@ impl ChunkPolicy for Planner {
         self.calls += 1;
         self.requests.push((tick, request.clone()));
         let actions = (tick..tick + 32).map(|tau| self.planned(tau, n)).collect();
-        Ok(Chunk { actions, prediction: None, sampler: Sampler::Fast, compute_s: 0.0 })
+        Ok(Chunk { actions, prediction: None, sampler: Sampler::Fast, compute_s: 0.0, fast: None })
     }
 
     fn guidable(&self) -> bool {

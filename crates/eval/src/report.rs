@@ -108,7 +108,7 @@ fn capitalized(name: &str) -> String {
 }
 
 /// Main-table order: baselines, then TacWAM (as the paper lists them), then anything else.
-const MAIN_ORDER: [&str; 4] = ["vla", "fast_wam", "vt_wam", "tacwam"];
+const MAIN_ORDER: [&str; 5] = ["vla", "fast_wam", "rdp", "vt_wam", "tacwam"];
 const ABLATION_ORDER: [&str; 4] = ["tacwam", "wo_history", "wo_history_attn_at", "wo_history_attn_vt"];
 const REFERENCES: [&str; 2] = ["expert", "open-loop"];
 

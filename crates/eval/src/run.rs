@@ -10,9 +10,9 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use burn::tensor::Device;
-use deploy::control::{LoopConfig, NoSink, TickSink, run_loop};
+use deploy::control::{LoopConfig, NoSink, Strategy, TickSink, run_loop};
 use deploy::record::TrialRecorder;
-use deploy::{PolicyRuntime, RuntimeOptions};
+use deploy::{ChunkPolicy, LoadedPolicy, RuntimeOptions};
 use serde::Serialize;
 use sim::env::EnvConfig;
 use sim::expert::Policy as Scripted;
@@ -180,12 +180,12 @@ fn scripted_trial(method: &Method, policy: Scripted, c: Condition, env: EnvConfi
 
 /// Runs one learned-policy trial of `c` on the simulator, recording it under `out_dir` as
 /// `cfg.record` says.
-pub fn policy_trial(
+pub fn policy_trial<P: ChunkPolicy + 'static>(
     method: &str,
-    runtime: PolicyRuntime,
+    runtime: P,
     c: Condition,
     cfg: &EvalConfig,
-) -> Result<(TrialRow, PolicyRuntime), EvalError> {
+) -> Result<(TrialRow, P), EvalError> {
     let mut robot = SimRobot::new(c.task, c.seed, cfg.env);
     let meta = sim::demos::episode_meta(c.task, c.seed);
     robot_trial(method, runtime, &mut robot, meta, c.trial, cfg)
@@ -193,16 +193,21 @@ pub fn policy_trial(
 
 /// Runs one trial of `runtime` on any robot (the simulator, the Piper): the loop with its
 /// safety layer, the MCAP record, the row. `meta` names the task, prompt and seed.
-pub fn robot_trial(
+pub fn robot_trial<P: ChunkPolicy + 'static>(
     method: &str,
-    runtime: PolicyRuntime,
+    runtime: P,
     robot: &mut dyn tactile_io::robot::Robot,
     meta: tactile_io::payload::EpisodeMeta,
     trial: u32,
     cfg: &EvalConfig,
-) -> Result<(TrialRow, PolicyRuntime), EvalError> {
+) -> Result<(TrialRow, P), EvalError> {
     let t = Instant::now();
-    let loop_config = LoopConfig { seed: meta.seed, ..cfg.loop_config.clone() };
+    let mut loop_config = LoopConfig { seed: meta.seed, ..cfg.loop_config.clone() };
+    // A slow-fast policy (RDP) runs its newest chunk only, RDP's `'new'` ensemble: the
+    // averaging and guiding strategies become asynchronous inference for it.
+    if runtime.fast_level() && matches!(loop_config.strategy, Strategy::Ensemble { .. } | Strategy::Rtc(_)) {
+        loop_config.strategy = Strategy::Async;
+    }
     let rel = record_rel(method, &meta.task, trial);
     let path = cfg.out_dir.join(&rel);
     let mut recorder = match cfg.record {
@@ -279,7 +284,7 @@ pub fn run_trials(
                         return;
                     }
                 };
-                let mut runtimes: BTreeMap<usize, PolicyRuntime> = BTreeMap::new();
+                let mut runtimes: BTreeMap<usize, LoadedPolicy> = BTreeMap::new();
                 loop {
                     if first_error.lock().unwrap_or_else(|p| p.into_inner()).is_some() {
                         return;
@@ -292,7 +297,7 @@ pub fn run_trials(
                         MethodSource::Checkpoint(path) => {
                             let rt = match runtimes.remove(&m) {
                                 Some(rt) => rt,
-                                None => PolicyRuntime::load(path, device, cfg.runtime.clone())?,
+                                None => LoadedPolicy::load(path, device, cfg.runtime.clone())?,
                             };
                             let (row, rt) = policy_trial(&method.name, rt, c, cfg)?;
                             runtimes.insert(m, rt);

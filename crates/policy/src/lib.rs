@@ -40,6 +40,7 @@ pub mod chunk;
 pub mod features;
 pub mod model;
 pub mod proprio;
+pub mod rdp;
 pub mod spec;
 pub mod variant;
 pub mod video;

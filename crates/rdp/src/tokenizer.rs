@@ -185,6 +185,12 @@ impl Posterior {
     /// A sample `mean + exp(logvar / 2) * eps` with `eps` from burn's generator.
     pub fn sample(&self) -> Tensor<3> {
         let eps = Tensor::<3>::random(self.mean.dims(), Distribution::Normal(0.0, 1.0), &self.mean.device());
+        self.sample_with(eps)
+    }
+
+    /// The sample `mean + exp(logvar / 2) * eps` for given standard normals `eps` (a seeded
+    /// training run draws its own).
+    pub fn sample_with(&self, eps: Tensor<3>) -> Tensor<3> {
         self.mean.clone() + self.logvar.clone().mul_scalar(0.5).exp() * eps
     }
 
@@ -249,7 +255,19 @@ impl Tokenizer {
     /// tactile signal `[B, T, D]`, with `z` sampled from the posterior.
     pub fn loss(&self, actions: Tensor<3>, tactile: Tensor<3>) -> TokenizerLoss {
         let post = self.encode(actions.clone());
-        let recon = self.decode(self.code(post.sample()), tactile);
+        let eps = Tensor::<3>::random(post.mean.dims(), Distribution::Normal(0.0, 1.0), &actions.device());
+        self.loss_of(post, actions, tactile, eps)
+    }
+
+    /// [`Tokenizer::loss`] with the posterior's standard normals `eps` `[B, n_embed, T / 4]`
+    /// given (a seeded training run draws its own).
+    pub fn loss_with(&self, actions: Tensor<3>, tactile: Tensor<3>, eps: Tensor<3>) -> TokenizerLoss {
+        let post = self.encode(actions.clone());
+        self.loss_of(post, actions, tactile, eps)
+    }
+
+    fn loss_of(&self, post: Posterior, actions: Tensor<3>, tactile: Tensor<3>, eps: Tensor<3>) -> TokenizerLoss {
+        let recon = self.decode(self.code(post.sample_with(eps)), tactile);
         let l1 = (recon - actions).abs().mean();
         let kl = post.kl();
         TokenizerLoss { total: l1.clone() + kl.clone().mul_scalar(self.kl_weight), l1, kl }

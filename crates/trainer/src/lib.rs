@@ -34,9 +34,11 @@ pub mod metrics;
 pub mod optim;
 pub mod parallel;
 pub mod precision;
+pub mod rdp;
 pub mod run;
 pub mod stage1;
 pub mod stage2;
+mod stage_loop;
 
 /// Why training or evaluation stopped.
 #[derive(Debug, thiserror::Error)]

@@ -7,20 +7,10 @@ use std::path::{Path, PathBuf};
 
 mod common;
 
-use common::episodes;
+use common::{episodes, stage1};
 use trainer::metrics::{column, read_rows};
-use trainer::stage1::{RunOptions, Stage1Config};
+use trainer::stage1::RunOptions;
 use trainer::stage2::{Stage2Config, train};
-
-fn stage1(data: &Path, out: &Path) {
-    let mut c = Stage1Config::smoke();
-    c.data.dir = data.display().to_string();
-    c.data.held_out_fraction = 0.5;
-    c.train.max_steps = 2;
-    c.train.threads = 1;
-    c.output.dir = out.display().to_string();
-    trainer::stage1::train(&c, &RunOptions::quiet_cpu()).unwrap();
-}
 
 fn config(data: &Path, s1: &Path, root: &Path, variant: &str) -> Stage2Config {
     let mut c = Stage2Config::smoke();

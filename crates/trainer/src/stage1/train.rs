@@ -8,7 +8,7 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
-use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
+use checkpoint::{Checkpoint, CheckpointInfo};
 use losses::objective::{Stage1Weights, stage1_loss};
 use policy::spec::APPEARANCE_FILE;
 use saf::appearance::Appearance;
@@ -18,14 +18,15 @@ use tactile_io::payload::ContactThreshold;
 use tactile_io::stats::DatasetStats;
 
 use super::config::Stage1Config;
-use super::data::{LoadOptions, Stage1Batch, TactileDataset, episode_files, epoch_order, split_by_task};
-use crate::distributed::{Collective, Patience};
-use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
+use super::data::{LoadOptions, Stage1Batch, TactileDataset, episode_files, split_by_task};
+use crate::distributed::Collective;
+use crate::metrics::{Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
 use crate::precision::{Precision, to_compute, to_f32};
 pub use crate::run::RunOptions;
-use crate::run::{check_run_dir, claim_run_dir, progress_bar, rayon_pool, resume, total_steps};
+use crate::run::{progress_bar, rayon_pool, resume};
+use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics};
 use crate::{TrainError, config, init};
 
 /// Resolves a Stage 1 run folder to its latest checkpoint (or takes a checkpoint folder).
@@ -253,16 +254,104 @@ pub fn train(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Trai
     pool.install(|| train_inner(cfg, opts))
 }
 
+/// Stage 1's part of the shared loop ([`crate::stage_loop`]).
+struct Stage1Run<'a> {
+    cfg: &'a Stage1Config,
+    folder: &'a RunFolder,
+    workers: Workers,
+    precision: Precision,
+    appearance: [Appearance; 2],
+    appearance_bytes: Option<Vec<u8>>,
+    data: TactileDataset,
+    train_frames: Vec<usize>,
+    eval_frames: Vec<usize>,
+    model: Option<SafAutoencoder>,
+    optim: ModuleOptimizer,
+    last_eval: Option<EvalLoss>,
+    split: Split,
+    stats: DatasetStats,
+    config_toml: String,
+    sched: Schedule,
+    device: Device,
+}
+
+impl Stage for Stage1Run<'_> {
+    fn step(&mut self, step: u64, epoch: u64, batch: &[usize]) -> Result<StepMetrics, TrainError> {
+        let idx: Vec<usize> = batch.iter().map(|&i| self.train_frames[i]).collect();
+        let world = self.folder.world;
+        // This rank's rows of the global batch.
+        let mine = crate::distributed::rank_rows(idx.len(), world.rank(), world.size());
+        let ad = self.device.clone().autodiff();
+        let rows = self.data.batch(&idx[mine], &ad);
+        let model = self.model.take().expect("the model is put back after every step");
+        let lr = self.cfg.optim.lr_at(step, self.sched.total());
+        let (model, out) = train_step(
+            world,
+            &self.workers,
+            &self.appearance[0],
+            self.precision,
+            model,
+            &mut self.optim,
+            rows,
+            idx.len(),
+            self.cfg.weights(),
+            self.cfg.optim.max_grad_norm,
+            lr,
+        )?;
+        self.model = Some(model);
+        let [loss, force, wrench, flow] = out.terms.map(f64::from);
+        let row: Row = vec![
+            ("epoch".into(), epoch as f64),
+            ("lr".into(), out.lr),
+            ("loss".into(), loss),
+            ("force".into(), force),
+            ("wrench".into(), wrench),
+            ("flow".into(), flow),
+            ("grad_norm".into(), f64::from(out.grad_norm)),
+        ];
+        Ok(StepMetrics { row, loss, samples: idx.len(), message: format!("epoch {epoch} | loss {loss:.4}") })
+    }
+
+    fn evaluate(&mut self, step: u64) -> Result<Row, TrainError> {
+        let model = self.model.as_ref().expect("the model is put back after every step");
+        let e = held_out_loss(
+            &model.valid(),
+            &self.appearance[1],
+            &self.data,
+            &self.eval_frames,
+            self.cfg.weights(),
+            &self.device,
+        );
+        self.last_eval = Some(e);
+        Ok(eval_row(step, &e))
+    }
+
+    fn save(&mut self, step: u64) -> Result<PathBuf, TrainError> {
+        let model = self.model.as_ref().expect("the model is put back after every step");
+        let mut info = CheckpointInfo::new("stage1", step, step / self.sched.steps_per_epoch());
+        info.extra = serde_json::json!({
+            "split": self.split,
+            "held_out_loss": self.last_eval,
+            "total_steps": self.sched.total(),
+        });
+        let bytes = self.optim.into_bytes().map_err(crate::caused("optimizer state"))?;
+        let files: Vec<(&str, &[u8])> = self.appearance_bytes.iter().map(|b| (APPEARANCE_FILE, b.as_slice())).collect();
+        let keep = self.cfg.train.keep_checkpoints;
+        Ok(self.folder.ckpts.save_with_files(
+            &info,
+            model,
+            &self.config_toml,
+            &self.stats,
+            Some(&bytes),
+            keep,
+            &files,
+        )?)
+    }
+}
+
 fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, TrainError> {
     let started = Instant::now();
-    let run_dir = PathBuf::from(&cfg.output.dir);
-    let ckpts = CheckpointSet::new(run_dir.join("checkpoints"));
-    let resume_from = check_run_dir(&run_dir, &ckpts, opts)?;
-    // The job's ranks (one without `mpirun`): every rank reads the run folder before rank 0 may
-    // claim it; rank 0 alone writes the run folder, metrics, checkpoints and figures.
-    let world = crate::distributed::world();
-    let root = world.is_root();
-    world.barrier("the start of Stage 1", Patience::Step)?;
+    let folder = RunFolder::open(PathBuf::from(&cfg.output.dir), opts, "Stage 1")?;
     let config_toml = config::to_toml(cfg)?;
 
     // Data and split, read and validated before the run folder is touched.
@@ -275,7 +364,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     };
     let train_paths: Vec<PathBuf> = train_eps.iter().map(|&i| episodes[i].clone()).collect();
     let (stats, computed) = run_stats(cfg, &train_paths)?;
-    let bar = progress_bar(opts.progress && root, episodes.len() as u64, "loading episodes");
+    let bar = progress_bar(opts.progress && folder.root, episodes.len() as u64, "loading episodes");
     let options = LoadOptions {
         contact: ContactThreshold { force_n: cfg.data.contact_threshold_n },
         stride: cfg.data.frame_stride as usize,
@@ -292,7 +381,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     }
     // The frozen appearance encoder, on both devices: a resumed run takes the weights its
     // checkpoint carries.
-    let appearance_bytes = match &resume_from {
+    let appearance_bytes = match &folder.resume_from {
         Some(dir) => checkpoint_appearance(&Checkpoint::open(dir)?, &cfg.model.appearance, &opts.device)?.1,
         None => configured_appearance(cfg)?,
     };
@@ -301,168 +390,66 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
             .map_err(|e| TrainError::Data { what: "model.appearance_weights".into(), detail: e.to_string() })
     };
     let ad = opts.device.clone().autodiff();
-    let (appearance_train, appearance_eval) = (build(&ad)?, build(&opts.device)?);
-    if root {
-        claim_run_dir(&run_dir, opts)?;
-        std::fs::write(run_dir.join("config.toml"), &config_toml).map_err(|source| TrainError::Io {
-            path: run_dir.join("config.toml"),
-            op: "writing",
-            source,
-        })?;
-        if computed {
-            stats.save(run_dir.join(tactile_io::stats::STATS_FILE))?;
-        }
-    }
-    world.barrier("rank 0's run folder", Patience::Step)?;
+    let appearance = [build(&ad)?, build(&opts.device)?];
+    folder.claim(opts, &config_toml, |dir| match computed {
+        true => Ok(stats.save(dir.join(tactile_io::stats::STATS_FILE))?),
+        false => Ok(()),
+    })?;
 
     // Model and optimizer.
     let mut model = init::seeded(cfg.saf().init_autoencoder(&ad), cfg.train.seed)?;
     let mut optim = cfg.optim.adamw();
     let mut step = 0u64;
-    if let Some(dir) = &resume_from {
+    if let Some(dir) = &folder.resume_from {
         (model, optim, step) = resume(dir, model, optim)?;
     }
-
-    let bs = cfg.train.batch_size;
-    let steps_per_epoch = train_frames.len().div_ceil(bs) as u64;
-    let total = total_steps(cfg.train.epochs, cfg.train.max_steps, steps_per_epoch);
-    let weights = cfg.weights();
-    let resume_after = resume_from.as_ref().map(|_| step);
-    let mut train_log = root.then(|| MetricsLog::open(&run_dir, "train", &TRAIN_COLUMNS, resume_after)).transpose()?;
-    let mut eval_log = root.then(|| MetricsLog::open(&run_dir, "eval", &EVAL_COLUMNS, resume_after)).transpose()?;
+    let sched = Schedule {
+        samples: train_frames.len(),
+        per_step: cfg.train.batch_size,
+        epochs: cfg.train.epochs,
+        max_steps: cfg.train.max_steps,
+        seed: cfg.train.seed,
+        eval_every: cfg.train.eval_every,
+        checkpoint_every: cfg.train.checkpoint_every,
+    };
+    let logs = folder.logs(&TRAIN_COLUMNS, &EVAL_COLUMNS, step)?;
     let (eval_frames, evaluated_on) =
-        if held_frames.is_empty() { (&train_frames, "training") } else { (&held_frames, "held-out") };
-    let eval_now = |model: &SafAutoencoder| {
-        held_out_loss(&model.valid(), &appearance_eval, &data, eval_frames, weights, &opts.device)
+        if held_frames.is_empty() { (train_frames.clone(), "training") } else { (held_frames.clone(), "held-out") };
+    let mut run = Stage1Run {
+        cfg,
+        folder: &folder,
+        workers: Workers::new(cfg.train.workers, cfg.train.threads)?,
+        precision: Precision::resolve(&cfg.train.precision, &ad)?,
+        appearance,
+        appearance_bytes,
+        data,
+        train_frames,
+        eval_frames,
+        model: Some(model),
+        optim,
+        last_eval: None,
+        split,
+        stats,
+        config_toml,
+        sched,
+        device: opts.device.clone(),
     };
-
-    if let (0, Some(log)) = (step, eval_log.as_mut()) {
-        log.write(&eval_row(0, &eval_now(&model)))?;
-    }
-    let save = |model: &SafAutoencoder, optim: &ModuleOptimizer, step: u64, last: Option<EvalLoss>| {
-        let mut info = CheckpointInfo::new("stage1", step, step / steps_per_epoch);
-        info.extra = serde_json::json!({ "split": split, "held_out_loss": last, "total_steps": total });
-        let bytes = optim.into_bytes().map_err(crate::caused("optimizer state"))?;
-        let files: Vec<(&str, &[u8])> = appearance_bytes.iter().map(|b| (APPEARANCE_FILE, b.as_slice())).collect();
-        let keep = cfg.train.keep_checkpoints;
-        Ok::<_, TrainError>(ckpts.save_with_files(&info, model, &config_toml, &stats, Some(&bytes), keep, &files)?)
-    };
-
-    let bar = progress_bar(opts.progress && root, total, "stage 1");
-    bar.set_position(step);
-    let (mut order_epoch, mut order) = (u64::MAX, Vec::new());
-    let (mut trained, mut train_time) = (0usize, 0f64);
-    let mut last_eval = None;
-    let mut last_ckpt = resume_from.clone();
-    let stop = opts.stop_after.map_or(total, |s| s.min(total));
-    let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
-    let precision = Precision::resolve(&cfg.train.precision, &ad)?;
-    while step < stop {
-        let epoch = step / steps_per_epoch;
-        if epoch != order_epoch {
-            order = epoch_order(train_frames.len(), cfg.train.seed, epoch);
-            order_epoch = epoch;
-        }
-        let pos = (step % steps_per_epoch) as usize;
-        let idx: Vec<usize> =
-            order[pos * bs..((pos + 1) * bs).min(order.len())].iter().map(|&i| train_frames[i]).collect();
-        let t0 = Instant::now();
-        // This rank's rows of the global batch.
-        let mine = crate::distributed::rank_rows(idx.len(), world.rank(), world.size());
-        let batch = data.batch(&idx[mine], &ad);
-        let (next, out) = train_step(
-            world,
-            &workers,
-            &appearance_train,
-            precision,
-            model,
-            &mut optim,
-            batch,
-            idx.len(),
-            weights,
-            cfg.optim.max_grad_norm,
-            cfg.optim.lr_at(step, total),
-        )?;
-        model = next;
-        let (values, grad_norm, lr) = (out.terms, out.grad_norm, out.lr);
-        if !values[0].is_finite() {
-            return Err(TrainError::Diverged { step, loss: values[0] });
-        }
-        let dt = t0.elapsed().as_secs_f64();
-        step += 1;
-        trained += idx.len();
-        train_time += dt;
-        let sps = idx.len() as f64 / dt.max(1e-9);
-        let row: Row = vec![
-            ("step".into(), step as f64),
-            ("epoch".into(), epoch as f64),
-            ("lr".into(), lr),
-            ("loss".into(), f64::from(values[0])),
-            ("force".into(), f64::from(values[1])),
-            ("wrench".into(), f64::from(values[2])),
-            ("flow".into(), f64::from(values[3])),
-            ("grad_norm".into(), f64::from(grad_norm)),
-            ("samples_per_s".into(), sps),
-        ];
-        if let Some(log) = train_log.as_mut() {
-            log.write(&row)?;
-        }
-        bar.set_position(step);
-        bar.set_message(format!("epoch {epoch} | loss {:.4} | {:.0} frames/s", values[0], trained as f64 / train_time));
-        let at_end = step == stop;
-        if let Some(log) = eval_log.as_mut()
-            && (at_end || (cfg.train.eval_every > 0 && step.is_multiple_of(cfg.train.eval_every)))
-        {
-            let e = eval_now(&model);
-            log.write(&eval_row(step, &e))?;
-            last_eval = Some(e);
-        }
-        if root && (at_end || (cfg.train.checkpoint_every > 0 && step.is_multiple_of(cfg.train.checkpoint_every))) {
-            for log in [&mut train_log, &mut eval_log].into_iter().flatten() {
-                log.flush()?;
-            }
-            last_ckpt = Some(save(&model, &optim, step, last_eval)?);
-        }
-    }
-    bar.finish_and_clear();
-    if !root {
-        // Rank 0 writes the checkpoint, the figures and the report; every rank returns it.
-        world.barrier("rank 0's Stage 1 report", Patience::Phase)?;
-        let path = run_dir.join("report.json");
-        let text = std::fs::read_to_string(&path).map_err(crate::io(&path, "reading"))?;
-        return serde_json::from_str(&text).map_err(crate::caused(path.display().to_string()));
-    }
-    for log in [&mut train_log, &mut eval_log].into_iter().flatten() {
-        log.flush()?;
-    }
-    let last_ckpt = match last_ckpt {
-        Some(c) => c,
-        None => save(&model, &optim, step, last_eval)?,
-    };
-
-    let eval_rows = read_rows(&run_dir.join("eval.jsonl"))?;
-    let initial = eval_rows.first().map(row_loss).unwrap_or_default();
-    let last = eval_rows.last().map(row_loss).unwrap_or_default();
-    write_figures(&run_dir)?;
-    let report = Stage1Report {
-        run_dir: run_dir.clone(),
-        checkpoint: last_ckpt,
-        steps: step,
-        frames: [train_frames.len(), held_frames.len()],
-        evaluated_on: evaluated_on.into(),
-        initial,
-        last,
-        wall_s: started.elapsed().as_secs_f64(),
-        samples_per_s: if train_time > 0.0 { trained as f64 / train_time } else { 0.0 },
-    };
-    let json = serde_json::to_string_pretty(&report).map_err(crate::caused("report"))?;
-    std::fs::write(run_dir.join("report.json"), json).map_err(|source| TrainError::Io {
-        path: run_dir.join("report.json"),
-        op: "writing",
-        source,
-    })?;
-    world.barrier("rank 0's Stage 1 report", Patience::Phase)?;
-    Ok(report)
+    let out = stage_loop::run(&mut run, &folder, sched, step, logs, opts, "stage 1")?;
+    folder.report(|| {
+        let eval_rows = read_rows(&folder.dir.join("eval.jsonl"))?;
+        write_figures(&folder.dir)?;
+        Ok(Stage1Report {
+            run_dir: folder.dir.clone(),
+            checkpoint: out.checkpoint.clone().unwrap_or_default(),
+            steps: out.steps,
+            frames: [run.train_frames.len(), held_frames.len()],
+            evaluated_on: evaluated_on.into(),
+            initial: eval_rows.first().map(row_loss).unwrap_or_default(),
+            last: eval_rows.last().map(row_loss).unwrap_or_default(),
+            wall_s: started.elapsed().as_secs_f64(),
+            samples_per_s: out.samples_per_s,
+        })
+    })
 }
 
 fn row_loss(r: &Row) -> EvalLoss {

@@ -107,6 +107,35 @@ impl EpisodeLatents {
             prompt,
         })
     }
+
+    /// Frame `t`'s camera-pair latent `[C, h, w]`; `None` for a causal encoder's clips.
+    pub(crate) fn frame_video(&self, t: usize) -> Option<&[f32]> {
+        let len = self.video_dims.iter().product::<usize>();
+        match &self.video {
+            VideoLatents::Frames(v) => v.get(t * len..(t + 1) * len),
+            VideoLatents::Clips { .. } => None,
+        }
+    }
+
+    /// Frame `t`'s normalized flow field `[2, 3, 35, 20]`.
+    pub(crate) fn flow_at(&self, t: usize) -> &[f32] {
+        &self.flow[t * FIELD..(t + 1) * FIELD]
+    }
+
+    /// Frame `t`'s normalized bilateral wrench `[12]`.
+    pub(crate) fn wrench_at(&self, t: usize) -> &[f32] {
+        &self.wrench[t * 12..(t + 1) * 12]
+    }
+
+    /// Frame `t`'s normalized joints `[7]`.
+    pub(crate) fn joints_at(&self, t: usize) -> &[f32] {
+        &self.joints[t * 7..(t + 1) * 7]
+    }
+
+    /// Frame `t`'s normalized action `[7]`.
+    pub(crate) fn action_at(&self, t: usize) -> &[f32] {
+        &self.actions[t * 7..(t + 1) * 7]
+    }
 }
 
 /// One Stage 2 batch (clean values; noising happens in the objective).

@@ -17,4 +17,5 @@ pub use policy::chunk::{ChunkGeometry, ChunkIndices};
 /// The variants (they live in `policy`, below the trainer and the runtime).
 pub use policy::variant;
 pub use policy::{LossSet, Stage2Variant};
+pub(crate) use train::{FrozenStage1, episode_latents, file_names, fit_actions_named};
 pub use train::{Stage2Report, Terms, action_gradients, batch_gradients, held_out_terms, train, write_figures};

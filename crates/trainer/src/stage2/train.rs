@@ -10,7 +10,7 @@ use std::time::Instant;
 use burn::module::Module;
 use burn::optim::{GradientsAccumulator, GradientsParams, ModuleOptimizer};
 use burn::tensor::Device;
-use checkpoint::{Checkpoint, CheckpointInfo, CheckpointSet};
+use checkpoint::{Checkpoint, CheckpointInfo};
 use losses::objective::Stage2Weights;
 use mot_generator::config::MotConfig;
 use saf::appearance::VideoEncoder;
@@ -25,12 +25,13 @@ use super::data::{EpisodeLatents, ProprioAugment, Stage2Batch, Stage2Dataset};
 use super::encode::{ClipStarts, VideoSource, encode_episode};
 use super::objective::{Noise, Stage2Model, action_only_loss, draw_noise, stage2_loss};
 use crate::ema::{Ema, RAW_WEIGHTS_FILE};
-use crate::metrics::{MetricsLog, Row, column, read_rows, smooth};
+use crate::metrics::{Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
 use crate::precision::Precision;
-use crate::run::{check_run_dir, claim_run_dir, progress_bar, rayon_pool, resume, total_steps};
-use crate::stage1::data::{episode_files, epoch_order, split_by_task};
+use crate::run::{progress_bar, rayon_pool, resume};
+use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics};
+use crate::stage1::data::{episode_files, split_by_task};
 use crate::stage1::{RunOptions, Stage1Config, stage1_checkpoint};
 use crate::{TrainError, config, init};
 use policy::{ActionEncoding, PolicySpec, ProprioEncoding, SafWidths, Stage2Variant, VideoNorm};
@@ -280,69 +281,500 @@ pub fn train(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Trai
     pool.install(|| train_inner(cfg, opts))
 }
 
-fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
-    let started = Instant::now();
+/// The options a Stage 2 config is checked for before anything is read: the variant, the
+/// generator's widths (also what an import was made for) and whether the video latents'
+/// normalization is fitted.
+fn checked(cfg: &Stage2Config) -> Result<(Stage2Variant, MotConfig, bool), TrainError> {
+    let invalid = |m: String| -> TrainError { config::ConfigError::Invalid(m).into() };
     let variant: Stage2Variant = cfg.variant.parse().map_err(config::ConfigError::Variant)?;
-    // The generator's widths, before any data is read (also what an import was made for).
     let mot_cfg = cfg.generator_config()?;
     if cfg.train.batch_size == 0 || cfg.train.grad_accumulation == 0 {
-        return Err(config::ConfigError::Invalid(
-            "train.batch_size and train.grad_accumulation must be at least 1".into(),
-        )
-        .into());
+        return Err(invalid("train.batch_size and train.grad_accumulation must be at least 1".into()));
     }
     let (noise, dropout) = (cfg.train.proprio_noise, cfg.train.motion_dropout);
     if !(noise.is_finite() && noise >= 0.0 && (0.0..=1.0).contains(&dropout)) {
-        return Err(config::ConfigError::Invalid(format!(
+        return Err(invalid(format!(
             "train.proprio_noise {noise} and train.motion_dropout {dropout}: expected a noise of at least 0 and a probability in [0, 1]"
-        ))
-        .into());
+        )));
     }
     let fit_video_norm = match cfg.model.video_norm.as_str() {
         "none" => false,
         "channel" => true,
+        other => return Err(invalid(format!("model.video_norm {other:?}: expected none or channel"))),
+    };
+    crate::ema::check_decay(cfg.train.ema_decay)?;
+    let action_steps = cfg.train.action_steps;
+    if action_steps > 0 && !variant.fast_path() {
+        return Err(invalid(format!(
+            "train.action_steps {action_steps}: {variant}'s actions read more than the anchors, so there is no action-only step; use 0"
+        )));
+    }
+    Ok((variant, mot_cfg, fit_video_norm))
+}
+
+/// The frozen Stage 1 a Stage 2 run (and RDP, for its latent cache) reads: its checkpoint,
+/// config, encoder, appearance encoder and the statistics it was trained with.
+pub(crate) struct FrozenStage1 {
+    /// The checkpoint folder.
+    pub dir: PathBuf,
+    /// The checkpoint.
+    pub ck: Checkpoint,
+    /// Its config.
+    pub cfg: Stage1Config,
+    /// Its weights, on the plain device.
+    pub saf: saf::network::SafAutoencoder,
+    /// The appearance encoder it was trained with, and its weights (none for the pixel unshuffle).
+    pub appearance: (saf::appearance::Appearance, Option<Vec<u8>>),
+}
+
+impl FrozenStage1 {
+    /// Reads the Stage 1 that `path` (a run or checkpoint folder) names.
+    pub(crate) fn open(path: &Path, device: &Device) -> Result<Self, TrainError> {
+        let dir = stage1_checkpoint(path)?;
+        let ck = Checkpoint::open(&dir)?;
+        let cfg: Stage1Config = toml::from_str(&ck.config_toml)
+            .map_err(crate::caused(dir.join(checkpoint::CONFIG_FILE).display().to_string()))?;
+        let saf = init::with_path_ids(ck.load_weights(cfg.saf().init_autoencoder(device))?);
+        let appearance = crate::stage1::checkpoint_appearance(&ck, &cfg.model.appearance, device)?;
+        Ok(Self { dir, ck, cfg, saf, appearance })
+    }
+}
+
+/// Every episode's latent-cache shard (built by rank 0 where missing, read by the others once
+/// it is complete), and how many were read and written: `[hits, misses]`.
+pub(crate) fn episode_latents(
+    data: &super::config::Stage2Data,
+    episodes: &[PathBuf],
+    s1: &FrozenStage1,
+    video: VideoSource<'_>,
+    video_bytes: Option<&[u8]>,
+    folder: &RunFolder,
+    opts: &RunOptions,
+) -> Result<(Vec<EpisodeLatents>, [usize; 2]), TrainError> {
+    let (world, root) = (folder.world, folder.root);
+    // The default 4 x 4 pool and appearance keep the key caches were written under.
+    let tag = match &s1.appearance.1 {
+        None => "pixel_unshuffle".to_string(),
+        Some(b) => format!("wan_vae-{:016x}", checkpoint::fnv64(b)),
+    };
+    let fnv = &s1.ck.info.weights_fnv64;
+    let key = match (video.encoder, video_bytes, &video.clips) {
+        (VideoEncoder::Pooled(p), _, _) if p.pool() == 4 => format!("{fnv}-{tag}-v1"),
+        (VideoEncoder::Pooled(p), _, _) => format!("{fnv}-{tag}-v1-video-pool{}", p.pool()),
+        (_, Some(b), Some(c)) => {
+            format!("{fnv}-{tag}-v1-video-wan_vae-{:016x}-clips-s{}-d{}", checkpoint::fnv64(b), c.stride, c.dense)
+        }
+        _ => unreachable!("a causal encoder is the VAE, built from its weights"),
+    };
+    if !root {
+        world.barrier("rank 0's latent cache", crate::distributed::Patience::Phase)?;
+    }
+    let mut cache = LatentCache::open(&data.cache_dir, &key)?;
+    let contact = ContactThreshold { force_n: data.contact_threshold_n };
+    let bar = progress_bar(opts.progress && root, episodes.len() as u64, "latent cache");
+    let (mut hits, mut misses) = (0usize, 0usize);
+    let plain = &opts.device;
+    let stats = &s1.ck.stats;
+    // Encoding runs the small Stage 1 networks on one core each: episodes are built side by side.
+    let threads = std::thread::available_parallelism().map_or(1, usize::from);
+    let shards = cache.get_or_build_all(
+        episodes,
+        threads,
+        |path| encode_episode(path, stats, &s1.saf.encoder, &s1.appearance.0, video, contact, plain),
+        |status| {
+            match status {
+                CacheStatus::Hit => hits += 1,
+                CacheStatus::Miss => misses += 1,
+            }
+            bar.inc(1);
+        },
+    )?;
+    let latents = shards
+        .into_iter()
+        .zip(episodes)
+        .map(|(shard, path)| EpisodeLatents::from_shard(shard, &path.display().to_string()))
+        .collect::<Result<Vec<_>, _>>()?;
+    bar.finish_and_clear();
+    if root {
+        world.barrier("rank 0's latent cache", crate::distributed::Patience::Phase)?;
+    }
+    Ok((latents, [hits, misses]))
+}
+
+/// The action encoding `name` (`model.actions`) with the gripper knee `knee_mm`, fitted on the
+/// physical action offsets `offsets` gives where it is fitted.
+pub(crate) fn fit_actions_named(
+    name: &str,
+    knee_mm: f32,
+    offsets: impl FnOnce() -> Result<Vec<[f32; 7]>, TrainError>,
+) -> Result<ActionEncoding, TrainError> {
+    Ok(match name {
+        "absolute" => ActionEncoding::Absolute,
+        "relative" => ActionEncoding::fit_relative(offsets()?.iter().map(|o| o.as_slice())),
+        "relative_gripper" => ActionEncoding::fit_relative_gripper(offsets()?.iter().map(|o| o.as_slice())),
+        "relative_gripper_log" => {
+            if !(knee_mm.is_finite() && knee_mm > 0.0) {
+                return Err(config::ConfigError::Invalid(format!(
+                    "model.gripper_knee_mm {knee_mm}: expected a positive number of millimetres"
+                ))
+                .into());
+            }
+            ActionEncoding::fit_relative_gripper_log(offsets()?.iter().map(|o| o.as_slice()), knee_mm * 1e-3)
+        }
         other => {
-            return Err(
-                config::ConfigError::Invalid(format!("model.video_norm {other:?}: expected none or channel")).into()
-            );
+            return Err(config::ConfigError::Invalid(format!(
+                "model.actions {other:?}: expected absolute, relative, relative_gripper or relative_gripper_log"
+            ))
+            .into());
+        }
+    })
+}
+
+/// The normalizations a Stage 2 run trains in, fitted on the training split (a fine-tuned run
+/// keeps its starting checkpoint's: its weights were trained in them), and the dataset using them.
+struct Encodings {
+    actions: ActionEncoding,
+    proprio: ProprioEncoding,
+    video_norm: VideoNorm,
+}
+
+fn fit_encodings(
+    cfg: &Stage2Config,
+    data: Stage2Dataset,
+    train_eps: &[usize],
+    stats: &tactile_io::stats::DatasetStats,
+    init: Option<&PolicySpec>,
+    fit_video_norm: bool,
+) -> Result<(Stage2Dataset, Encodings), TrainError> {
+    let train_samples = data.samples_of(train_eps);
+    let actions = match init {
+        Some(spec) => spec.actions.clone(),
+        None => fit_actions_named(&cfg.model.actions, cfg.model.gripper_knee_mm, || {
+            data.action_offsets(&train_samples, stats)
+        })?,
+    };
+    let data = data.with_actions(actions.clone(), stats)?;
+    let proprio = match init {
+        Some(spec) => spec.proprio.clone(),
+        None if cfg.model.proprio_lags.is_empty() => ProprioEncoding::position(),
+        None => {
+            let joints = data.physical_joints(train_eps, stats)?;
+            ProprioEncoding::fit(&cfg.model.proprio_lags, joints.iter().map(|j| j.as_slice()))
         }
     };
-    let run_dir = PathBuf::from(cfg.run_dir());
-    let ckpts = CheckpointSet::new(run_dir.join("checkpoints"));
-    let resume_from = check_run_dir(&run_dir, &ckpts, opts)?;
-    // The job's ranks (one without `mpirun`): every rank reads the same run folder before rank 0
-    // may claim it; rank 0 alone writes checkpoints, metrics, figures and the cache.
-    let world = crate::distributed::world();
-    let root = world.is_root();
-    world.barrier("the start of Stage 2", crate::distributed::Patience::Step)?;
-    let config_toml = config::to_toml(cfg)?;
+    // The runtime keeps the history window's frames, so a lag must lie inside it.
+    proprio
+        .validate(data.geometry.history)
+        .map_err(|e| config::ConfigError::Refused { key: "model.proprio_lags", source: e.into() })?;
+    let data = data.with_proprio(proprio.clone(), stats)?;
+    let video_norm = match (init, fit_video_norm) {
+        (Some(spec), _) => spec.video_norm.clone(),
+        (None, true) => data.fit_video_norm(train_eps)?,
+        (None, false) => VideoNorm::identity(),
+    };
+    let data = data.with_video_norm(video_norm.clone())?;
+    Ok((data, Encodings { actions, proprio, video_norm }))
+}
 
-    // Frozen Stage 1 modules.
-    let s1_dir = stage1_checkpoint(Path::new(&cfg.data.stage1))?;
-    let s1 = Checkpoint::open(&s1_dir)?;
-    let s1_cfg: Stage1Config = toml::from_str(&s1.config_toml)
-        .map_err(crate::caused(s1_dir.join(checkpoint::CONFIG_FILE).display().to_string()))?;
+/// The causal video encoder's clips (one per chunk start), checked against the chunk's frames;
+/// `None` for a per-frame encoder.
+fn clip_starts(
+    cfg: &Stage2Config,
+    encoder: &VideoEncoder,
+    geometry: ChunkGeometry,
+) -> Result<Option<ClipStarts>, TrainError> {
+    if !encoder.is_causal() {
+        return Ok(None);
+    }
+    let clips =
+        ClipStarts { geometry, stride: cfg.data.chunk_stride as usize, dense: cfg.data.dense_start_frames as usize };
+    if clips.geometry.video_stride != encoder.temporal_factor() {
+        return Err(config::ConfigError::Invalid(format!(
+            "model.video_encoder = {}: its latents are {} frames apart, the chunk's video frames {}",
+            encoder.name(),
+            encoder.temporal_factor(),
+            clips.geometry.video_stride
+        ))
+        .into());
+    }
+    Ok(Some(clips))
+}
+
+/// The robot the first episode was recorded on (the policy spec's provenance).
+fn recorded_on(episodes: &[PathBuf]) -> Result<Option<String>, TrainError> {
+    match episodes.first() {
+        Some(p) => Ok(Some(
+            tactile_io::episode::EpisodeReader::open(p)
+                .map_err(crate::caused(p.display().to_string()))?
+                .index()
+                .meta
+                .robot
+                .clone(),
+        )),
+        None => Ok(None),
+    }
+}
+
+/// A started model: its weights, optimizer, step and weight average.
+type Started = (Stage2Model, ModuleOptimizer, u64, Option<Ema<Stage2Model>>);
+
+/// The seeded model, started from `train.init_from` (a checkpoint or an import folder) on a
+/// new run or restored with its optimizer and moving average on a resumed one.
+fn start_model(
+    cfg: &Stage2Config,
+    model: Stage2Model,
+    init: Option<&Path>,
+    imported: Option<&pretrained::folder::ImportedGenerator>,
+    resume_from: Option<&Path>,
+) -> Result<Started, TrainError> {
+    let mut model = init::seeded(model, cfg.train.seed)?;
+    let mut optim = cfg.optim.adamw();
+    let mut step = 0u64;
+    // With the moving average on, a checkpoint's weights are the average and the trained ones
+    // ride along (`RAW_WEIGHTS_FILE`); a resume reads both, and starts the average at the
+    // checkpoint's weights where it has none.
+    let mut averaged = None;
+    match (resume_from, init, imported) {
+        (Some(dir), _, _) => {
+            (model, optim, step) = resume(dir, model, optim)?;
+            averaged = Some(model.valid());
+            if let Some(raw) = Checkpoint::open(dir)?.file(RAW_WEIGHTS_FILE) {
+                model = init::with_path_ids(checkpoint::load_weights_file(&raw, model)?);
+            }
+        }
+        (None, Some(dir), _) => model = init::with_path_ids(Checkpoint::open(dir)?.load_weights(model)?),
+        (None, None, Some(imported)) => {
+            model.mot = imported.load_into(model.mot).map_err(|e| TrainError::Data {
+                what: format!("train.init_from {}", imported.dir.display()),
+                detail: e.to_string(),
+            })?;
+            model = init::with_path_ids(model);
+        }
+        (None, None, None) => {}
+    }
+    let ema = match cfg.train.ema_decay > 0.0 {
+        true => Some(Ema::new(averaged.unwrap_or_else(|| model.valid()), cfg.train.ema_decay)?),
+        false => None,
+    };
+    Ok((model, optim, step, ema))
+}
+
+/// Stage 2's part of the shared loop ([`crate::stage_loop`]).
+struct Stage2Run<'a> {
+    cfg: &'a Stage2Config,
+    folder: &'a RunFolder,
+    variant: Stage2Variant,
+    data: Stage2Dataset,
+    train_samples: Vec<usize>,
+    eval_samples: Vec<usize>,
+    decoder_train: saf::network::FoldedDecoder,
+    decoder_eval: saf::network::FoldedDecoder,
+    workers: Workers,
+    precision: Precision,
+    model: Option<Stage2Model>,
+    optim: ModuleOptimizer,
+    ema: Option<Ema<Stage2Model>>,
+    sched: Schedule,
+    device: Device,
+    /// What every checkpoint records and carries.
+    extra: serde_json::Value,
+    files: Vec<(&'static str, Vec<u8>)>,
+    stats: tactile_io::stats::DatasetStats,
+    config_toml: String,
+}
+
+impl Stage2Run<'_> {
+    /// The weights a checkpoint deploys and the held-out evaluation scores.
+    fn policy(&self) -> Stage2Model {
+        match &self.ema {
+            Some(e) => e.model().clone(),
+            None => self.model.as_ref().expect("the model is put back after every step").valid(),
+        }
+    }
+
+    /// One micro-batch's (or action-only batch's) tensors: the chunks `idx`, augmented, with
+    /// the noise of `counter`.
+    fn batch(&self, idx: &[usize], counter: u64) -> (Stage2Batch, Noise) {
+        let ad = self.device.clone().autodiff();
+        let mut batch = self.data.batch(idx, &ad);
+        let augment =
+            ProprioAugment { joint_noise: self.cfg.train.proprio_noise, motion_dropout: self.cfg.train.motion_dropout };
+        if !augment.is_off() {
+            let mut rng = augment_rng(self.cfg.train.seed, counter);
+            batch.proprio = augment.apply(batch.proprio, &mut rng);
+        }
+        let noise = draw_noise(&batch, self.cfg.train.seed, counter, &ad);
+        (batch, noise)
+    }
+
+    /// The joint objective's accumulated, all-reduced gradients over the step's micro-batches,
+    /// the loss sums of every rank's rows and the samples they cover.
+    fn joint_gradients(&self, step: u64, batch: &[usize]) -> Result<(GradientsParams, Terms, usize), TrainError> {
+        let (bs, accum) = (self.cfg.train.batch_size, self.cfg.train.grad_accumulation);
+        let world = self.folder.world;
+        let model = self.model.as_ref().expect("the model is put back after every step");
+        let mut acc = GradientsAccumulator::<Stage2Model>::new();
+        let (mut sum, mut n_step) = (Terms::new(), 0usize);
+        for (micro, chunk) in batch.chunks(bs).enumerate() {
+            let idx: Vec<usize> = chunk.iter().map(|&i| self.train_samples[i]).collect();
+            let (batch, noise) = self.batch(&idx, step * accum as u64 + micro as u64);
+            let n = batch.len();
+            n_step += n;
+            // This rank's rows of the micro-batch, their loss scaled by their share of it.
+            let mine = crate::distributed::rank_rows(n, world.rank(), world.size());
+            let grads = if mine.is_empty() {
+                GradientsParams::new()
+            } else {
+                let share = mine.len() as f64 / n as f64;
+                let (grads, named) = batch_gradients(
+                    &self.workers,
+                    model,
+                    &self.decoder_train,
+                    &batch.rows(mine.clone()),
+                    &noise.rows(mine.clone()),
+                    self.variant,
+                    self.cfg.weights(),
+                    self.precision,
+                    share / accum as f64,
+                )?;
+                add_terms(&mut sum, &named, mine.len() as f64);
+                grads
+            };
+            // Summed over the ranks per micro-batch, as one process sums its shards, so the
+            // accumulation adds the same values in the same order.
+            acc.accumulate(model, crate::distributed::all_reduce_gradients(model, grads, world)?);
+        }
+        // The loss sums of every rank's rows.
+        Ok((acc.grads(), all_reduce_terms(sum, world)?, n_step))
+    }
+
+    /// Action-only step `j` after joint step `step`, at `lr`: its loss.
+    fn action_step(&mut self, step: u64, j: u32, lr: f64) -> Result<f64, TrainError> {
+        let (bs, steps) = (self.cfg.train.batch_size, self.cfg.train.action_steps);
+        let world = self.folder.world;
+        let idx = action_step_samples(&self.train_samples, bs, self.cfg.train.seed, step, j);
+        let (batch, noise) = self.batch(&idx, (step * u64::from(steps) + u64::from(j)) | (1 << 63));
+        let n = batch.len();
+        let mine = crate::distributed::rank_rows(n, world.rank(), world.size());
+        let model = self.model.take().expect("the model is put back after every step");
+        let (grads, mut value) = match mine.is_empty() {
+            true => (GradientsParams::new(), [0.0]),
+            false => {
+                let share = mine.len() as f64 / n as f64;
+                let sub = (batch.rows(mine.clone()), noise.rows(mine));
+                let (g, v) =
+                    action_gradients(&self.workers, &model, &sub.0, &sub.1, self.variant, self.precision, share)?;
+                (g, [v * share])
+            }
+        };
+        world.all_reduce_sum_f64("the action-only loss all-reduce", &mut value)?;
+        if !value[0].is_finite() {
+            return Err(TrainError::Diverged { step, loss: value[0] as f32 });
+        }
+        let mut grads = crate::distributed::all_reduce_gradients(&model, grads, world)?;
+        clip_global_norm(&model, &mut grads, self.cfg.optim.max_grad_norm);
+        self.model = Some(self.optim.step(lr, model, grads));
+        Ok(value[0])
+    }
+}
+
+impl Stage for Stage2Run<'_> {
+    fn step(&mut self, step: u64, _epoch: u64, batch: &[usize]) -> Result<StepMetrics, TrainError> {
+        let (mut grads, sum, n_step) = self.joint_gradients(step, batch)?;
+        let mean_total = sum.get("total").copied().unwrap_or(f64::NAN) / n_step.max(1) as f64;
+        if !mean_total.is_finite() {
+            return Err(TrainError::Diverged { step, loss: mean_total as f32 });
+        }
+        let model = self.model.take().expect("the model is put back after every step");
+        let grad_norm = clip_global_norm(&model, &mut grads, self.cfg.optim.max_grad_norm);
+        let lr = self.cfg.optim.lr_at(step, self.sched.total());
+        self.model = Some(self.optim.step(lr, model, grads));
+        let steps = self.cfg.train.action_steps;
+        let mut action_only = 0.0;
+        for j in 0..steps {
+            action_only += self.action_step(step, j, lr)? / f64::from(steps);
+        }
+        if let Some(e) = self.ema.as_mut() {
+            e.update(&self.model.as_ref().expect("the model is put back after every step").valid(), step);
+        }
+        let mean: Terms = sum.into_iter().map(|(k, v)| (k, v / n_step.max(1) as f64)).collect();
+        let message = format!("loss {:.4} | action {:.4}", mean["total"], mean["action"]);
+        let mut row: Row = vec![("lr".into(), lr), ("grad_norm".into(), f64::from(grad_norm))];
+        row.extend(mean.iter().map(|(k, v)| (k.clone(), *v)));
+        if steps > 0 {
+            row.push(("action_only".into(), action_only));
+        }
+        Ok(StepMetrics { row, loss: mean_total, samples: n_step, message })
+    }
+
+    fn evaluate(&mut self, step: u64) -> Result<Row, TrainError> {
+        let t = held_out_terms(
+            &self.policy(),
+            &self.decoder_eval,
+            &self.data,
+            &self.eval_samples,
+            self.variant,
+            self.cfg,
+            &self.device,
+        )?;
+        Ok(row(step, &t, &[]))
+    }
+
+    fn save(&mut self, step: u64) -> Result<PathBuf, TrainError> {
+        let mut info = CheckpointInfo::new("stage2", step, step / self.sched.steps_per_epoch());
+        info.extra = self.extra.clone();
+        info.extra["total_steps"] = serde_json::json!(self.sched.total());
+        let bytes = self.optim.into_bytes().map_err(crate::caused("optimizer state"))?;
+        let model = self.model.as_ref().expect("the model is put back after every step");
+        let mut files: Vec<(&str, &[u8])> = self.files.iter().map(|(n, b)| (*n, b.as_slice())).collect();
+        let raw;
+        let keep = self.cfg.train.keep_checkpoints;
+        let ckpts = &self.folder.ckpts;
+        Ok(match &self.ema {
+            Some(avg) => {
+                raw = checkpoint::weights_bytes(model, Path::new(RAW_WEIGHTS_FILE))?;
+                files.push((RAW_WEIGHTS_FILE, raw.as_slice()));
+                ckpts.save_with_files(&info, avg.model(), &self.config_toml, &self.stats, Some(&bytes), keep, &files)?
+            }
+            None => ckpts.save_with_files(&info, model, &self.config_toml, &self.stats, Some(&bytes), keep, &files)?,
+        })
+    }
+}
+
+/// The Stage 1 weights every policy checkpoint carries (so it loads wherever it is copied; the
+/// recorded Stage 1 path is provenance only), checked against the hash training started from.
+fn stage1_weights(s1: &FrozenStage1) -> Result<Vec<u8>, TrainError> {
+    let path = s1.dir.join(checkpoint::WEIGHTS_FILE);
+    let bytes = std::fs::read(&path).map_err(crate::io(&path, "reading"))?;
+    if format!("{:016x}", checkpoint::fnv64(&bytes)) != s1.ck.info.weights_fnv64 {
+        return Err(TrainError::Data {
+            what: path.display().to_string(),
+            detail: format!("changed while training started: its hash is not {}", s1.ck.info.weights_fnv64),
+        });
+    }
+    Ok(bytes)
+}
+
+fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
+    let started = Instant::now();
+    let (variant, mut mot_cfg, fit_video_norm) = checked(cfg)?;
+    let folder = RunFolder::open(PathBuf::from(cfg.run_dir()), opts, "Stage 2")?;
+    let config_toml = config::to_toml(cfg)?;
     let plain = opts.device.clone();
     let ad = plain.clone().autodiff();
-    let saf = init::with_path_ids(s1.load_weights(s1_cfg.saf().init_autoencoder(&plain))?);
-    // The frozen appearance encoder Stage 1 was trained with (its weights ride along in every
-    // checkpoint of this run, for the robot).
-    let (appearance, appearance_bytes) = crate::stage1::checkpoint_appearance(&s1, &s1_cfg.model.appearance, &plain)?;
+    let s1 = FrozenStage1::open(Path::new(&cfg.data.stage1), &plain)?;
     // `R_tac` is frozen in Stage 2: its folded form computes the same function about three times
     // cheaper (`SafDecoder::fold`).
-    let decoder_eval = saf.decoder.fold();
-    let decoder_train = s1.load_weights(s1_cfg.saf().init_autoencoder(&ad))?.decoder.freeze().fold();
-    let stats = s1.stats.clone();
+    let decoder_eval = s1.saf.decoder.fold();
+    let decoder_train = s1.ck.load_weights(s1.cfg.saf().init_autoencoder(&ad))?.decoder.freeze().fold();
     // `train.init_from`: the checkpoint this run fine-tunes, checked before any data is read.
     // An import folder (`cargo xtask import-weights`) starts the generator from published
     // weights instead; it must have been made for this run's generator.
     let (init, imported) = match cfg.train.init_from.as_str() {
         "" => (None, None),
         p if pretrained::folder::is_import(Path::new(p)) => (None, Some(imported_generator(Path::new(p), &mot_cfg)?)),
-        p => (Some(init_checkpoint(Path::new(p), variant.name(), &s1.info.weights_fnv64)?), None),
+        p => (Some(init_checkpoint(Path::new(p), variant.name(), &s1.ck.info.weights_fnv64)?), None),
     };
-
-    // The latent cache.
     let episodes = episode_files(Path::new(&cfg.data.dir))?;
     if let Some((dir, spec)) = &init
         && spec.video_encoder != cfg.model.video_encoder
@@ -355,146 +787,25 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         ))
         .into());
     }
-    let (video_encoder, video_bytes) = video_encoder(cfg, resume_from.as_deref(), &plain)?;
+    let (video_encoder, video_bytes) = video_encoder(cfg, folder.resume_from.as_deref(), &plain)?;
     let geometry = ChunkGeometry::paper();
     // A causal encoder's latents depend on each chunk's start: the cache holds one clip per
     // start the dataset will form (`ChunkGeometry::starts_with_dense`).
-    let clips = video_encoder.is_causal().then_some(ClipStarts {
-        geometry,
-        stride: cfg.data.chunk_stride as usize,
-        dense: cfg.data.dense_start_frames as usize,
-    });
-    if let Some(c) = &clips
-        && c.geometry.video_stride != video_encoder.temporal_factor()
-    {
-        return Err(config::ConfigError::Invalid(format!(
-            "model.video_encoder = {}: its latents are {} frames apart, the chunk's video frames {}",
-            video_encoder.name(),
-            video_encoder.temporal_factor(),
-            c.geometry.video_stride
-        ))
-        .into());
-    }
-    // The default 4 x 4 pool and appearance keep the key caches were written under.
-    let tag = match &appearance_bytes {
-        None => "pixel_unshuffle".to_string(),
-        Some(b) => format!("wan_vae-{:016x}", checkpoint::fnv64(b)),
-    };
-    let key = match (&video_encoder, &video_bytes, &clips) {
-        (VideoEncoder::Pooled(p), _, _) if p.pool() == 4 => format!("{}-{tag}-v1", s1.info.weights_fnv64),
-        (VideoEncoder::Pooled(p), _, _) => format!("{}-{tag}-v1-video-pool{}", s1.info.weights_fnv64, p.pool()),
-        (_, Some(b), Some(c)) => format!(
-            "{}-{tag}-v1-video-wan_vae-{:016x}-clips-s{}-d{}",
-            s1.info.weights_fnv64,
-            checkpoint::fnv64(b),
-            c.stride,
-            c.dense
-        ),
-        _ => unreachable!("a causal encoder is the VAE, built from its weights"),
-    };
-    // Rank 0 builds the cache; the others read it once it is complete.
-    if !root {
-        world.barrier("rank 0's latent cache", crate::distributed::Patience::Phase)?;
-    }
-    let mut cache = LatentCache::open(&cfg.data.cache_dir, &key)?;
-    let contact = ContactThreshold { force_n: cfg.data.contact_threshold_n };
-    let bar = progress_bar(opts.progress && root, episodes.len() as u64, "latent cache");
-    let (mut hits, mut misses) = (0usize, 0usize);
-    // Encoding runs the small Stage 1 networks on one core each: episodes are built side by side.
-    let threads = std::thread::available_parallelism().map_or(1, usize::from);
-    let shards = cache.get_or_build_all(
-        &episodes,
-        threads,
-        |path| {
-            let video = VideoSource { encoder: &video_encoder, clips };
-            encode_episode(path, &stats, &saf.encoder, &appearance, video, contact, &plain)
-        },
-        |status| {
-            match status {
-                CacheStatus::Hit => hits += 1,
-                CacheStatus::Miss => misses += 1,
-            }
-            bar.inc(1);
-        },
-    )?;
-    let latents = shards
-        .into_iter()
-        .zip(&episodes)
-        .map(|(shard, path)| EpisodeLatents::from_shard(shard, &path.display().to_string()))
-        .collect::<Result<Vec<_>, _>>()?;
-    bar.finish_and_clear();
-    if root {
-        world.barrier("rank 0's latent cache", crate::distributed::Patience::Phase)?;
-    }
+    let video = VideoSource { encoder: &video_encoder, clips: clip_starts(cfg, &video_encoder, geometry)? };
+    let (latents, cache) = episode_latents(&cfg.data, &episodes, &s1, video, video_bytes.as_deref(), &folder, opts)?;
     let tasks: Vec<String> = latents.iter().map(|e| e.task.clone()).collect();
     let (train_eps, held_eps) = split_by_task(&tasks, cfg.data.held_out_fraction, cfg.train.seed);
-    let names = |ix: &[usize]| -> Vec<String> {
-        ix.iter()
-            .map(|&i| episodes[i].file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default())
-            .collect()
-    };
-    let split = crate::stage1::Split { train: names(&train_eps), held_out: names(&held_eps) };
+    let split =
+        crate::stage1::Split { train: file_names(&episodes, &train_eps), held_out: file_names(&episodes, &held_eps) };
     let data = Stage2Dataset::new(latents, geometry, cfg.data.chunk_stride as usize)
         .with_dense_start(cfg.data.dense_start_frames as usize)
         .with_decoded(cfg.loss.decoded_steps);
     data.check_video()?;
-    let train_samples = data.samples_of(&train_eps);
-    let actions = match cfg.model.actions.as_str() {
-        "absolute" => ActionEncoding::Absolute,
-        "relative" => {
-            let offsets = data.action_offsets(&train_samples, &stats)?;
-            ActionEncoding::fit_relative(offsets.iter().map(|o| o.as_slice()))
-        }
-        "relative_gripper" => {
-            let offsets = data.action_offsets(&train_samples, &stats)?;
-            ActionEncoding::fit_relative_gripper(offsets.iter().map(|o| o.as_slice()))
-        }
-        "relative_gripper_log" => {
-            let knee = cfg.model.gripper_knee_mm;
-            if !(knee.is_finite() && knee > 0.0) {
-                return Err(config::ConfigError::Invalid(format!(
-                    "model.gripper_knee_mm {knee}: expected a positive number of millimetres"
-                ))
-                .into());
-            }
-            let offsets = data.action_offsets(&train_samples, &stats)?;
-            ActionEncoding::fit_relative_gripper_log(offsets.iter().map(|o| o.as_slice()), knee * 1e-3)
-        }
-        other => {
-            return Err(config::ConfigError::Invalid(format!(
-                "model.actions {other:?}: expected absolute, relative, relative_gripper or relative_gripper_log"
-            ))
-            .into());
-        }
-    };
-    // A fine-tuned run keeps the normalizations its starting weights were trained in.
-    let actions = init.as_ref().map_or(actions, |(_, spec)| spec.actions.clone());
-    let data = data.with_actions(actions.clone(), &stats)?;
-    let proprio = if cfg.model.proprio_lags.is_empty() {
-        ProprioEncoding::position()
-    } else {
-        let joints = data.physical_joints(&train_eps, &stats)?;
-        ProprioEncoding::fit(&cfg.model.proprio_lags, joints.iter().map(|j| j.as_slice()))
-    };
-    let proprio = init.as_ref().map_or(proprio, |(_, spec)| spec.proprio.clone());
-    // The runtime keeps the history window's frames, so a lag must lie inside it.
-    proprio
-        .validate(data.geometry.history)
-        .map_err(|e| config::ConfigError::Refused { key: "model.proprio_lags", source: e.into() })?;
-    let data = data.with_proprio(proprio.clone(), &stats)?;
-    let video_norm = match fit_video_norm {
-        true => data.fit_video_norm(&train_eps)?,
-        false => VideoNorm::identity(),
-    };
-    let video_norm = init.as_ref().map_or(video_norm, |(_, spec)| spec.video_norm.clone());
-    let data = data.with_video_norm(video_norm.clone())?;
-    let mut mot_cfg = mot_cfg;
+    let stats = s1.ck.stats.clone();
+    let (data, enc) = fit_encodings(cfg, data, &train_eps, &stats, init.as_ref().map(|i| &i.1), fit_video_norm)?;
     // A fine-tuned run's proprio encoding comes from its checkpoint.
-    mot_cfg.proprio_dim = proprio.dim();
-    let action_width = match cfg.model.action_width[..] {
-        [hidden, ffn] => Some([hidden, ffn]),
-        _ => None,
-    };
+    mot_cfg.proprio_dim = enc.proprio.dim();
+    let train_samples = data.samples_of(&train_eps);
     let held_out = data.samples_of(&held_eps);
     // With nothing held out the evaluation runs on training chunks, and says so.
     let (held_all, evaluated_on) =
@@ -506,321 +817,111 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     }
     let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
     let precision = Precision::resolve(&cfg.train.precision, &ad)?;
-    crate::ema::check_decay(cfg.train.ema_decay)?;
-    let action_steps = cfg.train.action_steps;
-    if action_steps > 0 && !variant.fast_path() {
-        return Err(config::ConfigError::Invalid(format!(
-            "train.action_steps {action_steps}: {variant}'s actions read more than the anchors, so there is no action-only step; use 0"
-        ))
-        .into());
-    }
     // The inputs are read and valid: only now is an earlier run in the folder moved aside.
-    if root {
-        claim_run_dir(&run_dir, opts)?;
-        std::fs::write(run_dir.join("config.toml"), &config_toml)
-            .map_err(crate::io(&run_dir, "writing config.toml"))?;
-    }
-    world.barrier("rank 0's run folder", crate::distributed::Patience::Step)?;
+    folder.claim(opts, &config_toml, |_| Ok(()))?;
 
-    // Model and optimizer.
-    let mut model = init::seeded(Stage2Model::new(mot_cfg, variant, cfg.model.text_len, &ad), cfg.train.seed)?;
-    let mut optim = cfg.optim.adamw();
-    let mut step = 0u64;
-    // With the moving average on, a checkpoint's weights are the average and the trained ones
-    // ride along (`RAW_WEIGHTS_FILE`); a resume reads both, and starts the average at the
-    // checkpoint's weights where it has none.
-    let mut averaged = None;
-    if let (Some((dir, _)), None) = (&init, &resume_from) {
-        model = init::with_path_ids(Checkpoint::open(dir)?.load_weights(model)?);
-    }
-    if let (Some(imported), None) = (&imported, &resume_from) {
-        model.mot = imported.load_into(model.mot).map_err(|e| TrainError::Data {
-            what: format!("train.init_from {}", imported.dir.display()),
-            detail: e.to_string(),
-        })?;
-        model = init::with_path_ids(model);
-    }
-    if let Some(dir) = &resume_from {
-        (model, optim, step) = resume(dir, model, optim)?;
-        averaged = Some(model.valid());
-        if let Some(raw) = Checkpoint::open(dir)?.file(RAW_WEIGHTS_FILE) {
-            model = init::with_path_ids(checkpoint::load_weights_file(&raw, model)?);
-        }
-    }
-    let mut ema = match cfg.train.ema_decay > 0.0 {
-        true => Some(Ema::new(averaged.unwrap_or_else(|| model.valid()), cfg.train.ema_decay)?),
-        false => None,
+    let fresh = Stage2Model::new(mot_cfg, variant, cfg.model.text_len, &ad);
+    let init_dir = init.as_ref().map(|i| i.0.as_path());
+    let (model, optim, step, ema) =
+        start_model(cfg, fresh, init_dir, imported.as_ref(), folder.resume_from.as_deref())?;
+    let sched = Schedule {
+        samples: train_samples.len(),
+        per_step: cfg.train.batch_size * cfg.train.grad_accumulation,
+        epochs: cfg.train.epochs,
+        max_steps: cfg.train.max_steps,
+        seed: cfg.train.seed,
+        eval_every: cfg.train.eval_every,
+        checkpoint_every: cfg.train.checkpoint_every,
     };
-    // The weights a checkpoint deploys and the held-out evaluation scores.
-    let policy = |model: &Stage2Model, ema: &Option<Ema<Stage2Model>>| match ema {
-        Some(e) => e.model().clone(),
-        None => model.valid(),
-    };
-
-    let (bs, accum) = (cfg.train.batch_size, cfg.train.grad_accumulation);
-    let per_step = bs * accum;
-    let steps_per_epoch = train_samples.len().div_ceil(per_step) as u64;
-    let total = total_steps(cfg.train.epochs, cfg.train.max_steps, steps_per_epoch);
-    let resume_after = resume_from.as_ref().map(|_| step);
     let mut train_cols = vec!["step", "lr", "grad_norm", "samples_per_s"];
     train_cols.extend(TERMS);
-    if action_steps > 0 {
+    if cfg.train.action_steps > 0 {
         train_cols.push("action_only");
     }
     let mut eval_cols = vec!["step"];
     eval_cols.extend(TERMS);
-    let mut train_log = root.then(|| MetricsLog::open(&run_dir, "train", &train_cols, resume_after)).transpose()?;
-    let mut eval_log = root.then(|| MetricsLog::open(&run_dir, "eval", &eval_cols, resume_after)).transpose()?;
-    let eval_now =
-        |model: &Stage2Model| held_out_terms(model, &decoder_eval, &data, &eval_samples, variant, cfg, &plain);
-    if let (0, Some(log)) = (step, eval_log.as_mut()) {
-        log.write(&row(0, &eval_now(&policy(&model, &ema))?, &[]))?;
-    }
+    let logs = folder.logs(&train_cols, &eval_cols, step)?;
     let policy_spec = PolicySpec {
         variant: variant.name().into(),
         preset: cfg.model.preset.clone(),
         layers: mot_cfg.layers,
         text_len: cfg.model.text_len,
         contact_threshold_n: cfg.data.contact_threshold_n,
-        appearance: s1_cfg.model.appearance.clone(),
-        saf: SafWidths::of(&s1_cfg.saf()),
-        stage1_checkpoint: s1_dir.display().to_string(),
-        stage1_weights_fnv64: s1.info.weights_fnv64.clone(),
+        appearance: s1.cfg.model.appearance.clone(),
+        saf: SafWidths::of(&s1.cfg.saf()),
+        stage1_checkpoint: s1.dir.display().to_string(),
+        stage1_weights_fnv64: s1.ck.info.weights_fnv64.clone(),
         video_latent: data.episodes.first().map(|e| e.video_dims),
-        actions,
-        proprio,
-        action_width,
-        video_norm,
+        actions: enc.actions,
+        proprio: enc.proprio,
+        action_width: match cfg.model.action_width[..] {
+            [hidden, ffn] => Some([hidden, ffn]),
+            _ => None,
+        },
+        video_norm: enc.video_norm,
         geometry: data.geometry,
         video_pool: cfg.model.video_pool,
         video_encoder: video_encoder.name().into(),
-        recorded_on: match episodes.first() {
-            Some(p) => Some(
-                tactile_io::episode::EpisodeReader::open(p)
-                    .map_err(crate::caused(p.display().to_string()))?
-                    .index()
-                    .meta
-                    .robot
-                    .clone(),
-            ),
-            None => None,
-        },
+        recorded_on: recorded_on(&episodes)?,
     };
-    // Every policy checkpoint carries the frozen Stage 1 weights it was trained against, so it
-    // loads wherever it is copied (the recorded Stage 1 path is provenance only).
-    let s1_weights_path = s1_dir.join(checkpoint::WEIGHTS_FILE);
-    let s1_weights = std::fs::read(&s1_weights_path).map_err(crate::io(&s1_weights_path, "reading"))?;
-    if format!("{:016x}", checkpoint::fnv64(&s1_weights)) != s1.info.weights_fnv64 {
-        return Err(TrainError::Data {
-            what: s1_weights_path.display().to_string(),
-            detail: format!("changed while training started: its hash is not {}", s1.info.weights_fnv64),
-        });
-    }
-    let save = |model: &Stage2Model, ema: &Option<Ema<Stage2Model>>, optim: &ModuleOptimizer, step: u64| {
-        let mut info = CheckpointInfo::new("stage2", step, step / steps_per_epoch);
-        info.extra = serde_json::json!({
-            "variant": variant.name(),
-            "stage1_checkpoint": s1_dir.display().to_string(),
-            "stage1_weights_fnv64": s1.info.weights_fnv64,
-            "total_steps": total,
-            "data_dir": cfg.data.dir,
-            "split": split,
-            "weights": if ema.is_some() { "moving average" } else { "trained" },
-            "ema_decay": cfg.train.ema_decay,
-            policy::spec::EXTRA_KEY: policy_spec,
-        });
-        let bytes = optim.into_bytes().map_err(crate::caused("optimizer state"))?;
-        let raw = match ema {
-            Some(_) => checkpoint::weights_bytes(model, Path::new(RAW_WEIGHTS_FILE))?,
-            None => Vec::new(),
-        };
-        let mut files: Vec<(&str, &[u8])> = vec![(policy::spec::STAGE1_WEIGHTS_FILE, s1_weights.as_slice())];
-        if let Some(a) = &appearance_bytes {
-            files.push((policy::spec::APPEARANCE_FILE, a.as_slice()));
-        }
-        if let Some(v) = &video_bytes {
-            files.push((policy::spec::VIDEO_ENCODER_FILE, v.as_slice()));
-        }
-        let keep = cfg.train.keep_checkpoints;
-        let saved = match ema {
-            Some(avg) => {
-                files.push((RAW_WEIGHTS_FILE, raw.as_slice()));
-                ckpts.save_with_files(&info, avg.model(), &config_toml, &stats, Some(&bytes), keep, &files)?
-            }
-            None => ckpts.save_with_files(&info, model, &config_toml, &stats, Some(&bytes), keep, &files)?,
-        };
-        Ok::<_, TrainError>(saved)
+    let extra = serde_json::json!({
+        "variant": variant.name(),
+        "stage1_checkpoint": s1.dir.display().to_string(),
+        "stage1_weights_fnv64": s1.ck.info.weights_fnv64,
+        "data_dir": cfg.data.dir,
+        "split": split,
+        "weights": if ema.is_some() { "moving average" } else { "trained" },
+        "ema_decay": cfg.train.ema_decay,
+        policy::spec::EXTRA_KEY: policy_spec,
+    });
+    let mut files = vec![(policy::spec::STAGE1_WEIGHTS_FILE, stage1_weights(&s1)?)];
+    files.extend(s1.appearance.1.clone().map(|a| (policy::spec::APPEARANCE_FILE, a)));
+    files.extend(video_bytes.map(|v| (policy::spec::VIDEO_ENCODER_FILE, v)));
+    let mut run = Stage2Run {
+        cfg,
+        folder: &folder,
+        variant,
+        data,
+        train_samples,
+        eval_samples,
+        decoder_train,
+        decoder_eval,
+        workers,
+        precision,
+        model: Some(model),
+        optim,
+        ema,
+        sched,
+        device: plain,
+        extra,
+        files,
+        stats,
+        config_toml,
     };
+    let out = stage_loop::run(&mut run, &folder, sched, step, logs, opts, variant.name())?;
+    folder.report(|| {
+        let eval_rows = read_rows(&folder.dir.join("eval.jsonl"))?;
+        let to_terms = |r: &Row| -> Terms { r.iter().filter(|(k, _)| k != "step").cloned().collect() };
+        write_figures(&folder.dir, variant)?;
+        Ok(Stage2Report {
+            variant: variant.name().into(),
+            run_dir: folder.dir.clone(),
+            checkpoint: out.checkpoint.clone().unwrap_or_default(),
+            steps: out.steps,
+            samples: [run.train_samples.len(), held_out.len()],
+            evaluated_on: evaluated_on.into(),
+            cache,
+            initial: eval_rows.first().map(to_terms).unwrap_or_default(),
+            last: eval_rows.last().map(to_terms).unwrap_or_default(),
+            wall_s: started.elapsed().as_secs_f64(),
+            samples_per_s: out.samples_per_s,
+        })
+    })
+}
 
-    let w = cfg.weights();
-    let stop = opts.stop_after.map_or(total, |s| s.min(total));
-    let bar = progress_bar(opts.progress && root, total, variant.name());
-    bar.set_position(step);
-    let (mut order_epoch, mut order) = (u64::MAX, Vec::new());
-    let (mut trained, mut train_time) = (0usize, 0f64);
-    let mut last_ckpt = resume_from.clone();
-    let augment = ProprioAugment { joint_noise: cfg.train.proprio_noise, motion_dropout: cfg.train.motion_dropout };
-    while step < stop {
-        let epoch = step / steps_per_epoch;
-        if epoch != order_epoch {
-            order = epoch_order(train_samples.len(), cfg.train.seed, epoch);
-            order_epoch = epoch;
-        }
-        let t0 = Instant::now();
-        let pos = (step % steps_per_epoch) as usize * per_step;
-        let mut acc = GradientsAccumulator::<Stage2Model>::new();
-        let mut sum = Terms::new();
-        let mut n_step = 0usize;
-        for micro in 0..accum {
-            let lo = pos + micro * bs;
-            if lo >= order.len() {
-                break;
-            }
-            let idx: Vec<usize> = order[lo..(lo + bs).min(order.len())].iter().map(|&i| train_samples[i]).collect();
-            let mut batch = data.batch(&idx, &ad);
-            let counter = step * accum as u64 + micro as u64;
-            if !augment.is_off() {
-                let mut rng = augment_rng(cfg.train.seed, counter);
-                batch.proprio = augment.apply(batch.proprio, &mut rng);
-            }
-            let noise = draw_noise(&batch, cfg.train.seed, counter, &ad);
-            let n = batch.len();
-            n_step += n;
-            // This rank's rows of the micro-batch, their loss scaled by their share of it.
-            let mine = crate::distributed::rank_rows(n, world.rank(), world.size());
-            let grads = if mine.is_empty() {
-                GradientsParams::new()
-            } else {
-                let share = mine.len() as f64 / n as f64;
-                let (grads, named) = batch_gradients(
-                    &workers,
-                    &model,
-                    &decoder_train,
-                    &batch.rows(mine.clone()),
-                    &noise.rows(mine.clone()),
-                    variant,
-                    w,
-                    precision,
-                    share / accum as f64,
-                )?;
-                add_terms(&mut sum, &named, mine.len() as f64);
-                grads
-            };
-            // Summed over the ranks per micro-batch, as one process sums its shards, so the
-            // accumulation adds the same values in the same order.
-            acc.accumulate(&model, crate::distributed::all_reduce_gradients(&model, grads, world)?);
-        }
-        // The loss sums of every rank's rows.
-        let sum = all_reduce_terms(sum, world)?;
-        let mean_total = sum.get("total").copied().unwrap_or(f64::NAN) / n_step.max(1) as f64;
-        if !mean_total.is_finite() {
-            return Err(TrainError::Diverged { step, loss: mean_total as f32 });
-        }
-        let mut grads = acc.grads();
-        let grad_norm = clip_global_norm(&model, &mut grads, cfg.optim.max_grad_norm);
-        let lr = cfg.optim.lr_at(step, total);
-        model = optim.step(lr, model, grads);
-        let mut action_only = 0.0;
-        for j in 0..action_steps {
-            let idx = action_step_samples(&train_samples, bs, cfg.train.seed, step, j);
-            let mut batch = data.batch(&idx, &ad);
-            let counter = (step * u64::from(action_steps) + u64::from(j)) | (1 << 63);
-            if !augment.is_off() {
-                let mut rng = augment_rng(cfg.train.seed, counter);
-                batch.proprio = augment.apply(batch.proprio, &mut rng);
-            }
-            let noise = draw_noise(&batch, cfg.train.seed, counter, &ad);
-            let n = batch.len();
-            let mine = crate::distributed::rank_rows(n, world.rank(), world.size());
-            let (grads, mut value) = match mine.is_empty() {
-                true => (GradientsParams::new(), [0.0]),
-                false => {
-                    let share = mine.len() as f64 / n as f64;
-                    let sub = (batch.rows(mine.clone()), noise.rows(mine));
-                    let (g, v) = action_gradients(&workers, &model, &sub.0, &sub.1, variant, precision, share)?;
-                    (g, [v * share])
-                }
-            };
-            world.all_reduce_sum_f64("the action-only loss all-reduce", &mut value)?;
-            let value = value[0];
-            if !value.is_finite() {
-                return Err(TrainError::Diverged { step, loss: value as f32 });
-            }
-            let mut grads = crate::distributed::all_reduce_gradients(&model, grads, world)?;
-            action_only += value / f64::from(action_steps);
-            clip_global_norm(&model, &mut grads, cfg.optim.max_grad_norm);
-            model = optim.step(lr, model, grads);
-        }
-        if let Some(e) = ema.as_mut() {
-            e.update(&model.valid(), step);
-        }
-        let dt = t0.elapsed().as_secs_f64();
-        step += 1;
-        trained += n_step;
-        train_time += dt;
-        let mean: Terms = sum.into_iter().map(|(k, v)| (k, v / n_step.max(1) as f64)).collect();
-        let mut extra = vec![("lr", lr), ("grad_norm", f64::from(grad_norm)), ("samples_per_s", n_step as f64 / dt)];
-        if action_steps > 0 {
-            extra.push(("action_only", action_only));
-        }
-        if let Some(log) = train_log.as_mut() {
-            log.write(&row(step, &mean, &extra))?;
-        }
-        bar.set_position(step);
-        bar.set_message(format!(
-            "loss {:.4} | action {:.4} | {:.1} samples/s",
-            mean["total"],
-            mean["action"],
-            trained as f64 / train_time
-        ));
-        let at_end = step == stop;
-        if let Some(log) = eval_log.as_mut()
-            && (at_end || (cfg.train.eval_every > 0 && step.is_multiple_of(cfg.train.eval_every)))
-        {
-            log.write(&row(step, &eval_now(&policy(&model, &ema))?, &[]))?;
-        }
-        if root && (at_end || (cfg.train.checkpoint_every > 0 && step.is_multiple_of(cfg.train.checkpoint_every))) {
-            for log in [&mut train_log, &mut eval_log].into_iter().flatten() {
-                log.flush()?;
-            }
-            last_ckpt = Some(save(&model, &ema, &optim, step)?);
-        }
-    }
-    bar.finish_and_clear();
-    if !root {
-        // Rank 0 writes the checkpoint, the figures and the report; every rank returns it.
-        world.barrier("rank 0's report", crate::distributed::Patience::Phase)?;
-        let path = run_dir.join("report.json");
-        let text = std::fs::read_to_string(&path).map_err(crate::io(&path, "reading"))?;
-        return serde_json::from_str(&text).map_err(crate::caused(path.display().to_string()));
-    }
-    for log in [&mut train_log, &mut eval_log].into_iter().flatten() {
-        log.flush()?;
-    }
-    let last_ckpt = match last_ckpt {
-        Some(c) => c,
-        None => save(&model, &ema, &optim, step)?,
-    };
-    let eval_rows = read_rows(&run_dir.join("eval.jsonl"))?;
-    let to_terms = |r: &Row| -> Terms { r.iter().filter(|(k, _)| k != "step").cloned().collect() };
-    write_figures(&run_dir, variant)?;
-    let report = Stage2Report {
-        variant: variant.name().into(),
-        run_dir: run_dir.clone(),
-        checkpoint: last_ckpt,
-        steps: step,
-        samples: [train_samples.len(), held_out.len()],
-        evaluated_on: evaluated_on.into(),
-        cache: [hits, misses],
-        initial: eval_rows.first().map(to_terms).unwrap_or_default(),
-        last: eval_rows.last().map(to_terms).unwrap_or_default(),
-        wall_s: started.elapsed().as_secs_f64(),
-        samples_per_s: if train_time > 0.0 { trained as f64 / train_time } else { 0.0 },
-    };
-    let json = serde_json::to_string_pretty(&report).map_err(crate::caused("report"))?;
-    std::fs::write(run_dir.join("report.json"), json).map_err(crate::io(&run_dir, "writing report.json"))?;
-    world.barrier("rank 0's report", crate::distributed::Patience::Phase)?;
-    Ok(report)
+/// The file names of the episodes `ix`.
+pub(crate) fn file_names(episodes: &[PathBuf], ix: &[usize]) -> Vec<String> {
+    ix.iter().map(|&i| episodes[i].file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()).collect()
 }
 
 /// `loss.{png,svg}` (training and held-out totals) and `loss_terms.{png,svg}` (every held-out

@@ -26,6 +26,18 @@ pub(crate) fn episodes(dir: &Path) -> PathBuf {
     data
 }
 
+/// A two-step Stage 1 run on `data` into `out` (what the Stage 2 and RDP tests freeze).
+#[allow(dead_code, reason = "not every test crate that includes this module trains a Stage 1")]
+pub(crate) fn stage1(data: &Path, out: &Path) {
+    let mut c = trainer::stage1::Stage1Config::smoke();
+    c.data.dir = data.display().to_string();
+    c.data.held_out_fraction = 0.5;
+    c.train.max_steps = 2;
+    c.train.threads = 1;
+    c.output.dir = out.display().to_string();
+    trainer::stage1::train(&c, &trainer::stage1::RunOptions::quiet_cpu()).unwrap();
+}
+
 /// `base` run on `root`'s episodes (`<root>/data`, see [`episodes`]), its Stage 1 run
 /// (`<root>/stage1`) and cache (`<root>/cache`), into `<root>/<out>`, on `workers` thread
 /// workers of one thread each.

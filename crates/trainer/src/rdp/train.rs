@@ -1,0 +1,660 @@
+//! RDP's two training stages on the shared loop ([`crate::stage_loop`]): the asymmetric
+//! tokenizer (L1 + 1e-6 KL, its own run folder), then the latent diffusion policy over the frozen
+//! tokenizer's range-normalized posterior samples (epsilon MSE under DDIM's schedule, a weight
+//! average deployed). Every random draw (posterior samples, noise, timesteps) is a function of the
+//! seed and step, so a resumed run repeats the uninterrupted one.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use burn::module::Module;
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{Device, Tensor, TensorData};
+use checkpoint::{Checkpoint, CheckpointInfo};
+use policy::rdp::{EXTRA_KEY, RdpSpec, TOKENIZER_FILE};
+use rand::{Rng, SeedableRng};
+use rdp::{LatentDiffusionPolicy, PcaEmbedding, RangeNormalizer, TactileInput, Tokenizer};
+use serde::{Deserialize, Serialize};
+
+use super::config::{RdpConfig, RdpLoop};
+use super::data::{RdpBatch, RdpDataset, Window};
+use crate::ema::{Ema, RAW_WEIGHTS_FILE};
+use crate::metrics::{Row, column, read_rows};
+use crate::optim::clip_global_norm;
+use crate::parallel::Workers;
+use crate::precision::Precision;
+use crate::run::{RunOptions, rayon_pool, resume};
+use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics};
+use crate::stage1::data::{episode_files, split_by_task};
+use crate::stage2::encode::VideoSource;
+use crate::stage2::{FrozenStage1, episode_latents, fit_actions_named};
+use crate::{TrainError, config, init};
+
+/// What one of RDP's stages reports.
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+pub struct RdpStageReport {
+    /// Its final checkpoint.
+    pub checkpoint: PathBuf,
+    /// Optimizer steps in total.
+    pub steps: u64,
+    /// Held-out values at step 0.
+    pub initial: Vec<(String, f64)>,
+    /// Held-out values at the end.
+    pub last: Vec<(String, f64)>,
+    /// Training windows per second of optimizer steps (this invocation).
+    pub samples_per_s: f64,
+}
+
+/// What a finished RDP run reports (`<output_dir>/report.json`).
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RdpReport {
+    /// The run folder.
+    pub run_dir: PathBuf,
+    /// The tokenizer.
+    pub tokenizer: RdpStageReport,
+    /// The latent policy (its checkpoint is the deployable policy).
+    pub ldp: RdpStageReport,
+    /// Training and held-out windows.
+    pub windows: [usize; 2],
+    /// What the tactile PCA was fitted on: `held-out` episodes (RDP fits it apart from the
+    /// demonstrations), `training` when none are held out, `none` for the wrench.
+    pub pca_fitted_on: String,
+    /// Which windows the evaluations are over.
+    pub evaluated_on: String,
+    /// Wall time, s.
+    pub wall_s: f64,
+}
+
+/// A seeded generator for draw `what` of step `counter`.
+fn rng(seed: u64, counter: u64, what: &[u8]) -> rand_chacha::ChaCha8Rng {
+    rand_chacha::ChaCha8Rng::seed_from_u64(checkpoint::fnv64(
+        &[&seed.to_le_bytes()[..], &counter.to_le_bytes(), what].concat(),
+    ))
+}
+
+fn normals(rng: &mut impl Rng, shape: [usize; 3], device: &Device) -> Tensor<3> {
+    let v = losses::flow::standard_normals(rng, shape.iter().product());
+    Tensor::from_data(TensorData::new(v, shape), device)
+}
+
+/// The sizes and fitted parts of both levels, from the data (`latent_range` left empty: the
+/// latent policy fits it over the trained tokenizer).
+fn fit_spec(
+    cfg: &RdpConfig,
+    data: &RdpDataset,
+    train_eps: &[usize],
+    held_eps: &[usize],
+    train: &[usize],
+) -> Result<(RdpSpec, String), TrainError> {
+    let invalid = |m: String| -> TrainError { config::ConfigError::Invalid(m).into() };
+    let tactile_input = match cfg.model.tactile.as_str() {
+        "flow_pca" => TactileInput::FlowPca,
+        "wrench" => TactileInput::Wrench,
+        other => return Err(invalid(format!("model.tactile {other:?}: expected flow_pca or wrench"))),
+    };
+    let actions = fit_actions_named(&cfg.model.actions, cfg.model.gripper_knee_mm, || Ok(data.action_offsets(train)))?;
+    let (pca, fitted_on) = match tactile_input {
+        TactileInput::Wrench => (Vec::new(), "none"),
+        TactileInput::FlowPca => {
+            let (eps, on) = if held_eps.is_empty() { (train_eps, "training") } else { (held_eps, "held-out") };
+            let rows = data.flow_rows(eps, 2);
+            let k = cfg.model.pca_components;
+            let fit = |r: &[Vec<f32>]| {
+                PcaEmbedding::fit(r, k, 30)
+                    .map_err(|e| TrainError::Data { what: "rdp tactile PCA".into(), detail: e.to_string() })
+            };
+            (vec![fit(&rows[0])?, fit(&rows[1])?], on)
+        }
+    };
+    let tactile_dim = match tactile_input {
+        TactileInput::Wrench => 12,
+        TactileInput::FlowPca => 2 * cfg.model.pca_components,
+    };
+    let video_dims = data.episodes().first().map(|e| e.video_dims).unwrap_or_default();
+    let sizes = match cfg.model.unet.as_str() {
+        "cpu" => rdp::RdpConfig::cpu(7, tactile_dim, 2, 7 + tactile_dim),
+        "paper" => rdp::RdpConfig::paper(7, tactile_dim, 2, 7 + tactile_dim),
+        other => return Err(invalid(format!("model.unet {other:?}: expected cpu or paper"))),
+    };
+    let mut spec = RdpSpec {
+        tokenizer: sizes.tokenizer,
+        ldp: sizes.ldp,
+        tactile_input,
+        pca,
+        tactile_range: RangeNormalizer { min: vec![0.0; tactile_dim], max: vec![0.0; tactile_dim] },
+        latent_range: RangeNormalizer { min: Vec::new(), max: Vec::new() },
+        actions,
+        video_dims,
+        video_pool: 4,
+        lead: 3,
+        obs_lags: vec![2, 0],
+        latency_steps: cfg.model.latency_steps,
+        action_steps: cfg.model.action_steps,
+    };
+    let raw = data.raw_tactile_rows(&spec, train_eps)?;
+    spec.tactile_range = RangeNormalizer::fit(&raw)
+        .map_err(|e| TrainError::Data { what: "rdp tactile range".into(), detail: e.to_string() })?;
+    Ok((spec, fitted_on.into()))
+}
+
+fn model_error(what: &'static str) -> impl FnOnce(rdp::RdpError) -> TrainError {
+    move |e| TrainError::Data { what: what.into(), detail: e.to_string() }
+}
+
+/// A stage's schedule.
+fn schedule(l: &RdpLoop, samples: usize, seed: u64) -> Schedule {
+    Schedule {
+        samples,
+        per_step: l.batch_size,
+        epochs: l.epochs,
+        max_steps: l.max_steps,
+        seed,
+        eval_every: l.eval_every,
+        checkpoint_every: l.checkpoint_every,
+    }
+}
+
+/// What both stages share: the data, the split, the evaluation windows.
+struct Common<'a> {
+    cfg: &'a RdpConfig,
+    data: RdpDataset,
+    train: Vec<usize>,
+    eval: Vec<usize>,
+    stats: tactile_io::stats::DatasetStats,
+    config_toml: String,
+    split: crate::stage1::Split,
+    device: Device,
+}
+
+/// One optimizer step of `model` on `loss` over the shards of `workers`, summed over the ranks
+/// of the job, at `(learning rate, gradient-norm clip)`; returns the updated model, the loss
+/// terms and the gradient norm.
+fn optimizer_step<M, F>(
+    folder: &RunFolder,
+    workers: &Workers,
+    model: M,
+    optim: &mut ModuleOptimizer,
+    n: usize,
+    (lr, max_grad_norm): (f64, f32),
+    loss: F,
+) -> Result<(M, Vec<f64>, f32), TrainError>
+where
+    M: Module + Clone + Send + Sync,
+    F: Fn(&M, std::ops::Range<usize>) -> Result<(Tensor<1>, Vec<f64>), TrainError> + Sync,
+{
+    let world = folder.world;
+    let mine = crate::distributed::rank_rows(n, world.rank(), world.size());
+    let (grads, shards) = match mine.is_empty() {
+        true => (GradientsParams::new(), Vec::new()),
+        false => workers.gradients(&model, mine.len(), Precision::F32, |replica, rows| {
+            let rows = mine.start + rows.start..mine.start + rows.end;
+            let share = rows.len() as f64 / n as f64;
+            let (l, terms) = loss(replica, rows)?;
+            Ok::<_, TrainError>((l.mul_scalar(share), terms.into_iter().map(|t| t * share).collect::<Vec<_>>()))
+        })?,
+    };
+    let mut terms = shards.into_iter().fold(Vec::new(), |mut acc: Vec<f64>, t| {
+        acc.resize(t.len().max(acc.len()), 0.0);
+        acc.iter_mut().zip(t).for_each(|(a, v)| *a += v);
+        acc
+    });
+    let width = world_width(folder, terms.len())?;
+    terms.resize(width, 0.0);
+    world.all_reduce_sum_f64("the rdp loss all-reduce", &mut terms)?;
+    let mut grads = crate::distributed::all_reduce_gradients(&model, grads, world)?;
+    let grad_norm = clip_global_norm(&model, &mut grads, max_grad_norm);
+    Ok((optim.step(lr, model, grads), terms, grad_norm))
+}
+
+/// The number of loss terms, agreed between the ranks (an idle rank has none).
+fn world_width(folder: &RunFolder, mine: usize) -> Result<usize, TrainError> {
+    let mut w = [mine as f64];
+    if folder.world.size() > 1 {
+        folder.world.all_reduce_sum_f64("the rdp term count", &mut w)?;
+        return Ok((w[0] / folder.world.size() as f64).ceil().max(mine as f64) as usize);
+    }
+    Ok(mine)
+}
+
+/// The tokenizer's part of the shared loop.
+struct TokenizerRun<'a> {
+    c: &'a Common<'a>,
+    folder: &'a RunFolder,
+    spec: &'a RdpSpec,
+    workers: Workers,
+    model: Option<Tokenizer>,
+    optim: ModuleOptimizer,
+    sched: Schedule,
+}
+
+impl Stage for TokenizerRun<'_> {
+    fn step(&mut self, step: u64, _epoch: u64, batch: &[usize]) -> Result<StepMetrics, TrainError> {
+        let idx: Vec<usize> = batch.iter().map(|&i| self.c.train[i]).collect();
+        let ad = self.c.device.clone().autodiff();
+        let b = self.c.data.batch(&idx, false, &ad);
+        let t = &self.spec.tokenizer;
+        let eps =
+            normals(&mut rng(self.c.cfg.seed, step, b"rdp-at"), [idx.len(), t.embed_channels, t.latent_steps()], &ad);
+        let l = &self.c.cfg.tokenizer;
+        let lr = l.optim.lr_at(step, self.sched.total());
+        let model = self.model.take().expect("the model is put back after every step");
+        let (model, terms, grad_norm) = optimizer_step(
+            self.folder,
+            &self.workers,
+            model,
+            &mut self.optim,
+            idx.len(),
+            (lr, l.optim.max_grad_norm),
+            |m, rows| {
+                let r = b.rows(rows.clone());
+                let out = m.loss_with(r.actions, r.tactile, eps.clone().narrow(0, rows.start, rows.len()));
+                let v = |x: &Tensor<1>| f64::from(x.clone().into_scalar::<f32>());
+                let terms = vec![v(&out.total), v(&out.l1), v(&out.kl)];
+                Ok((out.total, terms))
+            },
+        )?;
+        self.model = Some(model);
+        let row = vec![
+            ("loss".into(), terms[0]),
+            ("l1".into(), terms[1]),
+            ("kl".into(), terms[2]),
+            ("lr".into(), lr),
+            ("grad_norm".into(), f64::from(grad_norm)),
+        ];
+        Ok(StepMetrics { row, loss: terms[0], samples: idx.len(), message: format!("l1 {:.4}", terms[1]) })
+    }
+
+    fn evaluate(&mut self, step: u64) -> Result<Row, TrainError> {
+        let model = self.model.as_ref().expect("the model is put back after every step").valid();
+        let (mut l1, mut mse) = (0.0, 0.0);
+        for chunk in self.c.eval.chunks(64) {
+            let b = self.c.data.batch(chunk, false, &self.c.device);
+            let d = model.reconstruct(b.actions.clone(), b.tactile) - b.actions;
+            let n = chunk.len() as f64;
+            l1 += n * f64::from(d.clone().abs().mean().into_scalar::<f32>());
+            mse += n * f64::from(d.powi_scalar(2).mean().into_scalar::<f32>());
+        }
+        let n = self.c.eval.len().max(1) as f64;
+        Ok(vec![("step".into(), step as f64), ("l1".into(), l1 / n), ("mse".into(), mse / n)])
+    }
+
+    fn save(&mut self, step: u64) -> Result<PathBuf, TrainError> {
+        let model = self.model.as_ref().expect("the model is put back after every step");
+        let mut info = CheckpointInfo::new("rdp_tokenizer", step, step / self.sched.steps_per_epoch());
+        info.extra =
+            serde_json::json!({ EXTRA_KEY: self.spec, "split": self.c.split, "total_steps": self.sched.total() });
+        let bytes = self.optim.into_bytes().map_err(crate::caused("optimizer state"))?;
+        let keep = self.c.cfg.tokenizer.keep_checkpoints;
+        Ok(self.folder.ckpts.save_with_files(
+            &info,
+            model,
+            &self.c.config_toml,
+            &self.c.stats,
+            Some(&bytes),
+            keep,
+            &[],
+        )?)
+    }
+}
+
+/// The frozen tokenizer and what the latent policy's loss reads.
+struct Frozen<'a> {
+    c: &'a Common<'a>,
+    spec: &'a RdpSpec,
+    tokenizer: Tokenizer,
+}
+
+impl Frozen<'_> {
+    /// The range-normalized posterior samples `[B, T', C]` of a batch's chunks (the frozen
+    /// tokenizer on the plain device), drawn with `eps`; `None`: the posterior means.
+    fn latents(&self, b: &RdpBatch, eps: Option<Tensor<3>>, device: &Device) -> Result<Tensor<3>, TrainError> {
+        let actions = Tensor::<3>::from_data(b.actions.to_data(), &self.c.device);
+        let post = self.tokenizer.encode(actions);
+        let z = match eps {
+            Some(e) => post.sample_with(Tensor::from_data(e.to_data(), &self.c.device)),
+            None => post.mean,
+        };
+        normalized_latents(z, &self.spec.latent_range, device)
+    }
+
+    /// The noise MSE of `model` on the batch `b` with the draws of `counter`.
+    fn loss(&self, model: &LatentDiffusionPolicy, b: &RdpBatch, counter: u64) -> Result<Tensor<1>, TrainError> {
+        let (n, device) = (b.len(), b.actions.device());
+        let t = &self.spec.tokenizer;
+        let mut r = rng(self.c.cfg.seed, counter, b"rdp-ldp");
+        let eps = normals(&mut r, [n, t.embed_channels, t.latent_steps()], &device);
+        let latents = self.latents(b, Some(eps), &device)?;
+        let noise = normals(&mut r, latents.dims(), &device);
+        let steps: Vec<usize> = (0..n).map(|_| r.random_range(0..self.spec.ldp.train_steps)).collect();
+        let cond = model.condition(&b.images, b.low_dim.clone()).map_err(model_error("rdp condition"))?;
+        Ok(model.loss(latents, noise, &steps, cond))
+    }
+
+    /// The chunks `model` generates for the batch (DDIM from seeded noise), decoded with each
+    /// window's tactile signal: `[B, T, 7]` in the action encoding.
+    fn generate(&self, model: &LatentDiffusionPolicy, b: &RdpBatch, counter: u64) -> Result<Tensor<3>, TrainError> {
+        let device = b.actions.device();
+        let (ls, lc) = (self.spec.ldp.latent_steps, self.spec.ldp.latent_channels);
+        let noise = normals(&mut rng(self.c.cfg.seed, counter, b"rdp-gen"), [b.len(), ls, lc], &device);
+        let cond = model.condition(&b.images, b.low_dim.clone()).map_err(model_error("rdp condition"))?;
+        let z = model.sample(noise, cond);
+        let z = denormalized_latents(z, &self.spec.latent_range, &device)?;
+        Ok(self.tokenizer.decode(self.tokenizer.code(z), b.tactile.clone()))
+    }
+}
+
+/// `z` `[B, C, T']` range-normalized per channel, as `[B, T', C]` on `device`.
+fn normalized_latents(z: Tensor<3>, range: &RangeNormalizer, device: &Device) -> Result<Tensor<3>, TrainError> {
+    let z = z.swap_dims(1, 2);
+    let dims = z.dims();
+    let mut v = crate::host_values(z, "rdp latents")?;
+    range.apply(&mut v);
+    Ok(Tensor::from_data(TensorData::new(v, dims), device))
+}
+
+/// The inverse of [`normalized_latents`]: `[B, T', C]` to the tokenizer's `[B, C, T']`.
+fn denormalized_latents(z: Tensor<3>, range: &RangeNormalizer, device: &Device) -> Result<Tensor<3>, TrainError> {
+    let dims = z.dims();
+    let mut v = crate::host_values(z, "rdp latents")?;
+    range.invert(&mut v);
+    Ok(Tensor::<3>::from_data(TensorData::new(v, dims), device).swap_dims(1, 2))
+}
+
+/// The latent policy's part of the shared loop.
+struct LdpRun<'a> {
+    frozen: Frozen<'a>,
+    folder: &'a RunFolder,
+    tokenizer_bytes: Vec<u8>,
+    workers: Workers,
+    model: Option<LatentDiffusionPolicy>,
+    ema: Ema<LatentDiffusionPolicy>,
+    optim: ModuleOptimizer,
+    sched: Schedule,
+}
+
+impl Stage for LdpRun<'_> {
+    fn step(&mut self, step: u64, _epoch: u64, batch: &[usize]) -> Result<StepMetrics, TrainError> {
+        let c = self.frozen.c;
+        let idx: Vec<usize> = batch.iter().map(|&i| c.train[i]).collect();
+        let ad = c.device.clone().autodiff();
+        let b = c.data.batch(&idx, true, &ad);
+        let l = &c.cfg.ldp;
+        let lr = l.optim.lr_at(step, self.sched.total());
+        let model = self.model.take().expect("the model is put back after every step");
+        let frozen = &self.frozen;
+        let (model, terms, grad_norm) = optimizer_step(
+            self.folder,
+            &self.workers,
+            model,
+            &mut self.optim,
+            idx.len(),
+            (lr, l.optim.max_grad_norm),
+            |m, rows| {
+                // The draws are the whole batch's, so a shard sees its rows' own.
+                let sub = b.rows(rows.clone());
+                let loss = frozen.loss(m, &sub, step.wrapping_mul(1 << 20) + rows.start as u64)?;
+                let v = f64::from(loss.clone().into_scalar::<f32>());
+                Ok((loss, vec![v]))
+            },
+        )?;
+        self.ema.update(&model.valid(), step);
+        self.model = Some(model);
+        let row = vec![("loss".into(), terms[0]), ("lr".into(), lr), ("grad_norm".into(), f64::from(grad_norm))];
+        Ok(StepMetrics { row, loss: terms[0], samples: idx.len(), message: format!("loss {:.4}", terms[0]) })
+    }
+
+    fn evaluate(&mut self, step: u64) -> Result<Row, TrainError> {
+        let c = self.frozen.c;
+        let model = self.ema.model();
+        let lead = self.frozen.spec.lead;
+        let (mut mse, mut l1) = (0.0, 0.0);
+        for (k, chunk) in c.eval.chunks(32).enumerate() {
+            let b = c.data.batch(chunk, true, &c.device);
+            let n = chunk.len() as f64;
+            let counter = u64::MAX - k as u64;
+            mse += n * f64::from(self.frozen.loss(model, &b, counter)?.into_scalar::<f32>());
+            let h = b.actions.dims()[1];
+            let generated = self.frozen.generate(model, &b, counter)?.narrow(1, lead, h - lead);
+            l1 += n * f64::from((generated - b.actions.narrow(1, lead, h - lead)).abs().mean().into_scalar::<f32>());
+        }
+        let n = c.eval.len().max(1) as f64;
+        Ok(vec![("step".into(), step as f64), ("loss".into(), mse / n), ("action_l1".into(), l1 / n)])
+    }
+
+    fn save(&mut self, step: u64) -> Result<PathBuf, TrainError> {
+        let c = self.frozen.c;
+        let model = self.model.as_ref().expect("the model is put back after every step");
+        let mut info = CheckpointInfo::new("rdp", step, step / self.sched.steps_per_epoch());
+        info.extra = serde_json::json!({
+            EXTRA_KEY: self.frozen.spec,
+            "split": c.split,
+            "total_steps": self.sched.total(),
+            "weights": "moving average",
+            "ema_decay": c.cfg.ema_decay,
+        });
+        let bytes = self.optim.into_bytes().map_err(crate::caused("optimizer state"))?;
+        let raw = checkpoint::weights_bytes(model, Path::new(RAW_WEIGHTS_FILE))?;
+        let files: Vec<(&str, &[u8])> = vec![(TOKENIZER_FILE, &self.tokenizer_bytes), (RAW_WEIGHTS_FILE, &raw)];
+        let keep = c.cfg.ldp.keep_checkpoints;
+        Ok(self.folder.ckpts.save_with_files(
+            &info,
+            self.ema.model(),
+            &c.config_toml,
+            &c.stats,
+            Some(&bytes),
+            keep,
+            &files,
+        )?)
+    }
+}
+
+/// Trains RDP as `cfg` says: the tokenizer, then the latent policy; returns the report (also
+/// written to `<output_dir>/report.json`).
+pub fn train(cfg: &RdpConfig, opts: &RunOptions) -> Result<RdpReport, TrainError> {
+    let threads = cfg.tokenizer.threads.max(cfg.ldp.threads) * cfg.tokenizer.workers.max(cfg.ldp.workers).max(1);
+    rayon_pool(threads)?.install(|| train_inner(cfg, opts))
+}
+
+fn check(cfg: &RdpConfig) -> Result<(), TrainError> {
+    for (name, l) in [("tokenizer", &cfg.tokenizer), ("ldp", &cfg.ldp)] {
+        if l.batch_size == 0 {
+            return Err(config::ConfigError::Invalid(format!("{name}.batch_size must be at least 1")).into());
+        }
+    }
+    if cfg.model.action_steps == 0 || cfg.model.pca_components == 0 {
+        return Err(config::ConfigError::Invalid(
+            "model.action_steps and model.pca_components must be at least 1".into(),
+        )
+        .into());
+    }
+    crate::ema::check_decay(cfg.ema_decay)
+}
+
+fn train_inner(cfg: &RdpConfig, opts: &RunOptions) -> Result<RdpReport, TrainError> {
+    let started = Instant::now();
+    check(cfg)?;
+    let config_toml = config::to_toml(cfg)?;
+    let tok_folder = RunFolder::open(cfg.tokenizer_dir(), opts, "the RDP tokenizer")?;
+    let ldp_folder = RunFolder::open(cfg.ldp_dir(), opts, "the RDP latent policy")?;
+    let plain = opts.device.clone();
+    let s1 = FrozenStage1::open(Path::new(&cfg.data.stage1), &plain)?;
+    let episodes = episode_files(Path::new(&cfg.data.dir))?;
+    let encoder = saf::appearance::VideoEncoder::Pooled(saf::appearance::PooledUnshuffle::DEFAULT);
+    let video = VideoSource { encoder: &encoder, clips: None };
+    let (latents, _) = episode_latents(&cfg.data, &episodes, &s1, video, None, &tok_folder, opts)?;
+    let tasks: Vec<String> = latents.iter().map(|e| e.task.clone()).collect();
+    let (train_eps, held_eps) = split_by_task(&tasks, cfg.data.held_out_fraction, cfg.seed);
+    let names = |ix: &[usize]| crate::stage2::file_names(&episodes, ix);
+    let split = crate::stage1::Split { train: names(&train_eps), held_out: names(&held_eps) };
+    let window = Window { lead: 3, horizon: 32, obs_lags: vec![2, 0] };
+    let data = RdpDataset::new(latents, &s1.ck.stats, window, cfg.data.chunk_stride as usize, 4)?;
+    let train = data.samples_of(&train_eps);
+    if train.is_empty() {
+        return Err(TrainError::Data { what: cfg.data.dir.clone(), detail: "no training windows".into() });
+    }
+    // A resumed run keeps the spec its tokenizer was trained in.
+    let carried = match &tok_folder.resume_from {
+        Some(dir) => Some(spec_of(&Checkpoint::open(dir)?)?),
+        None => None,
+    };
+    let (spec, pca_on) = match carried {
+        Some(spec) => (spec, if held_eps.is_empty() { "training" } else { "held-out" }.to_string()),
+        None => fit_spec(cfg, &data, &train_eps, &held_eps, &train)?,
+    };
+    let data = data.with_actions(spec.actions.clone()).with_tactile(&spec)?;
+    let held = data.samples_of(&held_eps);
+    let (pool, evaluated_on) = if held.is_empty() { (train.clone(), "training") } else { (held.clone(), "held-out") };
+    let k = (cfg.data.eval_samples as usize).clamp(1, pool.len().max(1));
+    let eval: Vec<usize> = (0..k).map(|i| pool[i * pool.len() / k]).collect();
+    let common =
+        Common { cfg, data, train, eval, stats: s1.ck.stats.clone(), config_toml, split, device: plain.clone() };
+
+    let tokenizer = train_tokenizer(&common, &tok_folder, &spec, opts)?;
+    let windows = [common.train.len(), held.len()];
+    let report = |tokenizer, ldp| RdpReport {
+        run_dir: PathBuf::from(&cfg.output_dir),
+        tokenizer,
+        ldp,
+        windows,
+        pca_fitted_on: pca_on.clone(),
+        evaluated_on: evaluated_on.into(),
+        wall_s: started.elapsed().as_secs_f64(),
+    };
+    let out = RunFolder::for_report(PathBuf::from(&cfg.output_dir), "RDP");
+    // The latent policy learns the finished tokenizer's latents: an interrupted tokenizer run
+    // (`stop_after`) stops here, and `--resume` goes on from it.
+    if tokenizer.steps < schedule(&cfg.tokenizer, common.train.len(), cfg.seed).total() {
+        return out.report(|| Ok(report(tokenizer, RdpStageReport::default())));
+    }
+    let at_ckpt = Checkpoint::open(&tokenizer.checkpoint)?;
+    let trained =
+        init::with_path_ids(at_ckpt.load_weights(spec.tokenizer.init(&plain).map_err(model_error("rdp tokenizer"))?)?);
+    let tokenizer_bytes = checkpoint::weights_bytes(&trained, Path::new(TOKENIZER_FILE))?;
+    let mut spec = spec;
+    spec.latent_range = fit_latent_range(&common, &trained, &spec)?;
+    if let Some(dir) = &ldp_folder.resume_from {
+        spec.latent_range = spec_of(&Checkpoint::open(dir)?)?.latent_range;
+    }
+    let ldp = train_ldp(&common, &ldp_folder, &spec, trained, tokenizer_bytes, opts)?;
+    out.report(|| Ok(report(tokenizer, ldp)))
+}
+
+/// The RDP spec an RDP checkpoint (either stage's) carries.
+pub fn spec_of(ck: &Checkpoint) -> Result<RdpSpec, TrainError> {
+    let v = ck.info.extra.get(EXTRA_KEY).cloned().ok_or_else(|| TrainError::Data {
+        what: ck.dir.display().to_string(),
+        detail: "not an RDP checkpoint (no \"rdp\" spec in info.json)".into(),
+    })?;
+    serde_json::from_value(v).map_err(crate::caused(ck.dir.join(checkpoint::INFO_FILE).display().to_string()))
+}
+
+/// One seeded posterior sample per training window, their per-channel range (RDP's latent
+/// normalizer).
+fn fit_latent_range(c: &Common, tokenizer: &Tokenizer, spec: &RdpSpec) -> Result<RangeNormalizer, TrainError> {
+    let ch = spec.tokenizer.embed_channels;
+    let mut rows = Vec::new();
+    for (k, chunk) in c.train.chunks(256).enumerate() {
+        let b = c.data.batch(chunk, false, &c.device);
+        let post = tokenizer.encode(b.actions);
+        let eps = normals(&mut rng(c.cfg.seed, k as u64, b"rdp-range"), post.mean.dims(), &c.device);
+        let z = post.sample_with(eps).swap_dims(1, 2); // [B, T', C]
+        let v = crate::host_values(z, "rdp latents")?;
+        rows.extend(v.chunks(ch).map(<[f32]>::to_vec));
+    }
+    RangeNormalizer::fit(&rows).map_err(model_error("rdp latent range"))
+}
+
+fn train_tokenizer(
+    c: &Common,
+    folder: &RunFolder,
+    spec: &RdpSpec,
+    opts: &RunOptions,
+) -> Result<RdpStageReport, TrainError> {
+    let l = &c.cfg.tokenizer;
+    folder.claim(opts, &c.config_toml, |_| Ok(()))?;
+    let ad = c.device.clone().autodiff();
+    let model = init::seeded(spec.tokenizer.init(&ad).map_err(model_error("rdp tokenizer"))?, c.cfg.seed)?;
+    let (mut model, mut optim, mut step) = (model, l.optim.adamw(), 0);
+    if let Some(dir) = &folder.resume_from {
+        (model, optim, step) = resume(dir, model, optim)?;
+    }
+    let sched = schedule(l, c.train.len(), c.cfg.seed);
+    let logs =
+        folder.logs(&["step", "loss", "l1", "kl", "lr", "grad_norm", "samples_per_s"], &["step", "l1", "mse"], step)?;
+    let workers = Workers::new(l.workers, l.threads)?;
+    let mut run = TokenizerRun { c, folder, spec, workers, model: Some(model), optim, sched };
+    let out = stage_loop::run(&mut run, folder, sched, step, logs, opts, "rdp tokenizer")?;
+    let report = stage_report(folder, &out)?;
+    if folder.root {
+        figure(&folder.dir, "RDP tokenizer", &["l1"], "held-out L1 (encoded actions)")?;
+    }
+    Ok(report)
+}
+
+fn train_ldp(
+    c: &Common,
+    folder: &RunFolder,
+    spec: &RdpSpec,
+    tokenizer: Tokenizer,
+    tokenizer_bytes: Vec<u8>,
+    opts: &RunOptions,
+) -> Result<RdpStageReport, TrainError> {
+    let l = &c.cfg.ldp;
+    folder.claim(opts, &c.config_toml, |_| Ok(()))?;
+    let ad = c.device.clone().autodiff();
+    let model = init::seeded(spec.ldp.init(&ad).map_err(model_error("rdp latent policy"))?, c.cfg.seed)?;
+    let (mut model, mut optim, mut step) = (model, l.optim.adamw(), 0);
+    let mut averaged = None;
+    if let Some(dir) = &folder.resume_from {
+        (model, optim, step) = resume(dir, model, optim)?;
+        averaged = Some(model.valid());
+        if let Some(raw) = Checkpoint::open(dir)?.file(RAW_WEIGHTS_FILE) {
+            model = init::with_path_ids(checkpoint::load_weights_file(&raw, model)?);
+        }
+    }
+    let ema = Ema::new(averaged.unwrap_or_else(|| model.valid()), c.cfg.ema_decay)?;
+    let sched = schedule(l, c.train.len(), c.cfg.seed ^ 0x1d9);
+    let logs =
+        folder.logs(&["step", "loss", "lr", "grad_norm", "samples_per_s"], &["step", "loss", "action_l1"], step)?;
+    let workers = Workers::new(l.workers, l.threads)?;
+    let frozen = Frozen { c, spec, tokenizer };
+    let mut run = LdpRun { frozen, folder, tokenizer_bytes, workers, model: Some(model), ema, optim, sched };
+    let out = stage_loop::run(&mut run, folder, sched, step, logs, opts, "rdp policy")?;
+    let report = stage_report(folder, &out)?;
+    if folder.root {
+        figure(&folder.dir, "RDP latent diffusion policy", &["loss", "action_l1"], "held-out")?;
+    }
+    Ok(report)
+}
+
+fn stage_report(folder: &RunFolder, out: &stage_loop::Outcome) -> Result<RdpStageReport, TrainError> {
+    let rows = match folder.root {
+        true => read_rows(&folder.dir.join("eval.jsonl"))?,
+        false => Vec::new(),
+    };
+    let strip = |r: &Row| r.iter().filter(|(k, _)| k != "step").cloned().collect();
+    Ok(RdpStageReport {
+        checkpoint: out.checkpoint.clone().unwrap_or_else(|| folder.dir.join("checkpoints")),
+        steps: out.steps,
+        initial: rows.first().map(strip).unwrap_or_default(),
+        last: rows.last().map(strip).unwrap_or_default(),
+        samples_per_s: out.samples_per_s,
+    })
+}
+
+/// `loss.{png,svg}`: the training loss and the held-out `terms` of a stage's run folder.
+fn figure(dir: &Path, title: &str, terms: &[&str], y: &str) -> Result<(), TrainError> {
+    let train = read_rows(&dir.join("train.jsonl"))?;
+    let eval = read_rows(&dir.join("eval.jsonl"))?;
+    let raw = column(&train, "loss");
+    let window = (raw.len() / 50).max(1) | 1;
+    let mut chart = plots::LineChart::new(title, "optimizer step", y).log_y().with(plots::Series::new(
+        format!("train loss (moving mean of {window})"),
+        crate::metrics::smooth(&raw, window),
+    ));
+    for t in terms {
+        chart = chart.with(plots::Series::new(format!("held-out {t}"), column(&eval, t)));
+    }
+    chart.save(dir.join("loss"))?;
+    Ok(())
+}
