@@ -5,13 +5,13 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use backend::DeviceChoice;
-use deploy::{PolicyRuntime, RuntimeOptions};
+use deploy::{LoadedPolicy, RuntimeOptions};
 use eval::replay::{EpisodeReplay, markdown, replay_episode, summarize};
 
 #[derive(clap::Args)]
 pub(crate) struct Args {
-    /// Policy checkpoint, or a Stage 2 run folder (its latest checkpoint); default: the one
-    /// `cargo xtask train` trains.
+    /// Policy checkpoint, or a Stage 2 or RDP run folder (its latest checkpoint); default: the
+    /// one `cargo xtask train` trains.
     #[arg(long, default_value = "runs/sim/tacwam")]
     checkpoint: PathBuf,
     /// Episode folder (default: the one the policy was trained on, from its checkpoint).
@@ -32,19 +32,22 @@ pub(crate) struct Args {
 }
 
 /// The training and held-out episode names of the policy at `dir`, and the folder they are in:
-/// from `extra.split` where the checkpoint has it, else recomputed from its saved config the way
-/// the trainer split them.
+/// from `extra.split` where the checkpoint has it (every RDP checkpoint does), else recomputed
+/// from its saved Stage 2 config the way the trainer split them.
 fn split_of(dir: &Path) -> anyhow::Result<(PathBuf, Vec<String>, Vec<String>)> {
     let ck = checkpoint::Checkpoint::open(dir)?;
-    let cfg: trainer::stage2::Stage2Config =
-        toml::from_str(&ck.config_toml).with_context(|| format!("{}: its config.toml", dir.display()))?;
-    let data =
-        ck.info.extra.get("data_dir").and_then(|v| v.as_str()).map_or_else(|| cfg.data.dir.clone(), String::from);
+    let context = || format!("{}: its config.toml", dir.display());
+    let table: toml::Table = toml::from_str(&ck.config_toml).with_context(context)?;
+    let configured = table.get("data").and_then(|d| d.get("dir")).and_then(|v| v.as_str()).map(String::from);
+    let data = ck.info.extra.get("data_dir").and_then(|v| v.as_str()).map(String::from).or(configured);
     if let Some(split) = ck.info.extra.get("split") {
         let split: trainer::stage1::Split =
             serde_json::from_value(split.clone()).with_context(|| format!("{}: extra.split", dir.display()))?;
+        let data = data.with_context(|| format!("{}: no data.dir in its config.toml", dir.display()))?;
         return Ok((PathBuf::from(data), split.train, split.held_out));
     }
+    let cfg: trainer::stage2::Stage2Config = toml::from_str(&ck.config_toml).with_context(context)?;
+    let data = data.unwrap_or_else(|| cfg.data.dir.clone());
     let episodes = trainer::stage1::data::episode_files(Path::new(&data))?;
     let tasks = trainer::stage1::data::TactileDataset::tasks_of(&episodes)?;
     let (tr, held) = trainer::stage1::data::split_by_task(&tasks, cfg.data.held_out_fraction, cfg.train.seed);
@@ -73,7 +76,8 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         .with_context(|| format!("--checkpoint {}: no checkpoint there", args.checkpoint.display()))?;
     let (data, train, held) = split_of(&dir)?;
     let data = args.data.clone().unwrap_or(data);
-    let mut rt = PolicyRuntime::load(&dir, &device, RuntimeOptions::default())?;
+    let mut policy = LoadedPolicy::load(&dir, &device, RuntimeOptions::default())?;
+    let mean = eval::replay::mean_action(policy.stats())?;
     let mut replays: Vec<EpisodeReplay> = Vec::new();
     let jobs: Vec<(String, &str)> = first_per_task(&train, args.per_task)
         .into_iter()
@@ -84,7 +88,9 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     for (name, split) in &jobs {
         bar.set_message(name.clone());
         let path = data.join(name);
-        replays.push(replay_episode(&mut rt, &path, split, args.every).with_context(|| path.display().to_string())?);
+        replays.push(
+            replay_episode(&mut policy, mean, &path, split, args.every).with_context(|| path.display().to_string())?,
+        );
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -92,7 +98,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     println!(
         "{} ({}), a chunk every {} frames; per chunk the largest error, averaged over chunks and episodes; J1..J6 in degrees:\n",
         dir.display(),
-        rt.spec().actions.name(),
+        policy.actions().name(),
         args.every
     );
     print!("{}", markdown(&rows));

@@ -282,6 +282,17 @@ impl Default for LoopConfig {
 }
 
 impl LoopConfig {
+    /// These settings as `policy` runs them: a slow-fast policy (RDP) executes its newest
+    /// chunk only (RDP's `'new'` ensemble), so the averaging and guiding strategies become
+    /// asynchronous inference for it; any other policy keeps them.
+    pub fn for_policy(&self, policy: &dyn ChunkPolicy) -> Self {
+        let mut c = self.clone();
+        if policy.fast_level() && matches!(c.strategy, Strategy::Ensemble { .. } | Strategy::Rtc(_)) {
+            c.strategy = Strategy::Async;
+        }
+        c
+    }
+
     /// The control period, s.
     pub fn period_s(&self) -> f64 {
         1.0 / self.rate_hz

@@ -5,7 +5,9 @@
 use std::path::Path;
 
 use burn::tensor::Device;
+use policy::actions::ActionEncoding;
 use tactile_io::payload::Observation;
+use tactile_io::stats::DatasetStats;
 
 use crate::DeployError;
 use crate::control::{ChunkPolicy, ChunkRequest};
@@ -28,6 +30,22 @@ impl LoadedPolicy {
             return Ok(Self::Rdp(Box::new(RdpPolicy::load(path, device)?)));
         }
         Ok(Self::Wam(Box::new(PolicyRuntime::load(path, device, options)?)))
+    }
+
+    /// The statistics its inputs and outputs are normalized with.
+    pub fn stats(&self) -> &DatasetStats {
+        match self {
+            Self::Wam(p) => p.stats(),
+            Self::Rdp(p) => p.stats(),
+        }
+    }
+
+    /// Its action encoding.
+    pub fn actions(&self) -> &ActionEncoding {
+        match self {
+            Self::Wam(p) => &p.spec().actions,
+            Self::Rdp(p) => &p.spec().actions,
+        }
     }
 
     fn inner(&mut self) -> &mut dyn ChunkPolicy {

@@ -41,8 +41,13 @@ struct Frame {
     images: [Vec<f32>; 2],
     /// Their height and width.
     image_hw: [usize; 2],
-    /// The physical joints.
-    q: [f32; 7],
+}
+
+/// One observation's range-normalized tactile signal.
+fn tactile(spec: &RdpSpec, stats: &DatasetStats, obs: &Observation) -> Result<Vec<f32>, DeployError> {
+    let features = TactileFeatures::from_frame(&obs.tactile, stats)
+        .map_err(|e| DeployError::Input { what: "tactile".into(), source: e.into() })?;
+    spec.tactile(&features.flow, &features.wrench).map_err(input("tactile"))
 }
 
 /// An RDP policy checkpoint, loaded.
@@ -52,7 +57,9 @@ pub struct RdpPolicy {
     ldp: LatentDiffusionPolicy,
     tokenizer: Tokenizer,
     video: PooledUnshuffle,
-    frames: VecDeque<Frame>,
+    /// The newest observations, as many as a chunk reads; their inputs are computed when a
+    /// chunk needs them (each tick's tactile signal is the fast level's to compute).
+    frames: VecDeque<Observation>,
     device: Device,
     dir: PathBuf,
 }
@@ -105,6 +112,11 @@ impl RdpPolicy {
         &self.spec
     }
 
+    /// The statistics its inputs and outputs are normalized with.
+    pub fn stats(&self) -> &DatasetStats {
+        &self.stats
+    }
+
     /// The checkpoint folder.
     pub fn dir(&self) -> &Path {
         &self.dir
@@ -112,9 +124,7 @@ impl RdpPolicy {
 
     /// One observation's inputs.
     fn frame(&self, obs: &Observation) -> Result<Frame, DeployError> {
-        let features = TactileFeatures::from_frame(&obs.tactile, &self.stats)
-            .map_err(|e| DeployError::Input { what: "tactile".into(), source: e.into() })?;
-        let tactile = self.spec.tactile(&features.flow, &features.wrench).map_err(input("tactile"))?;
+        let tactile = tactile(&self.spec, &self.stats, obs)?;
         let q = obs.joints.position();
         let joints = normalized(&self.stats, Quantity::Joints, &q)
             .map_err(|e| DeployError::Input { what: "joints".into(), source: e.into() })?;
@@ -137,12 +147,12 @@ impl RdpPolicy {
             .map_err(|source| DeployError::ReadBack { what: "camera latent", source })?;
         let images = camera_images(&latent, [c, lh, lw], self.spec.video_pool).map_err(input("cameras"))?;
         let s = 16 / self.spec.video_pool;
-        Ok(Frame { tactile, joints, images, image_hw: [lh * s, lw / 2 * s], q })
+        Ok(Frame { tactile, joints, images, image_hw: [lh * s, lw / 2 * s] })
     }
 
-    /// The frame `lag` ticks before the newest, the oldest one standing in before the episode's
-    /// start (the edge replication of training's windows).
-    fn back(&self, lag: usize) -> &Frame {
+    /// The observation `lag` ticks before the newest, the oldest one standing in before the
+    /// episode's start (the edge replication of training's windows).
+    fn back(&self, lag: usize) -> &Observation {
         let n = self.frames.len();
         &self.frames[n - 1 - lag.min(n - 1)]
     }
@@ -151,11 +161,11 @@ impl RdpPolicy {
     fn code(&self, seed: u64) -> Result<Tensor<2>, DeployError> {
         let lags = &self.spec.obs_lags;
         let to = lags.len();
-        let [h, w] = self.back(0).image_hw;
+        let frames: Vec<Frame> = lags.iter().map(|&lag| self.frame(self.back(lag))).collect::<Result<_, _>>()?;
+        let [h, w] = frames.last().map_or([0, 0], |f| f.image_hw);
         let mut views: [Vec<f32>; 2] = [Vec::new(), Vec::new()];
         let mut low = Vec::new();
-        for &lag in lags {
-            let f = self.back(lag);
+        for f in &frames {
             for (v, img) in views.iter_mut().zip(&f.images) {
                 v.extend_from_slice(img);
             }
@@ -170,9 +180,7 @@ impl RdpPolicy {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
         let noise = losses::flow::standard_normals(&mut rng, ls * lc);
         let noise = Tensor::<3>::from_data(TensorData::new(noise, [1, ls, lc]), &self.device);
-        let mut z = host(self.ldp.sample(noise, cond), "rdp latent")?;
-        self.spec.latent_range.invert(&mut z);
-        let z = Tensor::<3>::from_data(TensorData::new(z, [1, ls, lc]), &self.device).swap_dims(1, 2);
+        let z = self.spec.latent_range.invert_tensor(self.ldp.sample(noise, cond)).swap_dims(1, 2);
         Ok(self.tokenizer.code(z))
     }
 }
@@ -184,8 +192,7 @@ impl ChunkPolicy for RdpPolicy {
     }
 
     fn observe(&mut self, obs: &Observation) -> Result<(), DeployError> {
-        let f = self.frame(obs)?;
-        self.frames.push_back(f);
+        self.frames.push_back(obs.clone());
         let keep = self.spec.lead + self.spec.latency_steps + 1 + self.spec.obs_lags.iter().copied().max().unwrap_or(0);
         while self.frames.len() > keep {
             self.frames.pop_front();
@@ -202,14 +209,15 @@ impl ChunkPolicy for RdpPolicy {
         // The window's tactile frames up to now: `lead + latency_steps` before it, replicated
         // before the episode's start.
         let before = self.spec.lead + self.spec.latency_steps;
-        let tactile: Vec<Vec<f32>> = (0..=before).rev().map(|lag| self.back(lag).tactile.clone()).collect();
+        let tactile: Vec<Vec<f32>> =
+            (0..=before).rev().map(|lag| tactile(&self.spec, &self.stats, self.back(lag))).collect::<Result<_, _>>()?;
         let fast = RdpFast {
             spec: self.spec.clone(),
             stats: self.stats.clone(),
             tokenizer: self.tokenizer.clone(),
             code: code.clone(),
             tactile,
-            q0: self.back(0).q,
+            q0: self.back(0).joints.position(),
             device: self.device.clone(),
         };
         // The chunk as planned now: every row decoded with the newest tactile frame held (what
@@ -283,10 +291,8 @@ impl FastLevel for RdpFast {
     fn act(&mut self, index: usize, obs: &Observation) -> Result<Option<Action>, DeployError> {
         let Some(row) = self.spec.row(index) else { return Ok(None) };
         // The newest frame joins the window (a tick the loop skipped repeats the newest).
-        let features = TactileFeatures::from_frame(&obs.tactile, &self.stats)
-            .map_err(|e| DeployError::Input { what: "tactile".into(), source: e.into() })?;
-        let now = self.spec.tactile(&features.flow, &features.wrench).map_err(input("tactile"))?;
-        if index > 0 {
+        if index > 0 && self.tactile.len() < row + 1 {
+            let now = tactile(&self.spec, &self.stats, obs)?;
             while self.tactile.len() < row + 1 {
                 self.tactile.push(now.clone());
             }

@@ -141,3 +141,14 @@ fn averaging_or_guiding_a_fast_level_is_refused() {
         assert!(err.to_string().contains("sync or async"), "{err}");
     }
 }
+
+#[test]
+fn a_fast_level_runs_averaging_or_guiding_settings_asynchronously() {
+    let policy = SlowFast { base: [0.0; 7], slow: Vec::new(), fast: Arc::new(Mutex::new(Vec::new())) };
+    for strategy in [Strategy::Ensemble { k: 0.01 }, Strategy::Rtc(Default::default())] {
+        let config = LoopConfig { strategy, ..LoopConfig::default() };
+        assert_eq!(config.for_policy(&policy).strategy, Strategy::Async, "{strategy:?}");
+    }
+    let sync = LoopConfig { strategy: Strategy::Sync, ..LoopConfig::default() };
+    assert_eq!(sync.for_policy(&policy), sync, "sync stays sync");
+}

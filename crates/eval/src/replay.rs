@@ -11,10 +11,11 @@
 
 use std::path::Path;
 
-use deploy::PolicyRuntime;
+use deploy::{ChunkPolicy, ChunkRequest};
 use serde::Serialize;
 use tactile_io::episode::{EpisodeReader, SyncConfig};
 use tactile_io::payload::N_JOINTS;
+use tactile_io::stats::DatasetStats;
 
 use crate::EvalError;
 
@@ -85,38 +86,58 @@ impl Acc {
     }
 }
 
-/// Replays the episode at `path` through `runtime`, inferring a chunk every `every` frames (the
-/// sampler's noise seeded by the frame index), and compares it with the recorded actions.
+/// The dataset's mean action, from a policy's statistics (the **mean** reference predictor).
+pub fn mean_action(stats: &DatasetStats) -> Result<[f32; N_JOINTS], EvalError> {
+    stats.actions.mean.as_slice().try_into().map_err(|_| {
+        EvalError::Deploy(deploy::DeployError::Model(format!(
+            "the policy's action statistics hold {} means, not {N_JOINTS}",
+            stats.actions.mean.len()
+        )))
+    })
+}
+
+/// Replays the episode at `path` through `policy`, inferring a chunk every `every` frames (the
+/// sampler's noise seeded by the frame index), and compares it with the recorded actions;
+/// `mean` is the dataset's mean action ([`mean_action`]). A chunk with a fast level (RDP) is
+/// decoded as it runs: its step `i` from the recorded observation of frame `t + i`.
 pub fn replay_episode(
-    runtime: &mut PolicyRuntime,
+    policy: &mut dyn ChunkPolicy,
+    mean: [f32; N_JOINTS],
     path: &Path,
     split: &str,
     every: usize,
 ) -> Result<EpisodeReplay, EvalError> {
     let reader = EpisodeReader::open(path)?;
     let meta = reader.index().meta.clone();
-    runtime.reset(&meta.prompt)?;
+    policy.reset(&meta.prompt)?;
     let frames: Vec<_> = reader.frames(SyncConfig::default())?.collect::<Result<_, _>>()?;
-    let mean: [f32; N_JOINTS] = runtime.stats().actions.mean.as_slice().try_into().map_err(|_| {
-        EvalError::Deploy(deploy::DeployError::Model(format!(
-            "the policy's action statistics hold {} means, not {N_JOINTS}",
-            runtime.stats().actions.mean.len()
-        )))
-    })?;
     let (mut pol, mut hold, mut avg) = (Acc::default(), Acc::default(), Acc::default());
     for (t, f) in frames.iter().enumerate() {
         let obs = f.observation();
-        runtime.observe(&obs)?;
+        policy.observe(&obs)?;
         if t % every.max(1) != 0 {
             continue;
         }
-        let chunk = runtime.infer(&obs, t as u64)?;
+        let mut chunk = policy.infer(&obs, &ChunkRequest::seeded(t as u64))?;
         let truth: Vec<[f32; N_JOINTS]> =
             frames[t..].iter().take(chunk.actions.len()).map(|f| f.action.target()).collect();
-        let predicted: Vec<[f32; N_JOINTS]> = chunk.actions.iter().map(|a| a.target()).collect();
-        pol.chunk(&predicted, &truth);
-        hold.chunk(&vec![f.joints.position(); truth.len()], &truth);
-        avg.chunk(&vec![mean; truth.len()], &truth);
+        let predicted: Vec<[f32; N_JOINTS]> = match chunk.fast.as_mut() {
+            None => chunk.actions.iter().take(truth.len()).map(|a| a.target()).collect(),
+            Some(fast) => {
+                let mut rows = Vec::with_capacity(truth.len());
+                for (i, f) in frames[t..t + truth.len()].iter().enumerate() {
+                    match fast.act(i, &f.observation())? {
+                        Some(a) => rows.push(a.target()),
+                        None => break,
+                    }
+                }
+                rows
+            }
+        };
+        let truth = &truth[..predicted.len()];
+        pol.chunk(&predicted, truth);
+        hold.chunk(&vec![f.joints.position(); truth.len()], truth);
+        avg.chunk(&vec![mean; truth.len()], truth);
     }
     Ok(EpisodeReplay {
         episode: path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default(),

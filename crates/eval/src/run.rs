@@ -10,7 +10,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
 
 use burn::tensor::Device;
-use deploy::control::{LoopConfig, NoSink, Strategy, TickSink, run_loop};
+use deploy::control::{LoopConfig, NoSink, TickSink, run_loop};
 use deploy::record::TrialRecorder;
 use deploy::{ChunkPolicy, LoadedPolicy, RuntimeOptions};
 use serde::Serialize;
@@ -202,12 +202,7 @@ pub fn robot_trial<P: ChunkPolicy + 'static>(
     cfg: &EvalConfig,
 ) -> Result<(TrialRow, P), EvalError> {
     let t = Instant::now();
-    let mut loop_config = LoopConfig { seed: meta.seed, ..cfg.loop_config.clone() };
-    // A slow-fast policy (RDP) runs its newest chunk only, RDP's `'new'` ensemble: the
-    // averaging and guiding strategies become asynchronous inference for it.
-    if runtime.fast_level() && matches!(loop_config.strategy, Strategy::Ensemble { .. } | Strategy::Rtc(_)) {
-        loop_config.strategy = Strategy::Async;
-    }
+    let loop_config = LoopConfig { seed: meta.seed, ..cfg.loop_config.for_policy(&runtime) };
     let rel = record_rel(method, &meta.task, trial);
     let path = cfg.out_dir.join(&rel);
     let mut recorder = match cfg.record {

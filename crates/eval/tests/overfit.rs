@@ -57,7 +57,8 @@ fn one_twirling_demonstration_is_reproduced_open_loop_and_succeeds_closed_loop()
 
     let device = backend::cpu();
     let mut rt = PolicyRuntime::load(&report.checkpoint, &device, RuntimeOptions::default()).unwrap();
-    let r = eval::replay::replay_episode(&mut rt, &episode, "train", 8).unwrap();
+    let mean = eval::replay::mean_action(rt.stats()).unwrap();
+    let r = eval::replay::replay_episode(&mut rt, mean, &episode, "train", 8).unwrap();
     let (p, mean) = (r.policy.max, r.mean.max);
     for (j, e) in p.iter().take(5).enumerate() {
         assert!(*e < 0.5, "J{} {e:.2} deg (replay {r:?})", j + 1);

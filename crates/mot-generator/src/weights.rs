@@ -130,16 +130,6 @@ impl Loader<'_> {
     }
 }
 
-fn transpose2(data: &[f32], rows: usize, cols: usize) -> Vec<f32> {
-    let mut out = vec![0.0; data.len()];
-    for r in 0..rows {
-        for c in 0..cols {
-            out[c * rows + r] = data[r * cols + c];
-        }
-    }
-    out
-}
-
 impl ModuleMapper for Loader<'_> {
     fn enter_module(&mut self, name: &str, container_type: &str) {
         self.path.push(name.to_string());
@@ -168,7 +158,7 @@ impl ModuleMapper for Loader<'_> {
             self.problems.push(format!("{key}: file has shape {shape:?}, the model needs {expected:?}"));
             return Param::from_mapped_value(id, tensor, mapper);
         }
-        let values = if linear { transpose2(data, shape[0], shape[1]) } else { data.clone() };
+        let values = if linear { tensor_values::transposed(data, shape[0], shape[1]) } else { data.clone() };
         let grad = tensor.is_require_grad();
         let mut fresh = Tensor::<D>::from_data(TensorData::new(values, ours), &tensor.device());
         if grad {
@@ -264,7 +254,7 @@ impl ModuleVisitor for Collector {
             }
         };
         if linear {
-            self.out.insert(key, (vec![dims[1], dims[0]], transpose2(&data, dims[0], dims[1])));
+            self.out.insert(key, (vec![dims[1], dims[0]], tensor_values::transposed(&data, dims[0], dims[1])));
         } else {
             self.out.insert(key, (dims, data));
         }

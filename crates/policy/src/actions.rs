@@ -16,6 +16,9 @@
 //!   [`ActionEncoding::Relative`]): arm targets that cannot drift over re-plans, and a
 //!   gripper whose "close a little more from here" does not need the absolute opening to a
 //!   hundredth of a millimetre.
+//! - [`ActionEncoding::RelativeArm`]: the arm joints relative (as [`ActionEncoding::Relative`]),
+//!   the gripper absolute (normalized, as [`ActionEncoding::Absolute`]): RDP's encoding, whose
+//!   relative actions leave the gripper width absolute.
 //! - [`ActionEncoding::RelativeGripperLog`]: as [`ActionEncoding::RelativeGripper`] with the
 //!   gripper's offset `d = a - q_t0` companded, `sign(d) ln(1 + |d| / knee) / scale` (the
 //!   mu-law shape of audio codecs): resolution is finest where a held grip lives (tenths of a
@@ -73,6 +76,12 @@ pub enum ActionEncoding {
         /// The gripper's scale, m.
         scale: f32,
     },
+    /// J1..J6 as `(a - q_t0) / scale`; the gripper normalized with the dataset's action
+    /// statistics.
+    RelativeArm {
+        /// Per arm joint (J1..J6), rad.
+        scale: Vec<f32>,
+    },
     /// J1..J6 normalized with the dataset's action statistics; the gripper's offset
     /// `d = a - q_t0` as `sign(d) ln(1 + |d| / knee) / scale`.
     RelativeGripperLog {
@@ -90,6 +99,7 @@ impl ActionEncoding {
             ActionEncoding::Absolute => "absolute",
             ActionEncoding::Relative { .. } => "relative",
             ActionEncoding::RelativeGripper { .. } => "relative_gripper",
+            ActionEncoding::RelativeArm { .. } => "relative_arm",
             ActionEncoding::RelativeGripperLog { .. } => "relative_gripper_log",
         }
     }
@@ -133,6 +143,18 @@ impl ActionEncoding {
         }
     }
 
+    /// A [`ActionEncoding::RelativeArm`] encoding with the arm's scales of
+    /// [`ActionEncoding::fit_relative`] on the same offsets.
+    pub fn fit_relative_arm<'a>(offsets: impl IntoIterator<Item = &'a [f32]>) -> Self {
+        match Self::fit_relative(offsets) {
+            ActionEncoding::Relative { mut scale } => {
+                scale.truncate(N_JOINTS - 1);
+                ActionEncoding::RelativeArm { scale }
+            }
+            other => other,
+        }
+    }
+
     /// Whether decoding needs the joints observed at the chunk's start.
     pub fn reads_joints(&self) -> bool {
         !matches!(self, ActionEncoding::Absolute)
@@ -148,6 +170,14 @@ impl ActionEncoding {
         if let ActionEncoding::Relative { scale } = self {
             if scale.len() != N_JOINTS {
                 return Err(ActionError::Length { what: "relative action scale", got: scale.len() });
+            }
+            if let Some((index, &value)) = scale.iter().enumerate().find(|(_, s)| !(s.is_finite() && **s > 0.0)) {
+                return Err(ActionError::Scale { index, value });
+            }
+        }
+        if let ActionEncoding::RelativeArm { scale } = self {
+            if scale.len() != N_JOINTS - 1 {
+                return Err(ActionError::Length { what: "relative arm scale", got: scale.len() });
             }
             if let Some((index, &value)) = scale.iter().enumerate().find(|(_, s)| !(s.is_finite() && **s > 0.0)) {
                 return Err(ActionError::Scale { index, value });
@@ -200,6 +230,17 @@ impl ActionEncoding {
                 }
                 Ok(())
             }
+            ActionEncoding::RelativeArm { scale } => {
+                let arms: Vec<f32> = values
+                    .chunks(N_JOINTS)
+                    .flat_map(|a| a.iter().zip(q0).zip(scale).map(|((x, q), s)| (x - q) / s))
+                    .collect();
+                stats.normalize(Quantity::Actions, values).map_err(ActionError::Stats)?;
+                for (a, arm) in values.chunks_mut(N_JOINTS).zip(arms.chunks(N_JOINTS - 1)) {
+                    a[..N_JOINTS - 1].copy_from_slice(arm);
+                }
+                Ok(())
+            }
             ActionEncoding::RelativeGripper { .. } | ActionEncoding::RelativeGripperLog { .. } => {
                 let grips: Vec<f32> =
                     values.chunks(N_JOINTS).map(|a| self.gripper_encode(a[N_JOINTS - 1] - q0[N_JOINTS - 1])).collect();
@@ -222,6 +263,17 @@ impl ActionEncoding {
                     for ((x, q), s) in a.iter_mut().zip(q0).zip(scale) {
                         *x = *x * s + q;
                     }
+                }
+                Ok(())
+            }
+            ActionEncoding::RelativeArm { scale } => {
+                let arms: Vec<f32> = values
+                    .chunks(N_JOINTS)
+                    .flat_map(|a| a.iter().zip(q0).zip(scale).map(|((x, q), s)| x * s + q))
+                    .collect();
+                stats.denormalize(Quantity::Actions, values).map_err(ActionError::Stats)?;
+                for (a, arm) in values.chunks_mut(N_JOINTS).zip(arms.chunks(N_JOINTS - 1)) {
+                    a[..N_JOINTS - 1].copy_from_slice(arm);
                 }
                 Ok(())
             }
@@ -268,6 +320,30 @@ mod tests {
         for (a, b) in v.iter().zip(&truth) {
             assert!((a - b).abs() < 1e-5, "{a} {b}");
         }
+    }
+
+    #[test]
+    fn relative_arm_chunks_move_the_arm_relative_and_keep_the_gripper_absolute() {
+        let stats = stats();
+        let q0 = [0.1, 0.5, -0.4, 0.0, 0.3, -0.2, 0.04];
+        let offsets: Vec<[f32; 7]> = vec![[0.01, -0.02, 0.0, 0.0, 0.02, 0.1, 0.002]; 3];
+        let enc = ActionEncoding::fit_relative_arm(offsets.iter().map(|o| o.as_slice()));
+        let ActionEncoding::RelativeArm { scale } = &enc else { unreachable!() };
+        assert_eq!(scale.len(), 6, "one scale per arm joint");
+        assert!((scale[0] - 0.01).abs() < 1e-7);
+        let truth: Vec<f32> = q0.iter().zip(&offsets[0]).map(|(q, o)| q + o).collect();
+        let mut v = truth.clone();
+        enc.encode(&stats, &mut v, &q0).unwrap();
+        assert!((v[0] - 1.0).abs() < 1e-5, "J1 one scale from the observed joint: {v:?}");
+        let mut grip = truth.clone();
+        stats.normalize(Quantity::Actions, &mut grip).unwrap();
+        assert_eq!(v[6], grip[6], "the gripper is the normalized absolute width");
+        enc.decode(&stats, &mut v, &q0).unwrap();
+        for (a, b) in v.iter().zip(&truth) {
+            assert!((a - b).abs() < 1e-5, "{a} {b}");
+        }
+        let bad = ActionEncoding::RelativeArm { scale: vec![0.01; 7] };
+        assert!(bad.encode(&stats, &mut truth.clone(), &q0).is_err(), "seven arm scales are refused");
     }
 
     #[test]

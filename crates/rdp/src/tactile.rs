@@ -12,6 +12,7 @@
 //! [`TactileInput::Wrench`]. The normal flow component and the 35 x 20 x 3 force field have no RDP
 //! counterpart: feeding them would be a deviation.
 
+use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
 use crate::RdpError;
@@ -178,11 +179,59 @@ impl RangeNormalizer {
             *v = if a == 0.0 { self.min[d] } else { (*v - b) / a };
         }
     }
+
+    /// [`RangeNormalizer::apply`] on a tensor whose last dimension is the width, on its device.
+    pub fn apply_tensor<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        let (a, b): (Vec<f32>, Vec<f32>) = (0..self.min.len()).map(|d| self.scale(d)).unzip();
+        affine(x, &a, &b)
+    }
+
+    /// [`RangeNormalizer::invert`] on a tensor whose last dimension is the width, on its device.
+    pub fn invert_tensor<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
+        let (a, b): (Vec<f32>, Vec<f32>) = (0..self.min.len())
+            .map(|d| match self.scale(d) {
+                (0.0, _) => (0.0, self.min[d]),
+                (a, b) => (1.0 / a, -b / a),
+            })
+            .unzip();
+        affine(x, &a, &b)
+    }
+}
+
+/// `x * a + b` with `a` and `b` along the last dimension.
+fn affine<const D: usize>(x: Tensor<D>, a: &[f32], b: &[f32]) -> Tensor<D> {
+    let device = x.device();
+    let mut dims = [1usize; D];
+    dims[D - 1] = a.len();
+    let row = |v: &[f32]| Tensor::<1>::from_floats(v, &device).reshape(dims);
+    x * row(a) + row(b)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_range_normalizer_on_tensors_matches_it_on_slices() {
+        let rows = vec![vec![0.0f32, 2.0, 5.0], vec![4.0, -2.0, 5.0], vec![1.0, 0.5, 5.0]];
+        let r = RangeNormalizer::fit(&rows).unwrap();
+        let x: Vec<f32> = rows.concat();
+        let mut want = x.clone();
+        r.apply(&mut want);
+        let device = burn::tensor::Device::flex();
+        let t = Tensor::<3>::from_data(burn::tensor::TensorData::new(x.clone(), [1, 3, 3]), &device);
+        let got = r.apply_tensor(t).into_data().convert::<f32>().try_into_vec::<f32>().unwrap();
+        let back =
+            r.invert_tensor(Tensor::<3>::from_data(burn::tensor::TensorData::new(got.clone(), [1, 3, 3]), &device));
+        let back = back.into_data().convert::<f32>().try_into_vec::<f32>().unwrap();
+        let mut inverted = got.clone();
+        r.invert(&mut inverted);
+        for i in 0..9 {
+            assert!((got[i] - want[i]).abs() < 1e-6, "apply {i}: {} against {}", got[i], want[i]);
+            assert!((back[i] - inverted[i]).abs() < 1e-5, "invert {i}: {} against {}", back[i], inverted[i]);
+        }
+        assert_eq!(back[2], 5.0, "a constant dimension comes back as its value");
+    }
 
     #[test]
     fn the_pca_finds_the_planted_axes_in_order() {

@@ -36,17 +36,6 @@ fn host<const D: usize>(t: Tensor<D>, name: &str) -> Result<(Vec<usize>, Vec<f32
     Ok((shape, values))
 }
 
-/// `[rows, cols]` row-major transposed.
-fn transpose(v: &[f32], rows: usize, cols: usize) -> Vec<f32> {
-    let mut out = vec![0.0; v.len()];
-    for r in 0..rows {
-        for c in 0..cols {
-            out[c * rows + r] = v[r * cols + c];
-        }
-    }
-    out
-}
-
 struct Writer(Vec<NamedTensor>);
 
 impl Writer {
@@ -66,7 +55,7 @@ impl Writer {
 
     fn linear(&mut self, prefix: &str, l: &Linear) -> Result<(), RdpError> {
         let (s, v) = host(l.weight.val(), prefix)?;
-        self.put(&format!("{prefix}.weight"), vec![s[1], s[0]], transpose(&v, s[0], s[1]));
+        self.put(&format!("{prefix}.weight"), vec![s[1], s[0]], tensor_values::transposed(&v, s[0], s[1]));
         if let Some(b) = &l.bias {
             let (s, v) = host(b.val(), prefix)?;
             self.put(&format!("{prefix}.bias"), s, v);
@@ -100,7 +89,7 @@ impl Tokenizer {
             for g in gates(gru) {
                 let l = if pick { &g.input_transform } else { &g.hidden_transform };
                 let (s, v) = host(l.weight.val(), "decoder.rnn")?;
-                weight.extend(transpose(&v, s[0], s[1]));
+                weight.extend(tensor_values::transposed(&v, s[0], s[1]));
                 (rows, cols) = (rows + s[1], s[0]);
                 match &l.bias {
                     Some(b) => bias.extend(host(b.val(), "decoder.rnn")?.1),
@@ -161,7 +150,9 @@ impl Tokenizer {
         };
         let linear = |l: &mut Linear, w: &[f32], rows: usize, cols: usize, bias: Option<&[f32]>| {
             // Reference [rows = out, cols = in] -> burn [in, out].
-            l.weight = Param::from_tensor(tensor(&transpose(w, rows, cols), &[cols, rows]).reshape([cols, rows]));
+            l.weight = Param::from_tensor(
+                tensor(&tensor_values::transposed(w, rows, cols), &[cols, rows]).reshape([cols, rows]),
+            );
             if let (Some(b), true) = (bias, l.bias.is_some()) {
                 l.bias = Some(Param::from_tensor(tensor(b, &[b.len()])));
             }

@@ -36,6 +36,22 @@ pub fn f32_values(dtype: Dtype, data: &[u8]) -> Option<Vec<f32>> {
     (dtype == Dtype::F32).then(|| float_values(dtype, data)).flatten()
 }
 
+/// A row-major `[rows, cols]` matrix transposed to `[cols, rows]`: how a linear layer's weight
+/// goes between burn's `[in, out]` and PyTorch's `[out, in]`.
+///
+/// ```
+/// assert_eq!(tensor_values::transposed(&[1.0, 2.0, 3.0, 4.0, 5.0, 6.0], 2, 3), vec![1.0, 4.0, 2.0, 5.0, 3.0, 6.0]);
+/// ```
+pub fn transposed(values: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut out = vec![0.0; values.len()];
+    for r in 0..rows {
+        for c in 0..cols {
+            out[c * rows + r] = values[r * cols + c];
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

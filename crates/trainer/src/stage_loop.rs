@@ -7,6 +7,7 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
+use burn::optim::GradientsParams;
 use checkpoint::CheckpointSet;
 use serde::Serialize;
 use serde::de::DeserializeOwned;
@@ -115,6 +116,37 @@ pub(crate) struct StepMetrics {
     pub message: String,
 }
 
+/// The model a stage trains. An optimizer step moves it out and back in
+/// ([`Trained::update`], [`Trained::optimize`]); a step that fails ends the run, so between
+/// steps it is always there.
+pub(crate) struct Trained<M>(Option<M>);
+
+impl<M: burn::module::Module> Trained<M> {
+    const BACK: &'static str = "a failed step ends the run, so the model is back after every step";
+
+    pub(crate) fn new(model: M) -> Self {
+        Self(Some(model))
+    }
+
+    /// The model.
+    pub(crate) fn get(&self) -> &M {
+        self.0.as_ref().expect(Self::BACK)
+    }
+
+    /// Replaces the model by what `f` makes of it, and returns `f`'s other output.
+    pub(crate) fn update<R, E>(&mut self, f: impl FnOnce(M) -> Result<(M, R), E>) -> Result<R, E> {
+        let (model, out) = f(self.0.take().expect(Self::BACK))?;
+        self.0 = Some(model);
+        Ok(out)
+    }
+
+    /// One step of `optim` at `lr` with `grads`.
+    pub(crate) fn optimize(&mut self, optim: &mut burn::optim::ModuleOptimizer, lr: f64, grads: GradientsParams) {
+        let model = self.0.take().expect(Self::BACK);
+        self.0 = Some(optim.step(lr, model, grads));
+    }
+}
+
 /// What differs between stages.
 pub(crate) trait Stage {
     /// One optimizer step at `step` (of epoch `epoch`) on the training samples `batch`
@@ -162,8 +194,9 @@ impl Schedule {
 pub(crate) struct Outcome {
     /// Steps done in total.
     pub steps: u64,
-    /// The last checkpoint (rank 0; a resumed run's own checkpoint where no step was taken).
-    pub checkpoint: Option<PathBuf>,
+    /// The last checkpoint (a resumed run's own where no step was taken); on the other ranks,
+    /// the folder rank 0 saves it to.
+    pub checkpoint: PathBuf,
     /// Mean training throughput of this invocation, samples/s (0 without steps).
     pub samples_per_s: f64,
 }
@@ -182,6 +215,7 @@ pub(crate) fn run(
     label: &'static str,
 ) -> Result<Outcome, TrainError> {
     let (mut train_log, mut eval_log) = logs;
+    let start = step;
     let (steps_per_epoch, total) = (sched.steps_per_epoch(), sched.total());
     if let (0, Some(log)) = (step, eval_log.as_mut()) {
         log.write(&stage.evaluate(0)?)?;
@@ -239,5 +273,9 @@ pub(crate) fn run(
         last_ckpt = Some(stage.save(step)?);
     }
     let samples_per_s = if train_time > 0.0 { trained as f64 / train_time } else { 0.0 };
-    Ok(Outcome { steps: step, checkpoint: last_ckpt, samples_per_s })
+    let checkpoint = match last_ckpt {
+        Some(dir) if folder.root || step == start => dir,
+        _ => folder.ckpts.dir_for(step),
+    };
+    Ok(Outcome { steps: step, checkpoint, samples_per_s })
 }

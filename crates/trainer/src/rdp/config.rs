@@ -11,8 +11,9 @@ use crate::stage2::{Stage2Config, Stage2Data};
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RdpModel {
-    /// The action encoding (`absolute`, `relative`, `relative_gripper`, `relative_gripper_log`,
-    /// as Stage 2's `model.actions`), relative to the joints at "now".
+    /// The action encoding (`absolute`, `relative`, `relative_arm`, `relative_gripper`,
+    /// `relative_gripper_log`, as Stage 2's `model.actions`), relative to the joints at "now";
+    /// RDP's own is `relative_arm` (the arm relative, the gripper width absolute).
     pub actions: String,
     /// The knee of `relative_gripper_log`, mm.
     pub gripper_knee_mm: f32,
@@ -109,7 +110,7 @@ impl RdpConfig {
             preset: "paper".into(),
             data: s2.data,
             model: RdpModel {
-                actions: "relative".into(),
+                actions: "relative_arm".into(),
                 gripper_knee_mm: 0.5,
                 tactile: "flow_pca".into(),
                 pca_components: 15,

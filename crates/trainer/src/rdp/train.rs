@@ -24,7 +24,7 @@ use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
 use crate::precision::Precision;
 use crate::run::{RunOptions, rayon_pool, resume};
-use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics};
+use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics, Trained};
 use crate::stage1::data::{episode_files, split_by_task};
 use crate::stage2::encode::VideoSource;
 use crate::stage2::{FrozenStage1, episode_latents, fit_actions_named};
@@ -110,7 +110,10 @@ fn fit_spec(
         TactileInput::Wrench => 12,
         TactileInput::FlowPca => 2 * cfg.model.pca_components,
     };
-    let video_dims = data.episodes().first().map(|e| e.video_dims).unwrap_or_default();
+    let video_dims = data.episodes().first().map(|e| e.video_dims).ok_or_else(|| TrainError::Data {
+        what: cfg.data.dir.clone(),
+        detail: "no episodes to size the camera input from".into(),
+    })?;
     let sizes = match cfg.model.unet.as_str() {
         "cpu" => rdp::RdpConfig::cpu(7, tactile_dim, 2, 7 + tactile_dim),
         "paper" => rdp::RdpConfig::paper(7, tactile_dim, 2, 7 + tactile_dim),
@@ -167,53 +170,68 @@ struct Common<'a> {
 }
 
 /// One optimizer step of `model` on `loss` over the shards of `workers`, summed over the ranks
-/// of the job, at `(learning rate, gradient-norm clip)`; returns the updated model, the loss
-/// terms and the gradient norm.
-fn optimizer_step<M, F>(
+/// of the job, at `(learning rate, gradient-norm clip)`; returns the updated model, the
+/// `TERMS` loss terms `loss` gives and the gradient norm.
+fn optimizer_step<const TERMS: usize, M, F>(
     folder: &RunFolder,
     workers: &Workers,
-    model: M,
+    model: &mut Trained<M>,
     optim: &mut ModuleOptimizer,
     n: usize,
     (lr, max_grad_norm): (f64, f32),
     loss: F,
-) -> Result<(M, Vec<f64>, f32), TrainError>
+) -> Result<([f64; TERMS], f32), TrainError>
 where
     M: Module + Clone + Send + Sync,
-    F: Fn(&M, std::ops::Range<usize>) -> Result<(Tensor<1>, Vec<f64>), TrainError> + Sync,
+    F: Fn(&M, std::ops::Range<usize>) -> Result<(Tensor<1>, [f64; TERMS]), TrainError> + Sync,
 {
     let world = folder.world;
     let mine = crate::distributed::rank_rows(n, world.rank(), world.size());
     let (grads, shards) = match mine.is_empty() {
         true => (GradientsParams::new(), Vec::new()),
-        false => workers.gradients(&model, mine.len(), Precision::F32, |replica, rows| {
+        false => workers.gradients(model.get(), mine.len(), Precision::F32, |replica, rows| {
             let rows = mine.start + rows.start..mine.start + rows.end;
             let share = rows.len() as f64 / n as f64;
             let (l, terms) = loss(replica, rows)?;
-            Ok::<_, TrainError>((l.mul_scalar(share), terms.into_iter().map(|t| t * share).collect::<Vec<_>>()))
+            Ok::<_, TrainError>((l.mul_scalar(share), terms.map(|t| t * share)))
         })?,
     };
-    let mut terms = shards.into_iter().fold(Vec::new(), |mut acc: Vec<f64>, t| {
-        acc.resize(t.len().max(acc.len()), 0.0);
+    let mut terms = shards.into_iter().fold([0f64; TERMS], |mut acc, t| {
         acc.iter_mut().zip(t).for_each(|(a, v)| *a += v);
         acc
     });
-    let width = world_width(folder, terms.len())?;
-    terms.resize(width, 0.0);
     world.all_reduce_sum_f64("the rdp loss all-reduce", &mut terms)?;
-    let mut grads = crate::distributed::all_reduce_gradients(&model, grads, world)?;
-    let grad_norm = clip_global_norm(&model, &mut grads, max_grad_norm);
-    Ok((optim.step(lr, model, grads), terms, grad_norm))
+    let mut grads = crate::distributed::all_reduce_gradients(model.get(), grads, world)?;
+    let grad_norm = clip_global_norm(model.get(), &mut grads, max_grad_norm);
+    model.optimize(optim, lr, grads);
+    Ok((terms, grad_norm))
 }
 
-/// The number of loss terms, agreed between the ranks (an idle rank has none).
-fn world_width(folder: &RunFolder, mine: usize) -> Result<usize, TrainError> {
-    let mut w = [mine as f64];
-    if folder.world.size() > 1 {
-        folder.world.all_reduce_sum_f64("the rdp term count", &mut w)?;
-        return Ok((w[0] / folder.world.size() as f64).ceil().max(mine as f64) as usize);
+/// Sums of the absolute physical errors of `predicted` against `truth` (both `[B, T, 7]` in the
+/// action encoding): the arm's over J1..J6 in degrees and the gripper's in millimetres, and the
+/// number of actions. Every encoding adds the joints at "now" after scaling, so decoding both
+/// relative to zero gives their difference exactly.
+fn physical_error_sums(
+    c: &Common,
+    spec: &RdpSpec,
+    predicted: Tensor<3>,
+    truth: Tensor<3>,
+) -> Result<[f64; 3], TrainError> {
+    let decode = |t: Tensor<3>| -> Result<Vec<f32>, TrainError> {
+        let mut v = crate::host_values(t, "rdp actions")?;
+        let zero = [0f32; 7];
+        for row in v.chunks_mut(7) {
+            spec.actions.decode(&c.stats, row, &zero).map_err(crate::caused("rdp actions"))?;
+        }
+        Ok(v)
+    };
+    let (p, t) = (decode(predicted)?, decode(truth)?);
+    let mut sums = [0f64, 0.0, (p.len() / 7) as f64];
+    for (a, b) in p.chunks(7).zip(t.chunks(7)) {
+        sums[0] += (0..6).map(|j| f64::from((a[j] - b[j]).abs()).to_degrees()).sum::<f64>() / 6.0;
+        sums[1] += f64::from((a[6] - b[6]).abs()) * 1000.0;
     }
-    Ok(mine)
+    Ok(sums)
 }
 
 /// The tokenizer's part of the shared loop.
@@ -222,7 +240,7 @@ struct TokenizerRun<'a> {
     folder: &'a RunFolder,
     spec: &'a RdpSpec,
     workers: Workers,
-    model: Option<Tokenizer>,
+    model: Trained<Tokenizer>,
     optim: ModuleOptimizer,
     sched: Schedule,
 }
@@ -237,11 +255,10 @@ impl Stage for TokenizerRun<'_> {
             normals(&mut rng(self.c.cfg.seed, step, b"rdp-at"), [idx.len(), t.embed_channels, t.latent_steps()], &ad);
         let l = &self.c.cfg.tokenizer;
         let lr = l.optim.lr_at(step, self.sched.total());
-        let model = self.model.take().expect("the model is put back after every step");
-        let (model, terms, grad_norm) = optimizer_step(
+        let (terms, grad_norm) = optimizer_step(
             self.folder,
             &self.workers,
-            model,
+            &mut self.model,
             &mut self.optim,
             idx.len(),
             (lr, l.optim.max_grad_norm),
@@ -249,11 +266,10 @@ impl Stage for TokenizerRun<'_> {
                 let r = b.rows(rows.clone());
                 let out = m.loss_with(r.actions, r.tactile, eps.clone().narrow(0, rows.start, rows.len()));
                 let v = |x: &Tensor<1>| f64::from(x.clone().into_scalar::<f32>());
-                let terms = vec![v(&out.total), v(&out.l1), v(&out.kl)];
+                let terms = [v(&out.total), v(&out.l1), v(&out.kl)];
                 Ok((out.total, terms))
             },
         )?;
-        self.model = Some(model);
         let row = vec![
             ("loss".into(), terms[0]),
             ("l1".into(), terms[1]),
@@ -265,21 +281,31 @@ impl Stage for TokenizerRun<'_> {
     }
 
     fn evaluate(&mut self, step: u64) -> Result<Row, TrainError> {
-        let model = self.model.as_ref().expect("the model is put back after every step").valid();
-        let (mut l1, mut mse) = (0.0, 0.0);
+        let model = self.model.get().valid();
+        let (mut l1, mut mse, mut phys) = (0.0, 0.0, [0f64; 3]);
         for chunk in self.c.eval.chunks(64) {
             let b = self.c.data.batch(chunk, false, &self.c.device);
-            let d = model.reconstruct(b.actions.clone(), b.tactile) - b.actions;
+            let recon = model.reconstruct(b.actions.clone(), b.tactile);
+            let s = physical_error_sums(self.c, self.spec, recon.clone(), b.actions.clone())?;
+            phys.iter_mut().zip(s).for_each(|(a, v)| *a += v);
+            let d = recon - b.actions;
             let n = chunk.len() as f64;
             l1 += n * f64::from(d.clone().abs().mean().into_scalar::<f32>());
             mse += n * f64::from(d.powi_scalar(2).mean().into_scalar::<f32>());
         }
         let n = self.c.eval.len().max(1) as f64;
-        Ok(vec![("step".into(), step as f64), ("l1".into(), l1 / n), ("mse".into(), mse / n)])
+        let a = phys[2].max(1.0);
+        Ok(vec![
+            ("step".into(), step as f64),
+            ("l1".into(), l1 / n),
+            ("mse".into(), mse / n),
+            ("arm_deg".into(), phys[0] / a),
+            ("gripper_mm".into(), phys[1] / a),
+        ])
     }
 
     fn save(&mut self, step: u64) -> Result<PathBuf, TrainError> {
-        let model = self.model.as_ref().expect("the model is put back after every step");
+        let model = self.model.get();
         let mut info = CheckpointInfo::new("rdp_tokenizer", step, step / self.sched.steps_per_epoch());
         info.extra =
             serde_json::json!({ EXTRA_KEY: self.spec, "split": self.c.split, "total_steps": self.sched.total() });
@@ -306,15 +332,11 @@ struct Frozen<'a> {
 
 impl Frozen<'_> {
     /// The range-normalized posterior samples `[B, T', C]` of a batch's chunks (the frozen
-    /// tokenizer on the plain device), drawn with `eps`; `None`: the posterior means.
-    fn latents(&self, b: &RdpBatch, eps: Option<Tensor<3>>, device: &Device) -> Result<Tensor<3>, TrainError> {
-        let actions = Tensor::<3>::from_data(b.actions.to_data(), &self.c.device);
-        let post = self.tokenizer.encode(actions);
-        let z = match eps {
-            Some(e) => post.sample_with(Tensor::from_data(e.to_data(), &self.c.device)),
-            None => post.mean,
-        };
-        normalized_latents(z, &self.spec.latent_range, device)
+    /// tokenizer on the plain device, the batch's chunks taken off the autodiff graph), drawn
+    /// with `eps` (on the plain device).
+    fn latents(&self, b: &RdpBatch, eps: Tensor<3>) -> Tensor<3> {
+        let post = self.tokenizer.encode(b.actions.clone().without_autodiff());
+        self.spec.latent_range.apply_tensor(post.sample_with(eps).swap_dims(1, 2))
     }
 
     /// The noise MSE of `model` on the batch `b` with the draws of `counter`.
@@ -322,8 +344,8 @@ impl Frozen<'_> {
         let (n, device) = (b.len(), b.actions.device());
         let t = &self.spec.tokenizer;
         let mut r = rng(self.c.cfg.seed, counter, b"rdp-ldp");
-        let eps = normals(&mut r, [n, t.embed_channels, t.latent_steps()], &device);
-        let latents = self.latents(b, Some(eps), &device)?;
+        let eps = normals(&mut r, [n, t.embed_channels, t.latent_steps()], &self.c.device);
+        let latents = self.latents(b, eps);
         let noise = normals(&mut r, latents.dims(), &device);
         let steps: Vec<usize> = (0..n).map(|_| r.random_range(0..self.spec.ldp.train_steps)).collect();
         let cond = model.condition(&b.images, b.low_dim.clone()).map_err(model_error("rdp condition"))?;
@@ -337,27 +359,9 @@ impl Frozen<'_> {
         let (ls, lc) = (self.spec.ldp.latent_steps, self.spec.ldp.latent_channels);
         let noise = normals(&mut rng(self.c.cfg.seed, counter, b"rdp-gen"), [b.len(), ls, lc], &device);
         let cond = model.condition(&b.images, b.low_dim.clone()).map_err(model_error("rdp condition"))?;
-        let z = model.sample(noise, cond);
-        let z = denormalized_latents(z, &self.spec.latent_range, &device)?;
+        let z = self.spec.latent_range.invert_tensor(model.sample(noise, cond)).swap_dims(1, 2);
         Ok(self.tokenizer.decode(self.tokenizer.code(z), b.tactile.clone()))
     }
-}
-
-/// `z` `[B, C, T']` range-normalized per channel, as `[B, T', C]` on `device`.
-fn normalized_latents(z: Tensor<3>, range: &RangeNormalizer, device: &Device) -> Result<Tensor<3>, TrainError> {
-    let z = z.swap_dims(1, 2);
-    let dims = z.dims();
-    let mut v = crate::host_values(z, "rdp latents")?;
-    range.apply(&mut v);
-    Ok(Tensor::from_data(TensorData::new(v, dims), device))
-}
-
-/// The inverse of [`normalized_latents`]: `[B, T', C]` to the tokenizer's `[B, C, T']`.
-fn denormalized_latents(z: Tensor<3>, range: &RangeNormalizer, device: &Device) -> Result<Tensor<3>, TrainError> {
-    let dims = z.dims();
-    let mut v = crate::host_values(z, "rdp latents")?;
-    range.invert(&mut v);
-    Ok(Tensor::<3>::from_data(TensorData::new(v, dims), device).swap_dims(1, 2))
 }
 
 /// The latent policy's part of the shared loop.
@@ -366,7 +370,7 @@ struct LdpRun<'a> {
     folder: &'a RunFolder,
     tokenizer_bytes: Vec<u8>,
     workers: Workers,
-    model: Option<LatentDiffusionPolicy>,
+    model: Trained<LatentDiffusionPolicy>,
     ema: Ema<LatentDiffusionPolicy>,
     optim: ModuleOptimizer,
     sched: Schedule,
@@ -380,12 +384,11 @@ impl Stage for LdpRun<'_> {
         let b = c.data.batch(&idx, true, &ad);
         let l = &c.cfg.ldp;
         let lr = l.optim.lr_at(step, self.sched.total());
-        let model = self.model.take().expect("the model is put back after every step");
         let frozen = &self.frozen;
-        let (model, terms, grad_norm) = optimizer_step(
+        let (terms, grad_norm) = optimizer_step(
             self.folder,
             &self.workers,
-            model,
+            &mut self.model,
             &mut self.optim,
             idx.len(),
             (lr, l.optim.max_grad_norm),
@@ -394,11 +397,10 @@ impl Stage for LdpRun<'_> {
                 let sub = b.rows(rows.clone());
                 let loss = frozen.loss(m, &sub, step.wrapping_mul(1 << 20) + rows.start as u64)?;
                 let v = f64::from(loss.clone().into_scalar::<f32>());
-                Ok((loss, vec![v]))
+                Ok((loss, [v]))
             },
         )?;
-        self.ema.update(&model.valid(), step);
-        self.model = Some(model);
+        self.ema.update(&self.model.get().valid(), step);
         let row = vec![("loss".into(), terms[0]), ("lr".into(), lr), ("grad_norm".into(), f64::from(grad_norm))];
         Ok(StepMetrics { row, loss: terms[0], samples: idx.len(), message: format!("loss {:.4}", terms[0]) })
     }
@@ -407,7 +409,7 @@ impl Stage for LdpRun<'_> {
         let c = self.frozen.c;
         let model = self.ema.model();
         let lead = self.frozen.spec.lead;
-        let (mut mse, mut l1) = (0.0, 0.0);
+        let (mut mse, mut l1, mut phys) = (0.0, 0.0, [0f64; 3]);
         for (k, chunk) in c.eval.chunks(32).enumerate() {
             let b = c.data.batch(chunk, true, &c.device);
             let n = chunk.len() as f64;
@@ -415,15 +417,25 @@ impl Stage for LdpRun<'_> {
             mse += n * f64::from(self.frozen.loss(model, &b, counter)?.into_scalar::<f32>());
             let h = b.actions.dims()[1];
             let generated = self.frozen.generate(model, &b, counter)?.narrow(1, lead, h - lead);
-            l1 += n * f64::from((generated - b.actions.narrow(1, lead, h - lead)).abs().mean().into_scalar::<f32>());
+            let truth = b.actions.narrow(1, lead, h - lead);
+            let s = physical_error_sums(c, self.frozen.spec, generated.clone(), truth.clone())?;
+            phys.iter_mut().zip(s).for_each(|(a, v)| *a += v);
+            l1 += n * f64::from((generated - truth).abs().mean().into_scalar::<f32>());
         }
         let n = c.eval.len().max(1) as f64;
-        Ok(vec![("step".into(), step as f64), ("loss".into(), mse / n), ("action_l1".into(), l1 / n)])
+        let a = phys[2].max(1.0);
+        Ok(vec![
+            ("step".into(), step as f64),
+            ("loss".into(), mse / n),
+            ("action_l1".into(), l1 / n),
+            ("action_arm_deg".into(), phys[0] / a),
+            ("action_gripper_mm".into(), phys[1] / a),
+        ])
     }
 
     fn save(&mut self, step: u64) -> Result<PathBuf, TrainError> {
         let c = self.frozen.c;
-        let model = self.model.as_ref().expect("the model is put back after every step");
+        let model = self.model.get();
         let mut info = CheckpointInfo::new("rdp", step, step / self.sched.steps_per_epoch());
         info.extra = serde_json::json!({
             EXTRA_KEY: self.frozen.spec,
@@ -579,10 +591,13 @@ fn train_tokenizer(
         (model, optim, step) = resume(dir, model, optim)?;
     }
     let sched = schedule(l, c.train.len(), c.cfg.seed);
-    let logs =
-        folder.logs(&["step", "loss", "l1", "kl", "lr", "grad_norm", "samples_per_s"], &["step", "l1", "mse"], step)?;
+    let logs = folder.logs(
+        &["step", "loss", "l1", "kl", "lr", "grad_norm", "samples_per_s"],
+        &["step", "l1", "mse", "arm_deg", "gripper_mm"],
+        step,
+    )?;
     let workers = Workers::new(l.workers, l.threads)?;
-    let mut run = TokenizerRun { c, folder, spec, workers, model: Some(model), optim, sched };
+    let mut run = TokenizerRun { c, folder, spec, workers, model: Trained::new(model), optim, sched };
     let out = stage_loop::run(&mut run, folder, sched, step, logs, opts, "rdp tokenizer")?;
     let report = stage_report(folder, &out)?;
     if folder.root {
@@ -614,11 +629,14 @@ fn train_ldp(
     }
     let ema = Ema::new(averaged.unwrap_or_else(|| model.valid()), c.cfg.ema_decay)?;
     let sched = schedule(l, c.train.len(), c.cfg.seed ^ 0x1d9);
-    let logs =
-        folder.logs(&["step", "loss", "lr", "grad_norm", "samples_per_s"], &["step", "loss", "action_l1"], step)?;
+    let logs = folder.logs(
+        &["step", "loss", "lr", "grad_norm", "samples_per_s"],
+        &["step", "loss", "action_l1", "action_arm_deg", "action_gripper_mm"],
+        step,
+    )?;
     let workers = Workers::new(l.workers, l.threads)?;
     let frozen = Frozen { c, spec, tokenizer };
-    let mut run = LdpRun { frozen, folder, tokenizer_bytes, workers, model: Some(model), ema, optim, sched };
+    let mut run = LdpRun { frozen, folder, tokenizer_bytes, workers, model: Trained::new(model), ema, optim, sched };
     let out = stage_loop::run(&mut run, folder, sched, step, logs, opts, "rdp policy")?;
     let report = stage_report(folder, &out)?;
     if folder.root {
@@ -634,7 +652,7 @@ fn stage_report(folder: &RunFolder, out: &stage_loop::Outcome) -> Result<RdpStag
     };
     let strip = |r: &Row| r.iter().filter(|(k, _)| k != "step").cloned().collect();
     Ok(RdpStageReport {
-        checkpoint: out.checkpoint.clone().unwrap_or_else(|| folder.dir.join("checkpoints")),
+        checkpoint: out.checkpoint.clone(),
         steps: out.steps,
         initial: rows.first().map(strip).unwrap_or_default(),
         last: rows.last().map(strip).unwrap_or_default(),

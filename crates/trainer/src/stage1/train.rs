@@ -26,7 +26,7 @@ use crate::parallel::Workers;
 use crate::precision::{Precision, to_compute, to_f32};
 pub use crate::run::RunOptions;
 use crate::run::{progress_bar, rayon_pool, resume};
-use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics};
+use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics, Trained};
 use crate::{TrainError, config, init};
 
 /// Resolves a Stage 1 run folder to its latest checkpoint (or takes a checkpoint folder).
@@ -265,7 +265,7 @@ struct Stage1Run<'a> {
     data: TactileDataset,
     train_frames: Vec<usize>,
     eval_frames: Vec<usize>,
-    model: Option<SafAutoencoder>,
+    model: Trained<SafAutoencoder>,
     optim: ModuleOptimizer,
     last_eval: Option<EvalLoss>,
     split: Split,
@@ -283,22 +283,22 @@ impl Stage for Stage1Run<'_> {
         let mine = crate::distributed::rank_rows(idx.len(), world.rank(), world.size());
         let ad = self.device.clone().autodiff();
         let rows = self.data.batch(&idx[mine], &ad);
-        let model = self.model.take().expect("the model is put back after every step");
         let lr = self.cfg.optim.lr_at(step, self.sched.total());
-        let (model, out) = train_step(
-            world,
-            &self.workers,
-            &self.appearance[0],
-            self.precision,
-            model,
-            &mut self.optim,
-            rows,
-            idx.len(),
-            self.cfg.weights(),
-            self.cfg.optim.max_grad_norm,
-            lr,
-        )?;
-        self.model = Some(model);
+        let out = self.model.update(|model| {
+            train_step(
+                world,
+                &self.workers,
+                &self.appearance[0],
+                self.precision,
+                model,
+                &mut self.optim,
+                rows,
+                idx.len(),
+                self.cfg.weights(),
+                self.cfg.optim.max_grad_norm,
+                lr,
+            )
+        })?;
         let [loss, force, wrench, flow] = out.terms.map(f64::from);
         let row: Row = vec![
             ("epoch".into(), epoch as f64),
@@ -313,7 +313,7 @@ impl Stage for Stage1Run<'_> {
     }
 
     fn evaluate(&mut self, step: u64) -> Result<Row, TrainError> {
-        let model = self.model.as_ref().expect("the model is put back after every step");
+        let model = self.model.get();
         let e = held_out_loss(
             &model.valid(),
             &self.appearance[1],
@@ -327,7 +327,7 @@ impl Stage for Stage1Run<'_> {
     }
 
     fn save(&mut self, step: u64) -> Result<PathBuf, TrainError> {
-        let model = self.model.as_ref().expect("the model is put back after every step");
+        let model = self.model.get();
         let mut info = CheckpointInfo::new("stage1", step, step / self.sched.steps_per_epoch());
         info.extra = serde_json::json!({
             "split": self.split,
@@ -425,7 +425,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         data,
         train_frames,
         eval_frames,
-        model: Some(model),
+        model: Trained::new(model),
         optim,
         last_eval: None,
         split,
@@ -440,7 +440,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
         write_figures(&folder.dir)?;
         Ok(Stage1Report {
             run_dir: folder.dir.clone(),
-            checkpoint: out.checkpoint.clone().unwrap_or_default(),
+            checkpoint: out.checkpoint.clone(),
             steps: out.steps,
             frames: [run.train_frames.len(), held_frames.len()],
             evaluated_on: evaluated_on.into(),

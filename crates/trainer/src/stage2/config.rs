@@ -38,7 +38,8 @@ pub struct Stage2Model {
     pub text_len: usize,
     /// Action targets: `absolute` (normalized with the dataset statistics, the paper) or
     /// `relative` (to the joints at the chunk's start, scaled per component by the training
-    /// chunks' RMS offset; see `policy::actions`), `relative_gripper` (the arm absolute,
+    /// chunks' RMS offset; see `policy::actions`), `relative_arm` (the arm relative, the
+    /// gripper absolute: RDP's), `relative_gripper` (the arm absolute,
     /// the gripper relative) or `relative_gripper_log` (as `relative_gripper`, the gripper's
     /// offset companded with a knee of `gripper_knee_mm`).
     #[serde(default = "absolute")]

@@ -30,7 +30,7 @@ use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
 use crate::precision::Precision;
 use crate::run::{progress_bar, rayon_pool, resume};
-use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics};
+use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics, Trained};
 use crate::stage1::data::{episode_files, split_by_task};
 use crate::stage1::{RunOptions, Stage1Config, stage1_checkpoint};
 use crate::{TrainError, config, init};
@@ -412,6 +412,7 @@ pub(crate) fn fit_actions_named(
         "absolute" => ActionEncoding::Absolute,
         "relative" => ActionEncoding::fit_relative(offsets()?.iter().map(|o| o.as_slice())),
         "relative_gripper" => ActionEncoding::fit_relative_gripper(offsets()?.iter().map(|o| o.as_slice())),
+        "relative_arm" => ActionEncoding::fit_relative_arm(offsets()?.iter().map(|o| o.as_slice())),
         "relative_gripper_log" => {
             if !(knee_mm.is_finite() && knee_mm > 0.0) {
                 return Err(config::ConfigError::Invalid(format!(
@@ -423,7 +424,7 @@ pub(crate) fn fit_actions_named(
         }
         other => {
             return Err(config::ConfigError::Invalid(format!(
-                "model.actions {other:?}: expected absolute, relative, relative_gripper or relative_gripper_log"
+                "model.actions {other:?}: expected absolute, relative, relative_arm, relative_gripper or relative_gripper_log"
             ))
             .into());
         }
@@ -571,7 +572,7 @@ struct Stage2Run<'a> {
     decoder_eval: saf::network::FoldedDecoder,
     workers: Workers,
     precision: Precision,
-    model: Option<Stage2Model>,
+    model: Trained<Stage2Model>,
     optim: ModuleOptimizer,
     ema: Option<Ema<Stage2Model>>,
     sched: Schedule,
@@ -588,7 +589,7 @@ impl Stage2Run<'_> {
     fn policy(&self) -> Stage2Model {
         match &self.ema {
             Some(e) => e.model().clone(),
-            None => self.model.as_ref().expect("the model is put back after every step").valid(),
+            None => self.model.get().valid(),
         }
     }
 
@@ -612,7 +613,7 @@ impl Stage2Run<'_> {
     fn joint_gradients(&self, step: u64, batch: &[usize]) -> Result<(GradientsParams, Terms, usize), TrainError> {
         let (bs, accum) = (self.cfg.train.batch_size, self.cfg.train.grad_accumulation);
         let world = self.folder.world;
-        let model = self.model.as_ref().expect("the model is put back after every step");
+        let model = self.model.get();
         let mut acc = GradientsAccumulator::<Stage2Model>::new();
         let (mut sum, mut n_step) = (Terms::new(), 0usize);
         for (micro, chunk) in batch.chunks(bs).enumerate() {
@@ -656,14 +657,14 @@ impl Stage2Run<'_> {
         let (batch, noise) = self.batch(&idx, (step * u64::from(steps) + u64::from(j)) | (1 << 63));
         let n = batch.len();
         let mine = crate::distributed::rank_rows(n, world.rank(), world.size());
-        let model = self.model.take().expect("the model is put back after every step");
+        let model = self.model.get();
         let (grads, mut value) = match mine.is_empty() {
             true => (GradientsParams::new(), [0.0]),
             false => {
                 let share = mine.len() as f64 / n as f64;
                 let sub = (batch.rows(mine.clone()), noise.rows(mine));
                 let (g, v) =
-                    action_gradients(&self.workers, &model, &sub.0, &sub.1, self.variant, self.precision, share)?;
+                    action_gradients(&self.workers, model, &sub.0, &sub.1, self.variant, self.precision, share)?;
                 (g, [v * share])
             }
         };
@@ -671,9 +672,9 @@ impl Stage2Run<'_> {
         if !value[0].is_finite() {
             return Err(TrainError::Diverged { step, loss: value[0] as f32 });
         }
-        let mut grads = crate::distributed::all_reduce_gradients(&model, grads, world)?;
-        clip_global_norm(&model, &mut grads, self.cfg.optim.max_grad_norm);
-        self.model = Some(self.optim.step(lr, model, grads));
+        let mut grads = crate::distributed::all_reduce_gradients(model, grads, world)?;
+        clip_global_norm(model, &mut grads, self.cfg.optim.max_grad_norm);
+        self.model.optimize(&mut self.optim, lr, grads);
         Ok(value[0])
     }
 }
@@ -685,17 +686,16 @@ impl Stage for Stage2Run<'_> {
         if !mean_total.is_finite() {
             return Err(TrainError::Diverged { step, loss: mean_total as f32 });
         }
-        let model = self.model.take().expect("the model is put back after every step");
-        let grad_norm = clip_global_norm(&model, &mut grads, self.cfg.optim.max_grad_norm);
+        let grad_norm = clip_global_norm(self.model.get(), &mut grads, self.cfg.optim.max_grad_norm);
         let lr = self.cfg.optim.lr_at(step, self.sched.total());
-        self.model = Some(self.optim.step(lr, model, grads));
+        self.model.optimize(&mut self.optim, lr, grads);
         let steps = self.cfg.train.action_steps;
         let mut action_only = 0.0;
         for j in 0..steps {
             action_only += self.action_step(step, j, lr)? / f64::from(steps);
         }
         if let Some(e) = self.ema.as_mut() {
-            e.update(&self.model.as_ref().expect("the model is put back after every step").valid(), step);
+            e.update(&self.model.get().valid(), step);
         }
         let mean: Terms = sum.into_iter().map(|(k, v)| (k, v / n_step.max(1) as f64)).collect();
         let message = format!("loss {:.4} | action {:.4}", mean["total"], mean["action"]);
@@ -725,7 +725,7 @@ impl Stage for Stage2Run<'_> {
         info.extra = self.extra.clone();
         info.extra["total_steps"] = serde_json::json!(self.sched.total());
         let bytes = self.optim.into_bytes().map_err(crate::caused("optimizer state"))?;
-        let model = self.model.as_ref().expect("the model is put back after every step");
+        let model = self.model.get();
         let mut files: Vec<(&str, &[u8])> = self.files.iter().map(|(n, b)| (*n, b.as_slice())).collect();
         let raw;
         let keep = self.cfg.train.keep_checkpoints;
@@ -888,7 +888,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         decoder_eval,
         workers,
         precision,
-        model: Some(model),
+        model: Trained::new(model),
         optim,
         ema,
         sched,
@@ -906,7 +906,7 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         Ok(Stage2Report {
             variant: variant.name().into(),
             run_dir: folder.dir.clone(),
-            checkpoint: out.checkpoint.clone().unwrap_or_default(),
+            checkpoint: out.checkpoint.clone(),
             steps: out.steps,
             samples: [run.train_samples.len(), held_out.len()],
             evaluated_on: evaluated_on.into(),
