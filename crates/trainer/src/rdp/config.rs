@@ -146,7 +146,11 @@ impl RdpConfig {
             l.eval_every = 500;
             l.checkpoint_every = 1000;
         }
-        c.tokenizer.max_steps = 3000;
+        // 30,000 tokenizer steps (13 min here): held-out arm error 0.14 deg against 0.82 at
+        // 3000 (docs/policies.md row 58).
+        c.tokenizer.max_steps = 30_000;
+        c.tokenizer.eval_every = 2500;
+        c.tokenizer.checkpoint_every = 5000;
         c.ldp.max_steps = 6000;
         c.ldp.optim.lr = 3e-4;
         c.output_dir = "runs/sim/rdp".into();
