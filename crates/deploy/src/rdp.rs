@@ -15,6 +15,7 @@
 
 use std::collections::VecDeque;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
 
 use ::rdp::{LatentDiffusionPolicy, Tokenizer};
 use burn::tensor::{Device, Tensor, TensorData};
@@ -52,8 +53,8 @@ fn tactile(spec: &RdpSpec, stats: &DatasetStats, obs: &Observation) -> Result<Ve
 
 /// An RDP policy checkpoint, loaded.
 pub struct RdpPolicy {
-    spec: RdpSpec,
-    stats: DatasetStats,
+    spec: Arc<RdpSpec>,
+    stats: Arc<DatasetStats>,
     ldp: LatentDiffusionPolicy,
     tokenizer: Tokenizer,
     video: PooledUnshuffle,
@@ -96,8 +97,8 @@ impl RdpPolicy {
         let video = PooledUnshuffle::new(spec.video_pool)
             .ok_or_else(|| bad(&info, format!("video pool {} (expected 1, 2 or 4)", spec.video_pool)))?;
         Ok(Self {
-            stats: ck.stats.clone(),
-            spec,
+            stats: Arc::new(ck.stats.clone()),
+            spec: Arc::new(spec),
             ldp,
             tokenizer,
             video,
@@ -212,8 +213,8 @@ impl ChunkPolicy for RdpPolicy {
         let tactile: Vec<Vec<f32>> =
             (0..=before).rev().map(|lag| tactile(&self.spec, &self.stats, self.back(lag))).collect::<Result<_, _>>()?;
         let fast = RdpFast {
-            spec: self.spec.clone(),
-            stats: self.stats.clone(),
+            spec: Arc::clone(&self.spec),
+            stats: Arc::clone(&self.stats),
             tokenizer: self.tokenizer.clone(),
             code: code.clone(),
             tactile,
@@ -245,8 +246,8 @@ impl ChunkPolicy for RdpPolicy {
 /// actions are relative to.
 #[derive(Clone)]
 pub struct RdpFast {
-    spec: RdpSpec,
-    stats: DatasetStats,
+    spec: Arc<RdpSpec>,
+    stats: Arc<DatasetStats>,
     tokenizer: Tokenizer,
     code: Tensor<2>,
     /// The window's tactile frames up to the newest, oldest first.

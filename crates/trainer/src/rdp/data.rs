@@ -173,8 +173,9 @@ impl RdpDataset {
         (0..self.window.horizon as isize).map(move |k| (start + k).clamp(0, n - 1) as usize)
     }
 
-    /// The windows `indices` as tensors; `observations`: with the slow policy's inputs.
-    pub fn batch(&self, indices: &[usize], observations: bool, device: &Device) -> RdpBatch {
+    /// The windows `indices` as tensors; `observations`: with the slow policy's inputs. Errors
+    /// name the episode whose cached rows do not fit the window (a cache changed under the run).
+    pub fn batch(&self, indices: &[usize], observations: bool, device: &Device) -> Result<RdpBatch, TrainError> {
         let (b, h, d) = (indices.len(), self.window.horizon, self.tactile_dim);
         let (mut actions, mut tactile) = (Vec::with_capacity(b * h * 7), Vec::with_capacity(b * h * d));
         let to = self.window.obs_lags.len();
@@ -186,8 +187,10 @@ impl RdpDataset {
             let ep = &self.episodes[e];
             let (j, a) = &self.physical[e];
             let mut chunk: Vec<f32> = self.frames(e, now).flat_map(|f| a[f * 7..(f + 1) * 7].to_vec()).collect();
-            // `RdpDataset::with_actions` takes an encoding fitted or checked on these statistics.
-            self.actions.encode(&self.stats, &mut chunk, &j[now * 7..(now + 1) * 7]).expect("a whole chunk of actions");
+            let bad = |detail: String| TrainError::Data { what: format!("rdp window {i} (episode {e})"), detail };
+            self.actions
+                .encode(&self.stats, &mut chunk, &j[now * 7..(now + 1) * 7])
+                .map_err(|err| bad(format!("its action chunk: {err}")))?;
             actions.extend(chunk);
             for f in self.frames(e, now) {
                 tactile.extend_from_slice(&self.tactile[e][f * d..(f + 1) * d]);
@@ -197,9 +200,10 @@ impl RdpDataset {
             }
             for &lag in &self.window.obs_lags {
                 let f = now.saturating_sub(lag);
-                let video = ep.frame_video(f).expect("per-frame latents (checked by new)");
+                let video = ep.frame_video(f).ok_or_else(|| bad(format!("no video latent for frame {f}")))?;
                 let [c, hh, w2] = ep.video_dims;
-                let imgs = camera_images(video, [c, hh, w2], self.video_pool).expect("the cache's latent shape");
+                let imgs = camera_images(video, [c, hh, w2], self.video_pool)
+                    .map_err(|err| bad(format!("frame {f}'s camera latent: {err}")))?;
                 let s = 16 / self.video_pool;
                 image_hw = [hh * s, w2 / 2 * s];
                 for (v, img) in views.iter_mut().zip(imgs) {
@@ -217,27 +221,30 @@ impl RdpDataset {
             false => Vec::new(),
         };
         let l = if observations { 7 + d } else { 0 };
-        RdpBatch {
+        Ok(RdpBatch {
             actions: Tensor::from_data(TensorData::new(actions, [b, h, 7]), device),
             tactile: Tensor::from_data(TensorData::new(tactile, [b, h, d]), device),
             images,
             low_dim: Tensor::from_data(TensorData::new(low_dim, [b, if observations { to } else { 0 }, l]), device),
-        }
+        })
     }
 
     /// Per pad, the tangential flow of every `every`-th frame of `episodes` (the PCA's rows).
-    pub fn flow_rows(&self, episodes: &[usize], every: usize) -> [Vec<Vec<f32>>; 2] {
+    pub fn flow_rows(&self, episodes: &[usize], every: usize) -> Result<[Vec<Vec<f32>>; 2], TrainError> {
         let mut rows: [Vec<Vec<f32>>; 2] = [Vec::new(), Vec::new()];
         for &e in episodes {
             let ep = &self.episodes[e];
             for t in (0..ep.n).step_by(every.max(1)) {
-                let pads = policy::rdp::tangential_flow(ep.flow_at(t)).expect("the cache's flow field");
+                let pads = policy::rdp::tangential_flow(ep.flow_at(t)).map_err(|err| TrainError::Data {
+                    what: format!("rdp episode {e}, frame {t}"),
+                    detail: format!("its flow field: {err}"),
+                })?;
                 for (r, p) in rows.iter_mut().zip(pads) {
                     r.push(p);
                 }
             }
         }
-        rows
+        Ok(rows)
     }
 
     /// The raw (not range-normalized) tactile signal of every frame of `episodes`.

@@ -97,7 +97,7 @@ fn fit_spec(
         TactileInput::Wrench => (Vec::new(), "none"),
         TactileInput::FlowPca => {
             let (eps, on) = if held_eps.is_empty() { (train_eps, "training") } else { (held_eps, "held-out") };
-            let rows = data.flow_rows(eps, 2);
+            let rows = data.flow_rows(eps, 2)?;
             let k = cfg.model.pca_components;
             let fit = |r: &[Vec<f32>]| {
                 PcaEmbedding::fit(r, k, 30)
@@ -207,31 +207,42 @@ where
     Ok((terms, grad_norm))
 }
 
-/// Sums of the absolute physical errors of `predicted` against `truth` (both `[B, T, 7]` in the
-/// action encoding): the arm's over J1..J6 in degrees and the gripper's in millimetres, and the
-/// number of actions. Every encoding adds the joints at "now" after scaling, so decoding both
-/// relative to zero gives their difference exactly.
-fn physical_error_sums(
-    c: &Common,
-    spec: &RdpSpec,
-    predicted: Tensor<3>,
-    truth: Tensor<3>,
-) -> Result<[f64; 3], TrainError> {
-    let decode = |t: Tensor<3>| -> Result<Vec<f32>, TrainError> {
-        let mut v = crate::host_values(t, "rdp actions")?;
-        let zero = [0f32; 7];
-        for row in v.chunks_mut(7) {
-            spec.actions.decode(&c.stats, row, &zero).map_err(crate::caused("rdp actions"))?;
+/// Held-out errors in physical units, summed over evaluation batches: the mean absolute error
+/// of the arm over J1..J6 in degrees and of the gripper in millimetres, per action.
+#[derive(Default)]
+struct PhysicalErrors {
+    arm_deg: f64,
+    gripper_mm: f64,
+    actions: usize,
+}
+
+impl PhysicalErrors {
+    /// Adds `predicted` against `truth` (both `[B, T, 7]` in the action encoding). Every
+    /// encoding adds the joints at "now" after scaling, so decoding both relative to zero gives
+    /// their difference exactly.
+    fn add(&mut self, c: &Common, spec: &RdpSpec, predicted: Tensor<3>, truth: Tensor<3>) -> Result<(), TrainError> {
+        let decode = |t: Tensor<3>| -> Result<Vec<f32>, TrainError> {
+            let mut v = crate::host_values(t, "rdp actions")?;
+            let zero = [0f32; 7];
+            for row in v.chunks_mut(7) {
+                spec.actions.decode(&c.stats, row, &zero).map_err(crate::caused("rdp actions"))?;
+            }
+            Ok(v)
+        };
+        let (p, t) = (decode(predicted)?, decode(truth)?);
+        for (a, b) in p.chunks(7).zip(t.chunks(7)) {
+            self.arm_deg += (0..6).map(|j| f64::from((a[j] - b[j]).abs()).to_degrees()).sum::<f64>() / 6.0;
+            self.gripper_mm += f64::from((a[6] - b[6]).abs()) * 1000.0;
+            self.actions += 1;
         }
-        Ok(v)
-    };
-    let (p, t) = (decode(predicted)?, decode(truth)?);
-    let mut sums = [0f64, 0.0, (p.len() / 7) as f64];
-    for (a, b) in p.chunks(7).zip(t.chunks(7)) {
-        sums[0] += (0..6).map(|j| f64::from((a[j] - b[j]).abs()).to_degrees()).sum::<f64>() / 6.0;
-        sums[1] += f64::from((a[6] - b[6]).abs()) * 1000.0;
+        Ok(())
     }
-    Ok(sums)
+
+    /// The two means as metric columns `<prefix>arm_deg` and `<prefix>gripper_mm`.
+    fn columns(&self, prefix: &str) -> [(String, f64); 2] {
+        let n = self.actions.max(1) as f64;
+        [(format!("{prefix}arm_deg"), self.arm_deg / n), (format!("{prefix}gripper_mm"), self.gripper_mm / n)]
+    }
 }
 
 /// The tokenizer's part of the shared loop.
@@ -249,7 +260,7 @@ impl Stage for TokenizerRun<'_> {
     fn step(&mut self, step: u64, _epoch: u64, batch: &[usize]) -> Result<StepMetrics, TrainError> {
         let idx: Vec<usize> = batch.iter().map(|&i| self.c.train[i]).collect();
         let ad = self.c.device.clone().autodiff();
-        let b = self.c.data.batch(&idx, false, &ad);
+        let b = self.c.data.batch(&idx, false, &ad)?;
         let t = &self.spec.tokenizer;
         let eps =
             normals(&mut rng(self.c.cfg.seed, step, b"rdp-at"), [idx.len(), t.embed_channels, t.latent_steps()], &ad);
@@ -282,26 +293,20 @@ impl Stage for TokenizerRun<'_> {
 
     fn evaluate(&mut self, step: u64) -> Result<Row, TrainError> {
         let model = self.model.get().valid();
-        let (mut l1, mut mse, mut phys) = (0.0, 0.0, [0f64; 3]);
+        let (mut l1, mut mse, mut phys) = (0.0, 0.0, PhysicalErrors::default());
         for chunk in self.c.eval.chunks(64) {
-            let b = self.c.data.batch(chunk, false, &self.c.device);
+            let b = self.c.data.batch(chunk, false, &self.c.device)?;
             let recon = model.reconstruct(b.actions.clone(), b.tactile);
-            let s = physical_error_sums(self.c, self.spec, recon.clone(), b.actions.clone())?;
-            phys.iter_mut().zip(s).for_each(|(a, v)| *a += v);
+            phys.add(self.c, self.spec, recon.clone(), b.actions.clone())?;
             let d = recon - b.actions;
             let n = chunk.len() as f64;
             l1 += n * f64::from(d.clone().abs().mean().into_scalar::<f32>());
             mse += n * f64::from(d.powi_scalar(2).mean().into_scalar::<f32>());
         }
         let n = self.c.eval.len().max(1) as f64;
-        let a = phys[2].max(1.0);
-        Ok(vec![
-            ("step".into(), step as f64),
-            ("l1".into(), l1 / n),
-            ("mse".into(), mse / n),
-            ("arm_deg".into(), phys[0] / a),
-            ("gripper_mm".into(), phys[1] / a),
-        ])
+        let mut row = vec![("step".into(), step as f64), ("l1".into(), l1 / n), ("mse".into(), mse / n)];
+        row.extend(phys.columns(""));
+        Ok(row)
     }
 
     fn save(&mut self, step: u64) -> Result<PathBuf, TrainError> {
@@ -381,7 +386,7 @@ impl Stage for LdpRun<'_> {
         let c = self.frozen.c;
         let idx: Vec<usize> = batch.iter().map(|&i| c.train[i]).collect();
         let ad = c.device.clone().autodiff();
-        let b = c.data.batch(&idx, true, &ad);
+        let b = c.data.batch(&idx, true, &ad)?;
         let l = &c.cfg.ldp;
         let lr = l.optim.lr_at(step, self.sched.total());
         let frozen = &self.frozen;
@@ -409,28 +414,22 @@ impl Stage for LdpRun<'_> {
         let c = self.frozen.c;
         let model = self.ema.model();
         let lead = self.frozen.spec.lead;
-        let (mut mse, mut l1, mut phys) = (0.0, 0.0, [0f64; 3]);
+        let (mut mse, mut l1, mut phys) = (0.0, 0.0, PhysicalErrors::default());
         for (k, chunk) in c.eval.chunks(32).enumerate() {
-            let b = c.data.batch(chunk, true, &c.device);
+            let b = c.data.batch(chunk, true, &c.device)?;
             let n = chunk.len() as f64;
             let counter = u64::MAX - k as u64;
             mse += n * f64::from(self.frozen.loss(model, &b, counter)?.into_scalar::<f32>());
             let h = b.actions.dims()[1];
             let generated = self.frozen.generate(model, &b, counter)?.narrow(1, lead, h - lead);
             let truth = b.actions.narrow(1, lead, h - lead);
-            let s = physical_error_sums(c, self.frozen.spec, generated.clone(), truth.clone())?;
-            phys.iter_mut().zip(s).for_each(|(a, v)| *a += v);
+            phys.add(c, self.frozen.spec, generated.clone(), truth.clone())?;
             l1 += n * f64::from((generated - truth).abs().mean().into_scalar::<f32>());
         }
         let n = c.eval.len().max(1) as f64;
-        let a = phys[2].max(1.0);
-        Ok(vec![
-            ("step".into(), step as f64),
-            ("loss".into(), mse / n),
-            ("action_l1".into(), l1 / n),
-            ("action_arm_deg".into(), phys[0] / a),
-            ("action_gripper_mm".into(), phys[1] / a),
-        ])
+        let mut row = vec![("step".into(), step as f64), ("loss".into(), mse / n), ("action_l1".into(), l1 / n)];
+        row.extend(phys.columns("action_"));
+        Ok(row)
     }
 
     fn save(&mut self, step: u64) -> Result<PathBuf, TrainError> {
@@ -566,7 +565,7 @@ fn fit_latent_range(c: &Common, tokenizer: &Tokenizer, spec: &RdpSpec) -> Result
     let ch = spec.tokenizer.embed_channels;
     let mut rows = Vec::new();
     for (k, chunk) in c.train.chunks(256).enumerate() {
-        let b = c.data.batch(chunk, false, &c.device);
+        let b = c.data.batch(chunk, false, &c.device)?;
         let post = tokenizer.encode(b.actions);
         let eps = normals(&mut rng(c.cfg.seed, k as u64, b"rdp-range"), post.mean.dims(), &c.device);
         let z = post.sample_with(eps).swap_dims(1, 2); // [B, T', C]
