@@ -106,7 +106,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     let device = backend::cpu();
     let options = deploy::RuntimeOptions { samples: args.samples as usize, ..Default::default() };
     let jobs: Vec<(TaskKind, u32)> = tasks.iter().flat_map(|&t| (0..args.episodes).map(move |i| (t, i))).collect();
-    let bar = trainer::run::progress_bar(true, jobs.len() as u64, "take-overs");
+    let bar = progress::bar(true, jobs.len() as u64, "take-overs");
     let trial = |runtime: deploy::PolicyRuntime, task: TaskKind, i: u32| -> anyhow::Result<(Row, _)> {
         let seed = eval::conditions::trial_seed(args.seed, task, i);
         let window = takeover_window(task).context("a task with a window")?;

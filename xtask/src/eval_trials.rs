@@ -301,7 +301,8 @@ pub(crate) fn policy_spec(path: &Path) -> anyhow::Result<policy::PolicySpec> {
     policy::PolicySpec::from_extra(&ck.info.extra).map_err(|e| anyhow::anyhow!("{}: {e}", dir.display()))
 }
 
-/// Trials on the real arm: every method, task and trial in turn, the operator in the loop.
+/// Trials on the real arm: every method, task and trial in turn (`eval::operated`), the operator
+/// at this terminal.
 fn run_piper(
     args: &Args,
     methods: &[Method],
@@ -309,7 +310,6 @@ fn run_piper(
     cfg: &EvalConfig,
     device: &burn::tensor::Device,
 ) -> anyhow::Result<Vec<eval::run::TrialRow>> {
-    use std::io::BufRead;
     use tactile_io::piper::{ArmConfig, PiperArm, robot::PiperRobot};
     let arm = PiperArm::connect(args.hardware.bus()?, ArmConfig::default())?;
     arm.enable()?;
@@ -322,83 +322,21 @@ fn run_piper(
         eprintln!("\ninterrupted: arm disabled");
         std::process::exit(130);
     })?;
-    let abort = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let checkpoints: Vec<(String, &Path)> = methods
+        .iter()
+        .filter_map(|m| match &m.source {
+            MethodSource::Checkpoint(path) => Some((m.name.clone(), path.as_path())),
+            MethodSource::Scripted(_) => None,
+        })
+        .collect();
+    let names: Vec<String> = checkpoints.iter().map(|(n, _)| n.clone()).collect();
+    let load = |m: usize| Ok(deploy::LoadedPolicy::load(checkpoints[m].1, device, runtime_options(args))?);
     let verdict = robot.outcome_handle();
-    let mut rows = Vec::new();
-    let stdin = std::io::stdin();
-    for m in methods {
-        let MethodSource::Checkpoint(path) = &m.source else { continue };
-        let mut runtime = Some(deploy::LoadedPolicy::load(path, device, runtime_options(args))?);
-        for &task in tasks {
-            for trial in 0..args.trials {
-                println!("{} / {} / trial {trial}: reset the scene, then Enter (q Enter quits)", m.name, task.name());
-                let mut line = String::new();
-                stdin.lock().read_line(&mut line)?;
-                if line.trim() == "q" {
-                    return Ok(rows);
-                }
-                robot.reset_outcome();
-                println!("running: press s (success) or f (failure) to end the trial");
-                let (v, ab) = (verdict.clone(), abort.clone());
-                let done = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-                let d = done.clone();
-                let keys = std::thread::spawn(move || -> anyhow::Result<()> {
-                    use crate::hardware::OperatorKey;
-                    // Restored however the thread ends (an event error returns early).
-                    let _raw = crate::hardware::RawMode::on()?;
-                    while !d.load(std::sync::atomic::Ordering::SeqCst) {
-                        let key = OperatorKey::next(Duration::from_millis(50))?;
-                        if key == Some(OperatorKey::Interrupt) {
-                            ab.store(true, std::sync::atomic::Ordering::SeqCst);
-                        }
-                        let success = match key {
-                            Some(OperatorKey::Success) => Some(true),
-                            Some(OperatorKey::Failure | OperatorKey::Interrupt) => Some(false),
-                            _ => None,
-                        };
-                        if let Some(success) = success {
-                            *v.lock().unwrap_or_else(|p| p.into_inner()) = Some(tactile_io::payload::EpisodeOutcome {
-                                success: Some(success),
-                                failure_reason: (!success).then(|| "operator: failure".to_string()),
-                            });
-                            break;
-                        }
-                    }
-                    Ok(())
-                });
-                let meta = tactile_io::payload::EpisodeMeta {
-                    seed: 0,
-                    robot: robot_name(&args.hardware.can),
-                    ..sim::demos::episode_meta(task, 0)
-                };
-                let loop_cfg = EvalConfig {
-                    loop_config: LoopConfig {
-                        pacing: Pacing::RealTime,
-                        max_ticks: u64::from(task.episode_frames()),
-                        ..cfg.loop_config.clone()
-                    },
-                    ..cfg.clone()
-                };
-                let rt = runtime.take().context("policy runtime")?;
-                let result = eval::run::robot_trial(&m.name, rt, &mut robot, meta, trial, &loop_cfg);
-                done.store(true, std::sync::atomic::Ordering::SeqCst);
-                keys.join().map_err(|_| anyhow::anyhow!("the key thread panicked"))??;
-                let (row, rt) = result?;
-                runtime = Some(rt);
-                println!(
-                    "  {}: {}",
-                    if row.success { "success" } else { "failure" },
-                    row.failure_reason.clone().unwrap_or_default()
-                );
-                rows.push(row);
-                if abort.load(std::sync::atomic::Ordering::SeqCst) {
-                    println!("aborted by the operator; the arm is disabled");
-                    return Ok(rows);
-                }
-            }
-        }
-    }
-    Ok(rows)
+    let mut rig = eval::operated::OperatedRobot { robot: &mut robot, verdict, name: robot_name(&args.hardware.can) };
+    let real_time =
+        EvalConfig { loop_config: LoopConfig { pacing: Pacing::RealTime, ..cfg.loop_config.clone() }, ..cfg.clone() };
+    let mut operator = crate::hardware::TerminalOperator;
+    Ok(eval::operated::operated_trials(&mut rig, &names, load, tasks, args.trials, &real_time, &mut operator)?)
 }
 
 fn robot_name(can: &str) -> String {
@@ -525,7 +463,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         args.out.display()
     );
     let total = (methods.len() * tasks.len()) as u64 * u64::from(args.trials);
-    let bar = trainer::run::progress_bar(true, total, "trials");
+    let bar = progress::bar(true, total, "trials");
     if args.robot == "piper" {
         bar.finish_and_clear();
         let rows = run_piper(args, &methods, &tasks, &cfg, &device)?;
@@ -652,7 +590,7 @@ fn run_sweep(
         args.seed,
         args.out.display()
     );
-    let bar = trainer::run::progress_bar(true, per_point * points.len() as u64, "trials");
+    let bar = progress::bar(true, per_point * points.len() as u64, "trials");
     let finished = std::sync::atomic::AtomicU64::new(0);
     let header = format!(
         "Simulator, {} trials per task and policy, condition seed {}, `n_action_steps` {}, {} samples averaged per chunk, virtual pacing.",

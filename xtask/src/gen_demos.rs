@@ -4,7 +4,6 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use indicatif::{ProgressBar, ProgressStyle};
 use sim::expert::Policy;
 use sim::tasks::TaskKind;
 use sim::trial::Tally;
@@ -122,8 +121,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     let tasks = crate::sim_check::tasks(&args.task)?;
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let total = tasks.len() as u64 * u64::from(args.episodes);
-    let bar = ProgressBar::new(total);
-    bar.set_style(ProgressStyle::with_template("{bar:40} {pos}/{len} episodes  {elapsed_precise} (eta {eta})  {msg}")?);
+    let bar = progress::bar(true, total, "episodes");
     let started = std::time::Instant::now();
     // Episodes are independent (each is fixed by its task and seed), so they are recorded on all
     // cores; results are gathered in (task, seed) order, so the files and stats do not depend on

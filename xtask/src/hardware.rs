@@ -1,6 +1,9 @@
-//! The real rig's command-line options, shared by `record` and `eval-trials --robot piper`.
+//! The real rig's command-line options and the operator's terminal (keys in raw mode, the
+//! trial prompts), shared by `record` and `eval-trials --robot piper`.
 
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -151,6 +154,84 @@ impl Drop for RawMode {
     fn drop(&mut self) {
         // Nothing else can be done with a failure here: the process is leaving the mode anyway.
         let _ = (self.restore)();
+    }
+}
+
+/// The operator at this terminal: Enter starts a trial (`q` Enter ends the session), then `s`
+/// or `f` judges it and Ctrl-C judges it a failure and ends the session (keys in raw mode).
+pub(crate) struct TerminalOperator;
+
+/// An operator failure as the evaluation's error.
+fn operator_error(e: impl Into<anyhow::Error>) -> eval::EvalError {
+    eval::EvalError::Operator(e.into().into())
+}
+
+impl eval::operated::Operator for TerminalOperator {
+    fn ready(&mut self, method: &str, task: sim::tasks::TaskKind, trial: u32) -> Result<bool, eval::EvalError> {
+        use std::io::BufRead;
+        println!("{method} / {} / trial {trial}: reset the scene, then Enter (q Enter quits)", task.name());
+        let mut line = String::new();
+        std::io::stdin().lock().read_line(&mut line).map_err(operator_error)?;
+        let go = line.trim() != "q";
+        if go {
+            println!("running: press s (success) or f (failure) to end the trial");
+        }
+        Ok(go)
+    }
+
+    fn watch(&mut self, verdict: eval::operated::Verdict) -> Result<Box<dyn eval::operated::Watch>, eval::EvalError> {
+        let done = Arc::new(AtomicBool::new(false));
+        let abort = Arc::new(AtomicBool::new(false));
+        let (d, ab) = (done.clone(), abort.clone());
+        let keys = std::thread::spawn(move || -> anyhow::Result<()> {
+            // Restored however the thread ends (an event error returns early).
+            let _raw = RawMode::on()?;
+            while !d.load(Ordering::SeqCst) {
+                let key = OperatorKey::next(Duration::from_millis(50))?;
+                if key == Some(OperatorKey::Interrupt) {
+                    ab.store(true, Ordering::SeqCst);
+                }
+                let success = match key {
+                    Some(OperatorKey::Success) => true,
+                    Some(OperatorKey::Failure | OperatorKey::Interrupt) => false,
+                    _ => continue,
+                };
+                *verdict.lock().unwrap_or_else(|p| p.into_inner()) = Some(tactile_io::payload::EpisodeOutcome {
+                    success: Some(success),
+                    failure_reason: (!success).then(|| "operator: failure".to_string()),
+                });
+                break;
+            }
+            Ok(())
+        });
+        Ok(Box::new(KeyWatch { done, abort, keys }))
+    }
+
+    fn ended(&mut self, row: &eval::run::TrialRow) {
+        let verdict = if row.success { "success" } else { "failure" };
+        println!("  {verdict}: {}", row.failure_reason.clone().unwrap_or_default());
+    }
+}
+
+/// The key thread of one trial.
+struct KeyWatch {
+    done: Arc<AtomicBool>,
+    abort: Arc<AtomicBool>,
+    keys: std::thread::JoinHandle<anyhow::Result<()>>,
+}
+
+impl eval::operated::Watch for KeyWatch {
+    fn stop(self: Box<Self>) -> Result<bool, eval::EvalError> {
+        self.done.store(true, Ordering::SeqCst);
+        self.keys
+            .join()
+            .map_err(|_| operator_error(anyhow::anyhow!("the key thread panicked")))?
+            .map_err(operator_error)?;
+        let abort = self.abort.load(Ordering::SeqCst);
+        if abort {
+            println!("interrupted by the operator: the session ends with this trial");
+        }
+        Ok(abort)
     }
 }
 

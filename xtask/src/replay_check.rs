@@ -84,7 +84,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         .map(|n| (n, "train"))
         .chain(first_per_task(&held, args.per_task).into_iter().map(|n| (n, "held_out")))
         .collect();
-    let bar = indicatif::ProgressBar::new(jobs.len() as u64);
+    let bar = progress::bar(true, jobs.len() as u64, "replays");
     for (name, split) in &jobs {
         bar.set_message(name.clone());
         let path = data.join(name);

@@ -527,7 +527,7 @@ impl<P: ChunkPolicy + 'static> Worker<P> {
 }
 
 fn chunk_seed(seed: u64, k: u64) -> u64 {
-    checkpoint::fnv64(&[seed.to_le_bytes(), k.to_le_bytes()].concat())
+    seeding::seed(&[&seed.to_le_bytes(), &k.to_le_bytes()])
 }
 
 /// A chunk being executed.

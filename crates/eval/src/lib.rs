@@ -4,7 +4,8 @@
 //! gets `results.json` / `results.csv`, `tables.md` shaped like the paper's success tables with
 //! Wilson 95% intervals ([`report`], [`wilson`]) and force-rollout figures ([`rollout`]);
 //! [`sweep`] runs the methods under each chunk strategy at each injected inference delay.
-//! [`replay`] is the open-loop check on recorded episodes, with reference predictors.
+//! [`replay`] is the open-loop check on recorded episodes, with reference predictors;
+//! [`operated`] runs the trials on a real robot with an operator judging each.
 //!
 //! Main design decision: trials run in virtual time (the world waits for the policy), each
 //! worker with its own copy of every policy and a single-threaded compute pool, so a run's
@@ -24,6 +25,7 @@
 use std::path::PathBuf;
 
 pub mod conditions;
+pub mod operated;
 pub mod replay;
 pub mod report;
 pub mod rollout;
@@ -76,4 +78,7 @@ pub enum EvalError {
         #[source]
         source: std::io::Error,
     },
+    /// The operator's side of a session on a real robot (its terminal, its keys) failed.
+    #[error("operator: {0}")]
+    Operator(#[source] Box<dyn std::error::Error + Send + Sync>),
 }

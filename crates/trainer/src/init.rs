@@ -103,7 +103,7 @@ impl ModuleMapper for Reinit {
             old
         } else {
             let bound = 1.0 / (fan_in as f32).sqrt();
-            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ checkpoint::fnv64(path.as_bytes()));
+            let mut rng = ChaCha8Rng::seed_from_u64(seed ^ seeding::seed(&[path.as_bytes()]));
             (0..old.len()).map(|_| rng.random_range(-bound..=bound)).collect()
         };
         let mut fresh = Tensor::<D>::from_data(TensorData::new(values, dims), &device);

@@ -6,7 +6,6 @@ use std::path::{Path, PathBuf};
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use checkpoint::{Checkpoint, CheckpointSet};
-use indicatif::{ProgressBar, ProgressStyle};
 
 use burn::tensor::Device;
 
@@ -39,20 +38,6 @@ impl RunOptions {
 /// A rayon pool of `threads` threads (0 = all cores) for the CPU kernels of a run.
 pub(crate) fn rayon_pool(threads: usize) -> Result<rayon::ThreadPool, TrainError> {
     rayon::ThreadPoolBuilder::new().num_threads(threads).build().map_err(crate::caused("train.threads"))
-}
-
-/// A progress bar on stderr (hidden when `show` is false), the style of every long job.
-pub fn progress_bar(show: bool, len: u64, what: &'static str) -> ProgressBar {
-    if !show {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(len);
-    let style = ProgressStyle::with_template("{prefix:>16} [{bar:30}] {pos}/{len} {elapsed_precise} (eta {eta}) {msg}")
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> ");
-    bar.set_style(style);
-    bar.set_prefix(what);
-    bar
 }
 
 /// The first half of `--fresh` / `--resume`, before any input is read: the checkpoint to

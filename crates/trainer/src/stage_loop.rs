@@ -15,7 +15,7 @@ use serde::de::DeserializeOwned;
 use crate::TrainError;
 use crate::distributed::{Collective, Patience};
 use crate::metrics::{MetricsLog, Row};
-use crate::run::{RunOptions, check_run_dir, claim_run_dir, progress_bar, total_steps};
+use crate::run::{RunOptions, check_run_dir, claim_run_dir, total_steps};
 
 /// A run folder from the start of a run to its report: where it is, the checkpoint a resume
 /// starts from, and the job's ranks (rank 0 alone writes).
@@ -220,7 +220,7 @@ pub(crate) fn run(
     if let (0, Some(log)) = (step, eval_log.as_mut()) {
         log.write(&stage.evaluate(0)?)?;
     }
-    let bar = progress_bar(opts.progress && folder.root, total, label);
+    let bar = progress::bar(opts.progress && folder.root, total, label);
     bar.set_position(step);
     let (mut order_epoch, mut order) = (u64::MAX, Vec::new());
     let (mut trained, mut train_time) = (0usize, 0f64);

@@ -12,7 +12,7 @@ use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{Device, Tensor, TensorData};
 use checkpoint::{Checkpoint, CheckpointInfo};
 use policy::rdp::{EXTRA_KEY, RdpSpec, TOKENIZER_FILE};
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rdp::{LatentDiffusionPolicy, PcaEmbedding, RangeNormalizer, TactileInput, Tokenizer};
 use serde::{Deserialize, Serialize};
 
@@ -67,9 +67,7 @@ pub struct RdpReport {
 
 /// A seeded generator for draw `what` of step `counter`.
 fn rng(seed: u64, counter: u64, what: &[u8]) -> rand_chacha::ChaCha8Rng {
-    rand_chacha::ChaCha8Rng::seed_from_u64(checkpoint::fnv64(
-        &[&seed.to_le_bytes()[..], &counter.to_le_bytes(), what].concat(),
-    ))
+    seeding::rng(&[&seed.to_le_bytes(), &counter.to_le_bytes(), what])
 }
 
 fn normals(rng: &mut impl Rng, shape: [usize; 3], device: &Device) -> Tensor<3> {

@@ -25,7 +25,7 @@ use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
 use crate::precision::{Precision, to_compute, to_f32};
 pub use crate::run::RunOptions;
-use crate::run::{progress_bar, rayon_pool, resume};
+use crate::run::{rayon_pool, resume};
 use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics, Trained};
 use crate::{TrainError, config, init};
 
@@ -364,7 +364,7 @@ fn train_inner(cfg: &Stage1Config, opts: &RunOptions) -> Result<Stage1Report, Tr
     };
     let train_paths: Vec<PathBuf> = train_eps.iter().map(|&i| episodes[i].clone()).collect();
     let (stats, computed) = run_stats(cfg, &train_paths)?;
-    let bar = progress_bar(opts.progress && folder.root, episodes.len() as u64, "loading episodes");
+    let bar = progress::bar(opts.progress && folder.root, episodes.len() as u64, "loading episodes");
     let options = LoadOptions {
         contact: ContactThreshold { force_n: cfg.data.contact_threshold_n },
         stride: cfg.data.frame_stride as usize,

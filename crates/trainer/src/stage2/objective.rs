@@ -13,7 +13,7 @@ use mot_generator::nn::cast_to;
 
 use crate::precision::to_f32;
 use mot_generator::text::TextEncoder;
-use rand::{Rng, SeedableRng};
+use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 use saf::network::Reconstruct;
 
@@ -77,11 +77,7 @@ fn draw_t(fm: FlowMatching, rng: &mut ChaCha8Rng, b: usize) -> TimestepDraw {
 pub fn draw_noise(batch: &Stage2Batch, seed: u64, step: u64, device: &Device) -> Noise {
     let fm = FlowMatching::default();
     let b = batch.action.dims()[0];
-    let stream = |k: u64| {
-        ChaCha8Rng::seed_from_u64(checkpoint::fnv64(
-            &[seed.to_le_bytes(), step.to_le_bytes(), k.to_le_bytes()].concat(),
-        ))
-    };
+    let stream = |k: u64| seeding::rng(&[&seed.to_le_bytes(), &step.to_le_bytes(), &k.to_le_bytes()]);
     let tensor = |dims: Vec<usize>, rng: &mut ChaCha8Rng| -> TensorData {
         let n = dims.iter().product();
         TensorData::new(normals(rng, n), dims)
@@ -238,6 +234,7 @@ mod tests {
     use burn::module::Module;
     use burn::optim::GradientsParams;
     use mot_generator::config::MotConfig;
+    use rand::SeedableRng;
 
     fn dataset() -> Stage2Dataset {
         let n = 40;

@@ -29,7 +29,7 @@ use crate::metrics::{Row, column, read_rows, smooth};
 use crate::optim::clip_global_norm;
 use crate::parallel::Workers;
 use crate::precision::Precision;
-use crate::run::{progress_bar, rayon_pool, resume};
+use crate::run::{rayon_pool, resume};
 use crate::stage_loop::{self, RunFolder, Schedule, Stage, StepMetrics, Trained};
 use crate::stage1::data::{episode_files, split_by_task};
 use crate::stage1::{RunOptions, Stage1Config, stage1_checkpoint};
@@ -114,10 +114,7 @@ pub fn held_out_terms(
 /// The generator of step `counter`'s proprio corruption in a run seeded `seed` (apart from the
 /// flow-matching noise's streams, so turning the augmentation on leaves those draws as they were).
 fn augment_rng(seed: u64, counter: u64) -> rand_chacha::ChaCha8Rng {
-    use rand::SeedableRng;
-    rand_chacha::ChaCha8Rng::seed_from_u64(checkpoint::fnv64(
-        &[seed.to_le_bytes(), counter.to_le_bytes(), *b"proprio!"].concat(),
-    ))
+    seeding::rng(&[&seed.to_le_bytes(), &counter.to_le_bytes(), b"proprio!"])
 }
 
 /// The gradients of `scale` times the Stage 2 objective of `batch` (drawn `noise`), over the
@@ -190,10 +187,8 @@ fn all_reduce_terms(sum: Terms, world: &dyn crate::distributed::Collective) -> R
 /// The training chunks of action-only step `j` after joint step `step`: `n` drawn with
 /// replacement, a function of `(seed, step, j)` so a resumed run draws the same.
 fn action_step_samples(train: &[usize], n: usize, seed: u64, step: u64, j: u32) -> Vec<usize> {
-    use rand::{Rng, SeedableRng};
-    let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(checkpoint::fnv64(
-        &[&seed.to_le_bytes()[..], &step.to_le_bytes(), &j.to_le_bytes(), b"actions!"].concat(),
-    ));
+    use rand::Rng;
+    let mut rng = seeding::rng(&[&seed.to_le_bytes(), &step.to_le_bytes(), &j.to_le_bytes(), b"actions!"]);
     (0..n).map(|_| train[rng.random_range(0..train.len())]).collect()
 }
 
@@ -371,7 +366,7 @@ pub(crate) fn episode_latents(
     }
     let mut cache = LatentCache::open(&data.cache_dir, &key)?;
     let contact = ContactThreshold { force_n: data.contact_threshold_n };
-    let bar = progress_bar(opts.progress && root, episodes.len() as u64, "latent cache");
+    let bar = progress::bar(opts.progress && root, episodes.len() as u64, "latent cache");
     let (mut hits, mut misses) = (0usize, 0usize);
     let plain = &opts.device;
     let stats = &s1.ck.stats;
