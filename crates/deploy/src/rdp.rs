@@ -61,6 +61,8 @@ pub struct RdpPolicy {
     /// The newest observations, as many as a chunk reads; their inputs are computed when a
     /// chunk needs them (each tick's tactile signal is the fast level's to compute).
     frames: VecDeque<Observation>,
+    /// The task one-hot of the episode's prompt (set by `reset`).
+    task: Vec<f32>,
     device: Device,
     dir: PathBuf,
 }
@@ -103,6 +105,7 @@ impl RdpPolicy {
             tokenizer,
             video,
             frames: VecDeque::new(),
+            task: Vec::new(),
             device: device.clone(),
             dir,
         })
@@ -160,6 +163,10 @@ impl RdpPolicy {
 
     /// The slow level: the latent for the newest observation, as the tokenizer's code `[1, C]`.
     fn code(&self, seed: u64) -> Result<Tensor<2>, DeployError> {
+        if self.task.len() != self.spec.prompts.len() {
+            let source = "no task prompt: the policy is task-conditioned, reset it with the episode's prompt".into();
+            return Err(DeployError::Input { what: "prompt".into(), source });
+        }
         let lags = &self.spec.obs_lags;
         let to = lags.len();
         let frames: Vec<Frame> = lags.iter().map(|&lag| self.frame(self.back(lag))).collect::<Result<_, _>>()?;
@@ -170,7 +177,7 @@ impl RdpPolicy {
             for (v, img) in views.iter_mut().zip(&f.images) {
                 v.extend_from_slice(img);
             }
-            low.extend(self.spec.low_dim(&f.joints, &f.tactile));
+            low.extend(RdpSpec::low_dim(&f.joints, &f.tactile, &self.task));
         }
         let l = low.len() / to;
         let images: Vec<Tensor<5>> =
@@ -187,8 +194,9 @@ impl RdpPolicy {
 }
 
 impl ChunkPolicy for RdpPolicy {
-    fn reset(&mut self, _prompt: &str) -> Result<(), DeployError> {
+    fn reset(&mut self, prompt: &str) -> Result<(), DeployError> {
         self.frames.clear();
+        self.task = self.spec.task(prompt).map_err(input("prompt"))?;
         Ok(())
     }
 

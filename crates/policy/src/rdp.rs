@@ -10,7 +10,9 @@
 //! - tactile ([`RdpSpec::tactile`]): per pad the tangential mesh flow `(u_x, u_y)` (normalized
 //!   with the dataset statistics) through its PCA, then RDP's range normalizer (or the two
 //!   wrenches, [`TactileInput::Wrench`]);
-//! - low-dimensional keys ([`RdpSpec::low_dim`]): the normalized joints, then the tactile signal.
+//! - low-dimensional keys ([`RdpSpec::low_dim`]): the normalized joints, the tactile signal, and
+//!   the task one-hot of the episode's prompt ([`RdpSpec::task`]; the paper gives every baseline
+//!   task conditioning, where RDP's own code trains one policy per task).
 //!
 //! The window (RDP's `real_image_tactile_dataset`): a 32-frame window starting `lead` = 3 frames
 //! before "now"; the slow policy sees the frames `now - 2` and `now`; the tokenizer's chunk and
@@ -59,6 +61,12 @@ pub struct RdpSpec {
     pub latency_steps: usize,
     /// Control ticks between slow-policy chunks (RDP: 16).
     pub action_steps: usize,
+    /// The training episodes' prompts, sorted: the latent policy's task conditioning, a one-hot
+    /// of the episode's prompt at the end of every observation step's low-dimensional vector
+    /// (the paper gives every baseline task conditioning). Empty: none (a single-task policy,
+    /// or a checkpoint from before it).
+    #[serde(default)]
+    pub prompts: Vec<String>,
 }
 
 /// Why RDP inputs cannot be built.
@@ -77,6 +85,14 @@ pub enum RdpFeatureError {
     /// The model's own error.
     #[error("rdp input: {0}")]
     Model(#[from] rdp::RdpError),
+    /// A prompt the policy was not trained on.
+    #[error("rdp task prompt {prompt:?}: not one the policy was trained on ({known:?})")]
+    Prompt {
+        /// The prompt given.
+        prompt: String,
+        /// The training prompts.
+        known: Vec<String>,
+    },
 }
 
 /// Per pad, the tangential flow components of a normalized `[2, 3, 35, 20]` flow field:
@@ -136,10 +152,28 @@ impl RdpSpec {
         Ok(x)
     }
 
-    /// One observation step's low-dimensional keys: the normalized joints, then the tactile
-    /// signal ([`RdpSpec::tactile`]).
-    pub fn low_dim(&self, joints: &[f32], tactile: &[f32]) -> Vec<f32> {
-        joints.iter().chain(tactile).copied().collect()
+    /// One observation step's low-dimensional keys: the normalized joints, the tactile signal
+    /// ([`RdpSpec::tactile`]), the task one-hot ([`RdpSpec::task`]).
+    pub fn low_dim(joints: &[f32], tactile: &[f32], task: &[f32]) -> Vec<f32> {
+        joints.iter().chain(tactile).chain(task).copied().collect()
+    }
+
+    /// The low-dimensional vector's width: the joints, the tactile signal, the task one-hot.
+    pub fn low_dim_width(&self) -> usize {
+        7 + self.tokenizer.tactile_dim + self.prompts.len()
+    }
+
+    /// The task one-hot of `prompt` over [`RdpSpec::prompts`] (empty without task conditioning).
+    pub fn task(&self, prompt: &str) -> Result<Vec<f32>, RdpFeatureError> {
+        if self.prompts.is_empty() {
+            return Ok(Vec::new());
+        }
+        let i = self
+            .prompts
+            .iter()
+            .position(|p| p == prompt)
+            .ok_or_else(|| RdpFeatureError::Prompt { prompt: prompt.to_string(), known: self.prompts.clone() })?;
+        Ok((0..self.prompts.len()).map(|k| if k == i { 1.0 } else { 0.0 }).collect())
     }
 
     /// The chunk rows the fast level decodes, one per control tick from "now": row
@@ -182,6 +216,47 @@ pub fn raw_tactile(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    fn spec(prompts: &[&str]) -> RdpSpec {
+        let sizes = rdp::RdpConfig::cpu(7, 12, 2, 19 + prompts.len());
+        RdpSpec {
+            tokenizer: sizes.tokenizer,
+            ldp: sizes.ldp,
+            tactile_input: TactileInput::Wrench,
+            pca: Vec::new(),
+            tactile_range: RangeNormalizer { min: vec![0.0; 12], max: vec![1.0; 12] },
+            latent_range: RangeNormalizer { min: Vec::new(), max: Vec::new() },
+            actions: ActionEncoding::Absolute,
+            video_dims: [48, 4, 8],
+            video_pool: 4,
+            lead: 3,
+            obs_lags: vec![2, 0],
+            latency_steps: 0,
+            action_steps: 16,
+            prompts: prompts.iter().map(|p| p.to_string()).collect(),
+        }
+    }
+
+    #[test]
+    fn the_task_one_hot_follows_the_training_prompts_and_refuses_others() {
+        let s = spec(&["grasp the chip", "wipe the board"]);
+        assert_eq!(s.task("wipe the board").unwrap(), [0.0, 1.0]);
+        assert_eq!(s.task("grasp the chip").unwrap(), [1.0, 0.0]);
+        assert_eq!(s.low_dim_width(), 7 + 12 + 2);
+        let low = RdpSpec::low_dim(&[0.5; 7], &[0.25; 12], &s.task("wipe the board").unwrap());
+        assert_eq!(low.len(), s.low_dim_width());
+        assert_eq!((low[6], low[7], low[19], low[20]), (0.5, 0.25, 0.0, 1.0));
+        let e = s.task("twirl the pens").unwrap_err().to_string();
+        assert!(e.contains("twirl the pens") && e.contains("wipe the board"), "{e}");
+        // Without task conditioning every prompt is accepted and adds nothing.
+        let none = spec(&[]);
+        assert!(none.task("anything").unwrap().is_empty());
+        assert_eq!(none.low_dim_width(), 19);
+        // A spec written before task conditioning reads as one without it.
+        let mut v = serde_json::to_value(&none).unwrap();
+        v.as_object_mut().unwrap().remove("prompts");
+        assert_eq!(serde_json::from_value::<RdpSpec>(v).unwrap(), none);
+    }
 
     #[test]
     fn camera_images_invert_the_pooled_pixel_unshuffle() {

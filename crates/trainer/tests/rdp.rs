@@ -61,6 +61,9 @@ fn rdp_trains_both_stages_deterministically_and_resumes_exactly() {
     assert_eq!(spec.tokenizer.tactile_dim, 2 * long.model.pca_components);
     assert_eq!(spec.latent_range.min.len(), spec.tokenizer.embed_channels);
     assert!(spec.latent_range.min.iter().zip(&spec.latent_range.max).all(|(a, b)| a < b));
+    // Task conditioning: the episodes' one prompt, its one-hot in every observation step.
+    assert_eq!(spec.prompts.len(), 1);
+    assert_eq!(spec.ldp.low_dim, 7 + spec.tokenizer.tactile_dim + 1);
 
     // Same seed: the same curves; interrupted and resumed: exactly the uninterrupted ones.
     let a = train(&config(tmp.path(), "a"), &RunOptions::quiet_cpu()).unwrap();

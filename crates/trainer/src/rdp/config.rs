@@ -27,6 +27,16 @@ pub struct RdpModel {
     pub latency_steps: usize,
     /// Control ticks between slow-policy chunks (RDP: 16).
     pub action_steps: usize,
+    /// The latent policy conditioned on the task: a one-hot of the episode's prompt in its
+    /// low-dimensional input (the paper gives every baseline task conditioning; RDP's own code
+    /// trains one policy per task instead). Off: one policy that must tell the tasks apart from
+    /// its cameras.
+    #[serde(default = "task_conditioning_default")]
+    pub task_conditioning: bool,
+}
+
+fn task_conditioning_default() -> bool {
+    true
 }
 
 /// One of RDP's two loops.
@@ -117,6 +127,7 @@ impl RdpConfig {
                 unet: "paper".into(),
                 latency_steps: 4,
                 action_steps: 16,
+                task_conditioning: true,
             },
             tokenizer: lp(601, optim(1e-3, 100, (0.9, 0.999), 1e-4)),
             ldp: lp(401, optim(1e-4, 500, (0.95, 0.999), 1e-6)),

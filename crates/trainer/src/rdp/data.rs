@@ -65,9 +65,11 @@ pub struct RdpDataset {
     episodes: Vec<EpisodeLatents>,
     /// `(episode, now)` of every window.
     pub samples: Vec<(usize, usize)>,
-    /// Per episode, the range-normalized tactile signal `[n * D]` (set by [`RdpDataset::with_tactile`]).
+    /// Per episode, the range-normalized tactile signal `[n * D]` (set by [`RdpDataset::with_inputs`]).
     tactile: Vec<Vec<f32>>,
     tactile_dim: usize,
+    /// Per episode, the task one-hot of its prompt (set with the tactile signal).
+    task: Vec<Vec<f32>>,
     /// Per episode, the physical joints and actions `[n * 7]` (the relative encodings read them).
     physical: Vec<(Vec<f32>, Vec<f32>)>,
     stats: DatasetStats,
@@ -109,6 +111,7 @@ impl RdpDataset {
             samples,
             tactile: Vec::new(),
             tactile_dim: 0,
+            task: Vec::new(),
             physical,
             stats: stats.clone(),
             actions: ActionEncoding::Absolute,
@@ -147,10 +150,19 @@ impl RdpDataset {
         self
     }
 
-    /// Uses the tactile signal `spec` defines (its PCA and range normalizer fitted).
-    pub fn with_tactile(mut self, spec: &RdpSpec) -> Result<Self, TrainError> {
+    /// Uses the task conditioning `spec` defines (its prompts).
+    pub fn set_tasks(&mut self, spec: &RdpSpec) -> Result<(), TrainError> {
+        let bad = |e: policy::rdp::RdpFeatureError| TrainError::Data { what: "rdp task".into(), detail: e.to_string() };
+        self.task = self.episodes.iter().map(|ep| spec.task(&ep.prompt).map_err(bad)).collect::<Result<_, _>>()?;
+        Ok(())
+    }
+
+    /// Uses the tactile signal `spec` defines (its PCA and range normalizer fitted) and its task
+    /// conditioning.
+    pub fn with_inputs(mut self, spec: &RdpSpec) -> Result<Self, TrainError> {
         let bad =
             |e: policy::rdp::RdpFeatureError| TrainError::Data { what: "rdp tactile".into(), detail: e.to_string() };
+        self.set_tasks(spec)?;
         self.tactile = self
             .episodes
             .iter()
@@ -209,8 +221,7 @@ impl RdpDataset {
                 for (v, img) in views.iter_mut().zip(imgs) {
                     v.extend(img);
                 }
-                low_dim.extend_from_slice(ep.joints_at(f));
-                low_dim.extend_from_slice(&self.tactile[e][f * d..(f + 1) * d]);
+                low_dim.extend(RdpSpec::low_dim(ep.joints_at(f), &self.tactile[e][f * d..(f + 1) * d], &self.task[e]));
             }
         }
         let [ih, iw] = image_hw;
@@ -220,7 +231,7 @@ impl RdpDataset {
             }
             false => Vec::new(),
         };
-        let l = if observations { 7 + d } else { 0 };
+        let l = if observations { 7 + d + self.task.first().map_or(0, Vec::len) } else { 0 };
         Ok(RdpBatch {
             actions: Tensor::from_data(TensorData::new(actions, [b, h, 7]), device),
             tactile: Tensor::from_data(TensorData::new(tactile, [b, h, d]), device),

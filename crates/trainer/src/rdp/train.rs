@@ -112,14 +112,10 @@ fn fit_spec(
         what: cfg.data.dir.clone(),
         detail: "no episodes to size the camera input from".into(),
     })?;
-    let sizes = match cfg.model.unet.as_str() {
-        "cpu" => rdp::RdpConfig::cpu(7, tactile_dim, 2, 7 + tactile_dim),
-        "paper" => rdp::RdpConfig::paper(7, tactile_dim, 2, 7 + tactile_dim),
-        other => return Err(invalid(format!("model.unet {other:?}: expected cpu or paper"))),
-    };
+    let tokenizer = rdp::TokenizerConfig::new(7, tactile_dim);
     let mut spec = RdpSpec {
-        tokenizer: sizes.tokenizer,
-        ldp: sizes.ldp,
+        ldp: ldp_config(cfg, &tokenizer, tactile_dim, 0)?,
+        tokenizer,
         tactile_input,
         pca,
         tactile_range: RangeNormalizer { min: vec![0.0; tactile_dim], max: vec![0.0; tactile_dim] },
@@ -131,11 +127,50 @@ fn fit_spec(
         obs_lags: vec![2, 0],
         latency_steps: cfg.model.latency_steps,
         action_steps: cfg.model.action_steps,
+        prompts: Vec::new(),
     };
+    fit_ldp_inputs(cfg, data, &mut spec)?;
     let raw = data.raw_tactile_rows(&spec, train_eps)?;
     spec.tactile_range = RangeNormalizer::fit(&raw)
         .map_err(|e| TrainError::Data { what: "rdp tactile range".into(), detail: e.to_string() })?;
     Ok((spec, fitted_on.into()))
+}
+
+/// The latent policy's sizes for `cfg`'s UNet over `tokenizer`'s latent, with `tasks` prompts.
+fn ldp_config(
+    cfg: &RdpConfig,
+    tokenizer: &rdp::TokenizerConfig,
+    tactile_dim: usize,
+    tasks: usize,
+) -> Result<rdp::LdpConfig, TrainError> {
+    let (action, low_dim) = (tokenizer.action_dim, 7 + tactile_dim + tasks);
+    let sizes = match cfg.model.unet.as_str() {
+        "cpu" => rdp::RdpConfig::cpu(action, tactile_dim, 2, low_dim),
+        "paper" => rdp::RdpConfig::paper(action, tactile_dim, 2, low_dim),
+        other => {
+            let m = format!("model.unet {other:?}: expected cpu or paper");
+            return Err(config::ConfigError::Invalid(m).into());
+        }
+    };
+    Ok(sizes.ldp)
+}
+
+/// The latent policy's inputs as `cfg` says, over the spec's tokenizer: its task conditioning
+/// (the sorted prompts of every episode, or none) and its sizes. A latent policy trained fresh
+/// over a finished tokenizer takes them from the config, not from the tokenizer's checkpoint.
+fn fit_ldp_inputs(cfg: &RdpConfig, data: &RdpDataset, spec: &mut RdpSpec) -> Result<(), TrainError> {
+    spec.prompts = match cfg.model.task_conditioning {
+        true => data
+            .episodes()
+            .iter()
+            .map(|e| e.prompt.clone())
+            .collect::<std::collections::BTreeSet<_>>()
+            .into_iter()
+            .collect(),
+        false => Vec::new(),
+    };
+    spec.ldp = ldp_config(cfg, &spec.tokenizer, spec.tokenizer.tactile_dim, spec.prompts.len())?;
+    Ok(())
 }
 
 fn model_error(what: &'static str) -> impl FnOnce(rdp::RdpError) -> TrainError {
@@ -510,12 +545,12 @@ fn train_inner(cfg: &RdpConfig, opts: &RunOptions) -> Result<RdpReport, TrainErr
         Some(spec) => (spec, if held_eps.is_empty() { "training" } else { "held-out" }.to_string()),
         None => fit_spec(cfg, &data, &train_eps, &held_eps, &train)?,
     };
-    let data = data.with_actions(spec.actions.clone()).with_tactile(&spec)?;
+    let data = data.with_actions(spec.actions.clone()).with_inputs(&spec)?;
     let held = data.samples_of(&held_eps);
     let (pool, evaluated_on) = if held.is_empty() { (train.clone(), "training") } else { (held.clone(), "held-out") };
     let k = (cfg.data.eval_samples as usize).clamp(1, pool.len().max(1));
     let eval: Vec<usize> = (0..k).map(|i| pool[i * pool.len() / k]).collect();
-    let common =
+    let mut common =
         Common { cfg, data, train, eval, stats: s1.ck.stats.clone(), config_toml, split, device: plain.clone() };
 
     let tokenizer = train_tokenizer(&common, &tok_folder, &spec, opts)?;
@@ -541,9 +576,15 @@ fn train_inner(cfg: &RdpConfig, opts: &RunOptions) -> Result<RdpReport, TrainErr
     let tokenizer_bytes = checkpoint::weights_bytes(&trained, Path::new(TOKENIZER_FILE))?;
     let mut spec = spec;
     spec.latent_range = fit_latent_range(&common, &trained, &spec)?;
-    if let Some(dir) = &ldp_folder.resume_from {
-        spec.latent_range = spec_of(&Checkpoint::open(dir)?)?.latent_range;
+    match &ldp_folder.resume_from {
+        // A resumed latent policy keeps the inputs it was trained with.
+        Some(dir) => {
+            let at = spec_of(&Checkpoint::open(dir)?)?;
+            (spec.latent_range, spec.prompts, spec.ldp) = (at.latent_range, at.prompts, at.ldp);
+        }
+        None => fit_ldp_inputs(cfg, &common.data, &mut spec)?,
     }
+    common.data.set_tasks(&spec)?;
     let ldp = train_ldp(&common, &ldp_folder, &spec, trained, tokenizer_bytes, opts)?;
     out.report(|| Ok(report(tokenizer, ldp)))
 }
