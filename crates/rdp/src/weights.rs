@@ -6,13 +6,21 @@
 //! Convolution weights have PyTorch's layout (`[out, in, k]`) in burn too; linear weights are
 //! transposed (burn stores `[in, out]`); the GRU's three gates are stacked in PyTorch's order
 //! (reset, update, new) along the first axis.
+//!
+//! The latent diffusion policy's weights go through burn-store (safetensors, its PyTorch
+//! adapters, a key remapping): its denoiser under Diffusion Policy's `ConditionalUnet1D` names,
+//! as RDP's policy holds it (see `LDP_RULES`).
 
 use burn::module::Param;
 use burn::nn::conv::Conv1d;
 use burn::nn::{GateController, Linear};
+use burn::store::{
+    ApplyError, BurnToPyTorchAdapter, KeyRemapper, ModuleSnapshot, PyTorchToBurnAdapter, SafetensorsStore,
+};
 use burn::tensor::{Tensor, TensorData};
 
 use crate::RdpError;
+use crate::ldp::LatentDiffusionPolicy;
 use crate::tokenizer::Tokenizer;
 
 /// One tensor under its reference name, row-major.
@@ -175,5 +183,118 @@ impl Tokenizer {
         let b = get("decoder.fc.bias")?;
         linear(&mut self.decoder.out, &w.values, w.shape[0], w.shape[1], Some(&b.values));
         Ok(self)
+    }
+}
+
+/// How a parameter path of [`LatentDiffusionPolicy`] becomes its key in RDP's
+/// `LatentDiffusionUnetImagePolicy.state_dict()`, rule by rule in this order. The denoiser is
+/// Diffusion Policy's `ConditionalUnet1D` under `model.`: `diffusion_step_encoder.{1,3}`,
+/// `down_modules.<i>.{0,1}` (residual blocks) and `.2.conv` (the downsampling convolution),
+/// `mid_modules.<i>`, `up_modules.<i>.{0,1}` and `.2.conv`, `final_conv.0` (a `Conv1dBlock`)
+/// and `final_conv.1`; inside a residual block `blocks.{0,1}` (each `block.0` the convolution,
+/// `block.1` the GroupNorm), `cond_encoder.1` (the FiLM linear) and `residual_conv`. The camera
+/// encoders are this crate's own (RDP's are ResNet-18s), under `obs_encoder.cameras.<i>` with
+/// their own names.
+const LDP_RULES: &[(&str, &str)] = &[
+    (r"^unet\.", "model."),
+    (r"^cameras\.", "obs_encoder.cameras."),
+    (r"^model\.step_in\.", "model.diffusion_step_encoder.1."),
+    (r"^model\.step_out\.", "model.diffusion_step_encoder.3."),
+    (r"^model\.(down|up)\.(\d+)\.res1\.", "model.${1}_modules.${2}.0."),
+    (r"^model\.(down|up)\.(\d+)\.res2\.", "model.${1}_modules.${2}.1."),
+    (r"^model\.(down|up)\.(\d+)\.(down|up)\.", "model.${1}_modules.${2}.2.conv."),
+    (r"^model\.mid\.(\d+)\.", "model.mid_modules.${1}."),
+    (r"^model\.final_conv\.", "model.final_conv.1."),
+    (r"^model\.final_block\.", "model.final_conv.0."),
+    (r"\.block1\.", ".blocks.0."),
+    (r"\.block2\.", ".blocks.1."),
+    (r"\.cond\.", ".cond_encoder.1."),
+    (r"\.residual\.", ".residual_conv."),
+    (r"^(model\..*(blocks\.\d|final_conv\.0))\.conv\.", "${1}.block.0."),
+    (r"^(model\..*(blocks\.\d|final_conv\.0))\.norm\.", "${1}.block.1."),
+    // PyTorch's names of a norm's parameters.
+    (r"\.gamma$", ".weight"),
+    (r"\.beta$", ".bias"),
+];
+
+fn store_error(what: &str) -> impl FnOnce(burn::store::SafetensorsStoreError) -> RdpError + '_ {
+    move |e| RdpError::Shape(format!("{what}: {e}"))
+}
+
+impl LatentDiffusionPolicy {
+    /// Every parameter as `(this crate's path, RDP's key)`, in module order. Norm parameters
+    /// carry PyTorch's names (`weight`, `bias`) on both sides, as burn-store's PyTorch adapters
+    /// match them.
+    pub fn reference_names(&self) -> Result<Vec<(String, String)>, RdpError> {
+        let rules = KeyRemapper::from_patterns(LDP_RULES.to_vec())
+            .map_err(|e| RdpError::Shape(format!("the reference-name rules: {e}")))?
+            .to_regex_pairs();
+        let torch = |p: &str| p.strip_suffix(".gamma").map_or(p.to_string(), |s| format!("{s}.weight"));
+        let torch = |p: &str| torch(p).strip_suffix(".beta").map_or(torch(p), |s| format!("{s}.bias"));
+        Ok(self
+            .collect(None, None, false)
+            .into_iter()
+            .map(|t| {
+                let theirs =
+                    rules.iter().fold(t.name.clone(), |s, (re, rep)| re.replace_all(&s, rep.as_str()).into_owned());
+                (torch(&t.name), theirs)
+            })
+            .collect())
+    }
+
+    /// The weights as safetensors bytes under RDP's keys ([`Self::reference_names`]) in
+    /// PyTorch's layouts (linear weights `[out, in]`).
+    pub fn reference_safetensors(&self) -> Result<Vec<u8>, RdpError> {
+        let mut store =
+            SafetensorsStore::from_bytes(None).with_to_adapter(BurnToPyTorchAdapter).remap(self.remapper(false)?);
+        self.save_into(&mut store).map_err(store_error("saving the reference weights"))?;
+        store.get_bytes().map_err(store_error("the reference weights"))
+    }
+
+    /// This policy with the weights of `bytes` (safetensors under RDP's keys, PyTorch's
+    /// layouts): every key must be present with its shape, and no other.
+    pub fn load_reference_safetensors(mut self, bytes: &[u8]) -> Result<Self, RdpError> {
+        let mut store = SafetensorsStore::from_bytes(Some(bytes.to_vec()))
+            .with_from_adapter(PyTorchToBurnAdapter)
+            .remap(self.remapper(true)?)
+            .validate(false);
+        let names = self.reference_names()?;
+        let theirs = |ours: &str| {
+            let torch = ours.replace(".gamma", ".weight").replace(".beta", ".bias");
+            names.iter().find(|(o, _)| *o == torch).map_or(ours.to_string(), |(_, t)| t.clone())
+        };
+        let r = self.load_from(&mut store).map_err(store_error("the reference weights"))?;
+        if let Some(key) = r.unused.first() {
+            return Err(RdpError::Shape(format!("reference weights: unexpected key {key}")));
+        }
+        if let Some((path, _)) = r.missing.first() {
+            return Err(RdpError::Shape(format!("reference weights: missing key {}", theirs(path))));
+        }
+        if let Some(e) = r.errors.first() {
+            let detail = match e {
+                ApplyError::ShapeMismatch { path, expected, found } => {
+                    format!(
+                        "{} has shape {:?}, the policy's is {:?}",
+                        theirs(path),
+                        found.as_slice(),
+                        expected.as_slice()
+                    )
+                }
+                other => other.to_string(),
+            };
+            return Err(RdpError::Shape(format!("reference weights: {detail}")));
+        }
+        Ok(self)
+    }
+
+    /// Exact renames between the two name sets: ours to RDP's (`inverse`: RDP's to ours).
+    fn remapper(&self, inverse: bool) -> Result<KeyRemapper, RdpError> {
+        let escape = |s: &str| format!("^{}$", s.replace('.', r"\."));
+        let pairs: Vec<(String, String)> = self
+            .reference_names()?
+            .into_iter()
+            .map(|(ours, theirs)| if inverse { (escape(&theirs), ours) } else { (escape(&ours), theirs) })
+            .collect();
+        KeyRemapper::from_patterns(pairs).map_err(|e| RdpError::Shape(format!("the reference-name rules: {e}")))
     }
 }

@@ -106,3 +106,95 @@ fn a_missing_misshapen_or_unknown_key_is_named() {
     extra.push(NamedTensor { name: "vq_embedding.x".into(), shape: vec![1], values: vec![0.0] });
     assert!(load(extra).contains("unexpected key vq_embedding.x"));
 }
+
+/// A small latent policy: one camera, UNet levels 16 / 32, latent `[4, 8]`, step embedding 8.
+fn ldp(seed: u64) -> (rdp::LatentDiffusionPolicy, rdp::LdpConfig, Device) {
+    let device = backend::cpu();
+    let _g = RNG.lock().unwrap_or_else(|p| p.into_inner());
+    device.seed(seed);
+    let mut cfg = RdpConfig::cpu(7, 30, 1, 3).ldp;
+    cfg.camera.widths = vec![8];
+    cfg.down_dims = vec![16, 32];
+    cfg.step_embed_dim = 8;
+    cfg.latent_steps = 4;
+    cfg.latent_channels = 8;
+    (cfg.init(&device).unwrap(), cfg, device)
+}
+
+#[test]
+fn the_latent_policys_denoiser_has_diffusion_policys_keys_and_shapes() {
+    let (p, cfg, _) = ldp(4);
+    let bytes = p.reference_safetensors().unwrap();
+    let file = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let mut got: std::collections::BTreeMap<String, Vec<usize>> =
+        file.tensors().into_iter().map(|(n, v)| (n, v.shape().to_vec())).collect();
+    assert!(got.keys().all(|k| k.starts_with("model.") || k.starts_with("obs_encoder.cameras.0.")), "{got:?}");
+    got.retain(|k, _| k.starts_with("model."));
+    let cond = 8 + cfg.global_cond_dim();
+    // Diffusion Policy's ConditionalUnet1D(input_dim 8, down_dims [16, 32], step embedding 8,
+    // kernel 3 as RDP sets it for its short latent sequence).
+    let res = |p: &str, i: usize, o: usize| {
+        let mut v = vec![
+            (format!("{p}.blocks.0.block.0.weight"), vec![o, i, 3]),
+            (format!("{p}.blocks.0.block.0.bias"), vec![o]),
+            (format!("{p}.blocks.0.block.1.weight"), vec![o]),
+            (format!("{p}.blocks.0.block.1.bias"), vec![o]),
+            (format!("{p}.blocks.1.block.0.weight"), vec![o, o, 3]),
+            (format!("{p}.blocks.1.block.0.bias"), vec![o]),
+            (format!("{p}.blocks.1.block.1.weight"), vec![o]),
+            (format!("{p}.blocks.1.block.1.bias"), vec![o]),
+            (format!("{p}.cond_encoder.1.weight"), vec![2 * o, cond]),
+            (format!("{p}.cond_encoder.1.bias"), vec![2 * o]),
+        ];
+        if i != o {
+            v.push((format!("{p}.residual_conv.weight"), vec![o, i, 1]));
+            v.push((format!("{p}.residual_conv.bias"), vec![o]));
+        }
+        v
+    };
+    let mut want: Vec<(String, Vec<usize>)> = vec![
+        ("model.diffusion_step_encoder.1.weight".into(), vec![32, 8]),
+        ("model.diffusion_step_encoder.1.bias".into(), vec![32]),
+        ("model.diffusion_step_encoder.3.weight".into(), vec![8, 32]),
+        ("model.diffusion_step_encoder.3.bias".into(), vec![8]),
+        ("model.down_modules.0.2.conv.weight".into(), vec![16, 16, 3]),
+        ("model.down_modules.0.2.conv.bias".into(), vec![16]),
+        ("model.up_modules.0.2.conv.weight".into(), vec![16, 16, 4]),
+        ("model.up_modules.0.2.conv.bias".into(), vec![16]),
+        ("model.final_conv.0.block.0.weight".into(), vec![16, 16, 3]),
+        ("model.final_conv.0.block.0.bias".into(), vec![16]),
+        ("model.final_conv.0.block.1.weight".into(), vec![16]),
+        ("model.final_conv.0.block.1.bias".into(), vec![16]),
+        ("model.final_conv.1.weight".into(), vec![8, 16, 1]),
+        ("model.final_conv.1.bias".into(), vec![8]),
+    ];
+    want.extend(res("model.down_modules.0.0", 8, 16));
+    want.extend(res("model.down_modules.0.1", 16, 16));
+    want.extend(res("model.down_modules.1.0", 16, 32));
+    want.extend(res("model.down_modules.1.1", 32, 32));
+    want.extend(res("model.mid_modules.0", 32, 32));
+    want.extend(res("model.mid_modules.1", 32, 32));
+    want.extend(res("model.up_modules.0.0", 64, 16));
+    want.extend(res("model.up_modules.0.1", 16, 16));
+    let want: std::collections::BTreeMap<String, Vec<usize>> = want.into_iter().collect();
+    assert_eq!(got, want);
+}
+
+#[test]
+fn the_latent_policy_round_trips_through_the_reference_names_and_refuses_other_shapes() {
+    let (a, _, device) = ldp(5);
+    let (b, _, _) = ldp(6);
+    let bytes = a.reference_safetensors().unwrap();
+    let b = b.load_reference_safetensors(&bytes).unwrap();
+    let img = vec![Tensor::<5>::random([2, 2, 3, 16, 16], Distribution::Normal(0.0, 1.0), &device)];
+    let low = Tensor::<3>::random([2, 2, 3], Distribution::Normal(0.0, 1.0), &device);
+    let noise = Tensor::<3>::random([2, 4, 8], Distribution::Normal(0.0, 1.0), &device);
+    let run = |p: &rdp::LatentDiffusionPolicy| host(p.sample(noise.clone(), p.condition(&img, low.clone()).unwrap()));
+    assert_eq!(run(&a), run(&b), "the loaded policy generates the same latent");
+    // A policy of other sizes refuses the file, naming a key.
+    let (_, mut cfg, _) = ldp(7);
+    cfg.down_dims = vec![16, 24];
+    let other = cfg.init(&device).unwrap();
+    let e = other.load_reference_safetensors(&bytes).unwrap_err().to_string();
+    assert!(e.contains("model.down_modules.1.0.blocks.0.block.0.weight has shape [32, 16, 3]"), "{e}");
+}
