@@ -152,3 +152,49 @@ fn a_fast_level_runs_averaging_or_guiding_settings_asynchronously() {
     let sync = LoopConfig { strategy: Strategy::Sync, ..LoopConfig::default() };
     assert_eq!(sync.for_policy(&policy), sync, "sync stays sync");
 }
+
+/// The loop in real time (30 Hz wall-clock pacing, the inference thread for `async`).
+fn run_real_time(strategy: Strategy, ticks: u64) -> (deploy::LoopReport, SlowFast, std::time::Duration) {
+    let mut probe = SimRobot::new(TaskKind::Wiping, 3, EnvConfig::tiny());
+    let base = probe.observe().unwrap().obs.joints.position();
+    let mut robot = SimRobot::new(TaskKind::Wiping, 3, EnvConfig::tiny());
+    let policy = SlowFast { base, slow: Vec::new(), fast: Arc::new(Mutex::new(Vec::new())) };
+    let config = LoopConfig { strategy, max_ticks: ticks, seed: 1, pacing: Pacing::RealTime, ..LoopConfig::default() };
+    let started = std::time::Instant::now();
+    let (report, policy) = run_loop(&mut robot, policy, "wipe", &config, &mut NoSink).unwrap();
+    (report, policy, started.elapsed())
+}
+
+#[test]
+fn in_real_time_both_rates_hold_the_fast_level_every_tick_and_the_slow_level_every_sixteen() {
+    let ticks = 40;
+    // Synchronous: the same schedule as in virtual time, tick for tick.
+    let (report, policy, wall) = run_real_time(Strategy::Sync, ticks);
+    assert_eq!(report.ticks, ticks);
+    assert_eq!(policy.slow.len(), 3, "the slow level at ticks 0, 16 and 32");
+    let fast = policy.fast.lock().unwrap().clone();
+    assert_eq!(fast.len() as u64, ticks, "the fast level on every tick");
+    for (tick, &(_, n, index)) in fast.iter().enumerate() {
+        let tick = tick as u64;
+        assert_eq!((u64::from(n), index as u64), (tick / 16, tick % 16), "tick {tick}");
+        assert_eq!(report.commands[tick as usize], Fast::action(policy.base, n, index), "tick {tick}");
+    }
+    // Real-time pacing never runs ahead of the control rate (whatever the machine's speed).
+    assert!(wall.as_secs_f64() >= (ticks - 1) as f64 / RATE, "{wall:?} for {ticks} ticks at {RATE} Hz");
+
+    // Asynchronous: the slow level on the inference thread; a chunk takes over when it arrives,
+    // which depends on the machine, but every tick is still the fast level's, on the newest chunk
+    // so far, indexed from that chunk's observation.
+    let (report, policy, wall) = run_real_time(Strategy::Async, ticks);
+    assert!(wall.as_secs_f64() >= (ticks - 1) as f64 / RATE, "{wall:?}");
+    let fast = policy.fast.lock().unwrap().clone();
+    assert_eq!(fast.len() as u64, ticks, "the fast level on every tick");
+    assert!((2..=3).contains(&policy.slow.len()), "requests at ticks 0, 16 (and 32): {:?}", policy.slow);
+    let mut last = 0;
+    for (tick, &(_, n, index)) in fast.iter().enumerate() {
+        assert!(n >= last, "tick {tick}: chunks never go back ({n} after {last})");
+        last = n;
+        assert_eq!(index, tick - 16 * n as usize, "tick {tick}: indexed from chunk {n}'s observation");
+        assert_eq!(report.commands[tick], Fast::action(policy.base, n, index), "tick {tick}");
+    }
+}
