@@ -90,6 +90,17 @@ pub enum ActionEncoding {
         /// RMS of `ln(1 + |d| / knee)` over the training offsets.
         scale: f32,
     },
+    /// J1..J6 as `(a - q_t0) / scale` (as [`ActionEncoding::RelativeArm`]); the gripper's offset
+    /// companded as in [`ActionEncoding::RelativeGripperLog`]: everything relative to the joints
+    /// at the chunk's start, the width's small moves resolved.
+    RelativeLog {
+        /// Per arm joint (J1..J6), rad.
+        scale: Vec<f32>,
+        /// The gripper's knee, m.
+        knee: f32,
+        /// RMS of the companded gripper offsets.
+        gripper_scale: f32,
+    },
 }
 
 impl ActionEncoding {
@@ -101,6 +112,7 @@ impl ActionEncoding {
             ActionEncoding::RelativeGripper { .. } => "relative_gripper",
             ActionEncoding::RelativeArm { .. } => "relative_arm",
             ActionEncoding::RelativeGripperLog { .. } => "relative_gripper_log",
+            ActionEncoding::RelativeLog { .. } => "relative_log",
         }
     }
 
@@ -155,6 +167,19 @@ impl ActionEncoding {
         }
     }
 
+    /// A [`ActionEncoding::RelativeLog`] encoding: the arm's scales of
+    /// [`ActionEncoding::fit_relative_arm`] and the gripper's of
+    /// [`ActionEncoding::fit_relative_gripper_log`] (knee `knee`, m), on the same offsets.
+    pub fn fit_relative_log(offsets: &[[f32; N_JOINTS]], knee: f32) -> Self {
+        let rows = || offsets.iter().map(|o| o.as_slice());
+        match (Self::fit_relative_arm(rows()), Self::fit_relative_gripper_log(rows(), knee)) {
+            (ActionEncoding::RelativeArm { scale }, ActionEncoding::RelativeGripperLog { knee, scale: g }) => {
+                ActionEncoding::RelativeLog { scale, knee, gripper_scale: g }
+            }
+            (other, _) => other,
+        }
+    }
+
     /// Whether decoding needs the joints observed at the chunk's start.
     pub fn reads_joints(&self) -> bool {
         !matches!(self, ActionEncoding::Absolute)
@@ -175,7 +200,7 @@ impl ActionEncoding {
                 return Err(ActionError::Scale { index, value });
             }
         }
-        if let ActionEncoding::RelativeArm { scale } = self {
+        if let ActionEncoding::RelativeArm { scale } | ActionEncoding::RelativeLog { scale, .. } = self {
             if scale.len() != N_JOINTS - 1 {
                 return Err(ActionError::Length { what: "relative arm scale", got: scale.len() });
             }
@@ -188,7 +213,9 @@ impl ActionEncoding {
         {
             return Err(ActionError::Scale { index: N_JOINTS - 1, value: *scale });
         }
-        if let ActionEncoding::RelativeGripperLog { knee, scale } = self {
+        if let ActionEncoding::RelativeGripperLog { knee, scale }
+        | ActionEncoding::RelativeLog { knee, gripper_scale: scale, .. } = self
+        {
             for v in [*knee, *scale] {
                 if !(v.is_finite() && v > 0.0) {
                     return Err(ActionError::Scale { index: N_JOINTS - 1, value: v });
@@ -201,7 +228,8 @@ impl ActionEncoding {
     /// The gripper's encoded value for offset `d` (m) under the relative gripper encodings.
     fn gripper_encode(&self, d: f32) -> f32 {
         match self {
-            ActionEncoding::RelativeGripperLog { knee, scale } => compand(d, *knee) / scale,
+            ActionEncoding::RelativeGripperLog { knee, scale }
+            | ActionEncoding::RelativeLog { knee, gripper_scale: scale, .. } => compand(d, *knee) / scale,
             ActionEncoding::RelativeGripper { scale } => d / scale,
             _ => d,
         }
@@ -210,7 +238,8 @@ impl ActionEncoding {
     /// The inverse of `gripper_encode`.
     fn gripper_decode(&self, y: f32) -> f32 {
         match self {
-            ActionEncoding::RelativeGripperLog { knee, scale } => expand(y * scale, *knee),
+            ActionEncoding::RelativeGripperLog { knee, scale }
+            | ActionEncoding::RelativeLog { knee, gripper_scale: scale, .. } => expand(y * scale, *knee),
             ActionEncoding::RelativeGripper { scale } => y * scale,
             _ => y,
         }
@@ -230,14 +259,19 @@ impl ActionEncoding {
                 }
                 Ok(())
             }
-            ActionEncoding::RelativeArm { scale } => {
+            ActionEncoding::RelativeArm { scale } | ActionEncoding::RelativeLog { scale, .. } => {
                 let arms: Vec<f32> = values
                     .chunks(N_JOINTS)
                     .flat_map(|a| a.iter().zip(q0).zip(scale).map(|((x, q), s)| (x - q) / s))
                     .collect();
+                let grips: Vec<f32> =
+                    values.chunks(N_JOINTS).map(|a| self.gripper_encode(a[N_JOINTS - 1] - q0[N_JOINTS - 1])).collect();
                 stats.normalize(Quantity::Actions, values).map_err(ActionError::Stats)?;
-                for (a, arm) in values.chunks_mut(N_JOINTS).zip(arms.chunks(N_JOINTS - 1)) {
+                for ((a, arm), g) in values.chunks_mut(N_JOINTS).zip(arms.chunks(N_JOINTS - 1)).zip(grips) {
                     a[..N_JOINTS - 1].copy_from_slice(arm);
+                    if let ActionEncoding::RelativeLog { .. } = self {
+                        a[N_JOINTS - 1] = g;
+                    }
                 }
                 Ok(())
             }
@@ -266,14 +300,19 @@ impl ActionEncoding {
                 }
                 Ok(())
             }
-            ActionEncoding::RelativeArm { scale } => {
+            ActionEncoding::RelativeArm { scale } | ActionEncoding::RelativeLog { scale, .. } => {
                 let arms: Vec<f32> = values
                     .chunks(N_JOINTS)
                     .flat_map(|a| a.iter().zip(q0).zip(scale).map(|((x, q), s)| x * s + q))
                     .collect();
+                let grips: Vec<f32> =
+                    values.chunks(N_JOINTS).map(|a| self.gripper_decode(a[N_JOINTS - 1]) + q0[N_JOINTS - 1]).collect();
                 stats.denormalize(Quantity::Actions, values).map_err(ActionError::Stats)?;
-                for (a, arm) in values.chunks_mut(N_JOINTS).zip(arms.chunks(N_JOINTS - 1)) {
+                for ((a, arm), g) in values.chunks_mut(N_JOINTS).zip(arms.chunks(N_JOINTS - 1)).zip(grips) {
                     a[..N_JOINTS - 1].copy_from_slice(arm);
+                    if let ActionEncoding::RelativeLog { .. } = self {
+                        a[N_JOINTS - 1] = g;
+                    }
                 }
                 Ok(())
             }
@@ -344,6 +383,33 @@ mod tests {
         }
         let bad = ActionEncoding::RelativeArm { scale: vec![0.01; 7] };
         assert!(bad.encode(&stats, &mut truth.clone(), &q0).is_err(), "seven arm scales are refused");
+    }
+
+    #[test]
+    fn relative_log_chunks_move_the_arm_relative_and_compand_the_gripper_offset() {
+        let stats = stats();
+        let q0 = [0.1, 0.5, -0.4, 0.0, 0.3, -0.2, 0.04];
+        let offsets: Vec<[f32; 7]> = vec![[0.01, -0.02, 0.0, 0.0, 0.02, 0.1, 0.002]; 3];
+        let enc = ActionEncoding::fit_relative_log(&offsets, 5e-4);
+        assert_eq!(enc.name(), "relative_log");
+        let ActionEncoding::RelativeLog { scale, knee, gripper_scale } = &enc else { unreachable!() };
+        assert_eq!((scale.len(), *knee), (6, 5e-4));
+        // The gripper's scale is the companded offset's RMS: ln(1 + 2 mm / 0.5 mm).
+        assert!((gripper_scale - 5f32.ln()).abs() < 1e-5, "{gripper_scale}");
+        let truth: Vec<f32> = q0.iter().zip(&offsets[0]).map(|(q, o)| q + o).collect();
+        let mut v = truth.clone();
+        enc.encode(&stats, &mut v, &q0).unwrap();
+        assert!((v[0] - 1.0).abs() < 1e-5 && (v[6] - 1.0).abs() < 1e-5, "one scale from the observed joints: {v:?}");
+        enc.decode(&stats, &mut v, &q0).unwrap();
+        for (a, b) in v.iter().zip(&truth) {
+            assert!((a - b).abs() < 1e-5, "{a} {b}");
+        }
+        // Holding still encodes to zero everywhere, the width included.
+        let mut still = q0.repeat(2);
+        enc.encode(&stats, &mut still, &q0).unwrap();
+        assert!(still.iter().all(|v| v.abs() < 1e-6), "{still:?}");
+        let bad = ActionEncoding::RelativeLog { scale: vec![0.01; 6], knee: 0.0, gripper_scale: 1.0 };
+        assert!(bad.encode(&stats, &mut truth.clone(), &q0).is_err(), "a zero knee is refused");
     }
 
     #[test]

@@ -12,10 +12,11 @@ use crate::stage2::{Stage2Config, Stage2Data};
 #[serde(deny_unknown_fields)]
 pub struct RdpModel {
     /// The action encoding (`absolute`, `relative`, `relative_arm`, `relative_gripper`,
-    /// `relative_gripper_log`, as Stage 2's `model.actions`), relative to the joints at "now";
-    /// RDP's own is `relative_arm` (the arm relative, the gripper width absolute).
+    /// `relative_gripper_log`, `relative_log`, as Stage 2's `model.actions`), relative to the
+    /// joints at "now"; RDP's own is `relative_arm` (the arm relative, the gripper width
+    /// absolute), `relative_log` the same with the width's offset companded.
     pub actions: String,
-    /// The knee of `relative_gripper_log`, mm.
+    /// The knee of `relative_gripper_log` and `relative_log`, mm.
     pub gripper_knee_mm: f32,
     /// The tactile signal: `flow_pca` (RDP-tactile) or `wrench` (RDP-force).
     pub tactile: String,

@@ -40,11 +40,13 @@ pub struct Stage2Model {
     /// `relative` (to the joints at the chunk's start, scaled per component by the training
     /// chunks' RMS offset; see `policy::actions`), `relative_arm` (the arm relative, the
     /// gripper absolute: RDP's), `relative_gripper` (the arm absolute,
-    /// the gripper relative) or `relative_gripper_log` (as `relative_gripper`, the gripper's
-    /// offset companded with a knee of `gripper_knee_mm`).
+    /// the gripper relative), `relative_gripper_log` (as `relative_gripper`, the gripper's
+    /// offset companded with a knee of `gripper_knee_mm`) or `relative_log` (the arm relative,
+    /// the gripper's offset companded).
     #[serde(default = "absolute")]
     pub actions: String,
-    /// The knee of `relative_gripper_log`, mm: offsets well below it are encoded linearly.
+    /// The knee of `relative_gripper_log` and `relative_log`, mm: offsets well below it are
+    /// encoded linearly.
     #[serde(default = "default_gripper_knee_mm")]
     pub gripper_knee_mm: f32,
     /// Frames back of the joint displacements the proprio token reads besides the joints

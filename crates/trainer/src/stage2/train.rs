@@ -408,18 +408,22 @@ pub(crate) fn fit_actions_named(
         "relative" => ActionEncoding::fit_relative(offsets()?.iter().map(|o| o.as_slice())),
         "relative_gripper" => ActionEncoding::fit_relative_gripper(offsets()?.iter().map(|o| o.as_slice())),
         "relative_arm" => ActionEncoding::fit_relative_arm(offsets()?.iter().map(|o| o.as_slice())),
-        "relative_gripper_log" => {
+        "relative_gripper_log" | "relative_log" => {
             if !(knee_mm.is_finite() && knee_mm > 0.0) {
                 return Err(config::ConfigError::Invalid(format!(
                     "model.gripper_knee_mm {knee_mm}: expected a positive number of millimetres"
                 ))
                 .into());
             }
-            ActionEncoding::fit_relative_gripper_log(offsets()?.iter().map(|o| o.as_slice()), knee_mm * 1e-3)
+            let offsets = offsets()?;
+            match name {
+                "relative_log" => ActionEncoding::fit_relative_log(&offsets, knee_mm * 1e-3),
+                _ => ActionEncoding::fit_relative_gripper_log(offsets.iter().map(|o| o.as_slice()), knee_mm * 1e-3),
+            }
         }
         other => {
             return Err(config::ConfigError::Invalid(format!(
-                "model.actions {other:?}: expected absolute, relative, relative_arm, relative_gripper or relative_gripper_log"
+                "model.actions {other:?}: expected absolute, relative, relative_arm, relative_gripper, relative_gripper_log or relative_log"
             ))
             .into());
         }
