@@ -163,7 +163,12 @@ impl RdpConfig {
         c.tokenizer.max_steps = 30_000;
         c.tokenizer.eval_every = 2500;
         c.tokenizer.checkpoint_every = 5000;
+        // Batch 128: 6000 steps are 32 epochs, at 350 windows/s against 230 at batch 32 (the
+        // step is bound by per-operation overheads); held-out arm / gripper error 1.67 deg /
+        // 1.39 mm against 1.83 / 2.10 at batch 32 (docs/policies.md row 59).
+        c.ldp.batch_size = 128;
         c.ldp.max_steps = 6000;
+        c.ldp.eval_every = 1000;
         c.ldp.optim.lr = 3e-4;
         c.output_dir = "runs/sim/rdp".into();
         c
