@@ -174,11 +174,23 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     bar.finish_and_clear();
     rows.sort_by_key(|(k, _)| *k);
     let rows = rows.into_iter().map(|(_, r)| r).collect::<anyhow::Result<Vec<_>>>()?;
+    print_summary(&tasks, &rows);
+    println!(
+        "kept: the expert's successes and timeouts from the policy's states, as episodes in {} ({:.1?})",
+        args.out.display(),
+        started.elapsed()
+    );
+    Ok(())
+}
+
+/// The take-overs per task (taken, kept, refused, ended first, kept frames) and the expert's
+/// failures from the policy's states.
+fn print_summary(tasks: &[TaskKind], rows: &[Row]) {
     println!(
         "{:9} {:>6} {:>6} {:>8} {:>7} {:>7} {:>8}",
         "task", "trials", "taken", "kept", "refused", "ended", "frames"
     );
-    for &task in &tasks {
+    for &task in tasks {
         let of: Vec<&Row> = rows.iter().filter(|r| r.task == task).collect();
         let taken = of.iter().filter(|r| matches!(r.end, Some(TakeoverEnd::Taken { .. }))).count();
         let kept: Vec<&&Row> =
@@ -198,7 +210,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         );
     }
     let mut reasons = std::collections::BTreeMap::<String, usize>::new();
-    for r in &rows {
+    for r in rows {
         if let Some(TakeoverEnd::Taken { outcome: Err(why), .. }) = &r.end {
             let fate = if kept(&Err(*why)) { "kept" } else { "aside" };
             *reasons.entry(format!("{} {} ({fate})", r.task.name(), why.name())).or_default() += 1;
@@ -208,12 +220,6 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         let list: Vec<String> = reasons.iter().map(|(k, n)| format!("{k} {n}")).collect();
         println!("the expert's failures from the policy's state (aside: *.mcap.failed): {}", list.join(", "));
     }
-    println!(
-        "kept: the expert's successes and timeouts from the policy's states, as episodes in {} ({:.1?})",
-        args.out.display(),
-        started.elapsed()
-    );
-    Ok(())
 }
 
 /// Hard-links (or, across file systems, copies) every `*.mcap` and the `stats.json` of `from`

@@ -332,7 +332,9 @@ fn run_piper(
     let names: Vec<String> = checkpoints.iter().map(|(n, _)| n.clone()).collect();
     let load = |m: usize| Ok(deploy::LoadedPolicy::load(checkpoints[m].1, device, runtime_options(args))?);
     let verdict = robot.outcome_handle();
-    let mut rig = eval::operated::OperatedRobot { robot: &mut robot, verdict, name: robot_name(&args.hardware.can) };
+    let sensors = args.hardware.sensor_names()?;
+    let mut rig =
+        eval::operated::OperatedRobot { robot: &mut robot, verdict, name: robot_name(&args.hardware.can), sensors };
     let real_time =
         EvalConfig { loop_config: LoopConfig { pacing: Pacing::RealTime, ..cfg.loop_config.clone() }, ..cfg.clone() };
     let mut operator = crate::hardware::TerminalOperator;
@@ -375,21 +377,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         .filter(|p| !deploy::rdp::is_rdp(p))
         .map(|p| Ok((p.clone(), policy_spec(p)?)))
         .collect::<anyhow::Result<Vec<_>>>()?;
-    let mut methods = Vec::new();
-    for p in &paths {
-        let mut name = match specs.iter().find(|(q, _)| q == p) {
-            Some((_, spec)) => spec.variant.clone(),
-            None => "rdp".to_string(),
-        };
-        if methods.iter().any(|m: &Method| m.name == name) {
-            name = format!("{name}@{}", p.display());
-        }
-        methods.push(Method { name, source: MethodSource::Checkpoint(p.clone()) });
-    }
-    for r in args.references.split(',').map(str::trim).filter(|r| !r.is_empty() && *r != "none") {
-        let policy: sim::expert::Policy = r.parse().map_err(|e| anyhow::anyhow!("--references: {e}"))?;
-        methods.push(Method { name: r.to_string(), source: MethodSource::Scripted(policy) });
-    }
+    let methods = methods_of(&paths, &specs, &args.references)?;
     if args.out.join("results.json").exists() || args.out.join("sweep.json").exists() {
         anyhow::ensure!(
             args.fresh,
@@ -400,32 +388,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     }
     std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
     let device = args.device.device()?;
-    // Without --framing and --camera-px the simulator is set up as the policies' demonstrations
-    // were recorded.
-    let (camera_px, framing) = match (args.hardware.camera_px, args.framing, args.robot.as_str()) {
-        (None, None, "sim") => match recorded_setup(&specs)? {
-            Some((px, framing)) => {
-                println!("simulator: {px} px cameras, {framing} overhead framing (as the policies' demonstrations)");
-                (Some(px), Some(framing))
-            }
-            None => (None, None),
-        },
-        (px, framing, _) => (px, framing),
-    };
-    let env = crate::sim_check::env_config("--sensors", &args.sensors, camera_px, framing)?;
-    if args.robot == "sim" {
-        // A policy trained on simulated demonstrations names their camera setup: refuse another.
-        let here = sim::demos::robot_description(&env);
-        for (p, spec) in &specs {
-            if let Some(r) = spec.recorded_on.as_ref().filter(|r| r.starts_with("sim-piper;")) {
-                anyhow::ensure!(
-                    *r == here,
-                    "{}: trained on demonstrations recorded as `{r}`, but this simulator is `{here}`: pass the --framing, --sensors or --camera-px its demonstrations had",
-                    p.display()
-                );
-            }
-        }
-    }
+    let env = sim_env(args, &specs)?;
     let cfg = EvalConfig {
         methods: methods.clone(),
         tasks: tasks.clone(),
@@ -485,31 +448,111 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
     bar.finish_and_clear();
     let trials_s = started.elapsed().as_secs_f64();
 
-    let mut rollout_note = String::new();
-    if !args.no_rollouts {
-        let learned: Vec<(String, PathBuf)> = methods
-            .iter()
-            .filter_map(|m| match &m.source {
-                // Force rollouts read a world model's predicted touch; RDP predicts none.
-                MethodSource::Checkpoint(p) if deploy::rdp::is_rdp(p) => None,
-                MethodSource::Checkpoint(p) => Some((m.name.clone(), p.clone())),
-                MethodSource::Scripted(_) => None,
-            })
-            .collect();
-        let mut summary = Vec::new();
-        for task in [TaskKind::Wiping, TaskKind::Twirling].into_iter().filter(|t| tasks.contains(t)) {
-            let seed = eval::conditions::condition_set(args.conditions, &[task], 1, args.seed)[0].seed;
-            let r = eval::rollout::force_rollout(task, seed, cfg.env, &learned, ROLLOUT_HORIZON, &device)?;
-            r.save_figure(&args.out)?;
-            for c in &r.curves {
-                rollout_note.push_str(&format!("- {} on {}: MAE {:.3} N\n", c.method, task.name(), c.mae_n));
-            }
-            summary.push(r);
-        }
-        let json = serde_json::to_string_pretty(&summary)?;
-        std::fs::write(args.out.join("force_rollouts.json"), json)?;
-    }
+    let rollout_note = if args.no_rollouts { String::new() } else { force_rollouts(args, &cfg, &device)? };
     let wall = started.elapsed().as_secs_f64();
+    let header = results_header(args, &points[0], wall, trials_s, &rollout_note);
+    eval::report::write_results(&args.out, &rows, &tasks, &header)?;
+    print!("{}", std::fs::read_to_string(args.out.join("tables.md"))?);
+    let lat: Vec<f64> = rows.iter().filter(|r| r.latency.calls > 0).map(|r| r.latency.p99_ms).collect();
+    if !lat.is_empty() {
+        println!("inference p99 per trial: up to {:.1} ms", lat.iter().copied().fold(0.0, f64::max));
+    }
+    println!("results in {} ({:.0} s)", args.out.display(), wall);
+    Ok(())
+}
+
+/// The methods of the table: every checkpoint (named by its variant; an RDP checkpoint is
+/// `rdp`; a repeated name gets its path), then the scripted references.
+fn methods_of(
+    paths: &[PathBuf],
+    specs: &[(PathBuf, policy::PolicySpec)],
+    references: &str,
+) -> anyhow::Result<Vec<Method>> {
+    let mut methods = Vec::new();
+    for p in paths {
+        let mut name = match specs.iter().find(|(q, _)| q == p) {
+            Some((_, spec)) => spec.variant.clone(),
+            None => "rdp".to_string(),
+        };
+        if methods.iter().any(|m: &Method| m.name == name) {
+            name = format!("{name}@{}", p.display());
+        }
+        methods.push(Method { name, source: MethodSource::Checkpoint(p.clone()) });
+    }
+    for r in references.split(',').map(str::trim).filter(|r| !r.is_empty() && *r != "none") {
+        let policy: sim::expert::Policy = r.parse().map_err(|e| anyhow::anyhow!("--references: {e}"))?;
+        methods.push(Method { name: r.to_string(), source: MethodSource::Scripted(policy) });
+    }
+    Ok(methods)
+}
+
+/// The simulator's setup: without --framing and --camera-px, the one the policies'
+/// demonstrations were recorded in; a policy trained on simulated demonstrations refuses another.
+fn sim_env(args: &Args, specs: &[(PathBuf, policy::PolicySpec)]) -> anyhow::Result<sim::env::EnvConfig> {
+    let (camera_px, framing) = match (args.hardware.camera_px, args.framing, args.robot.as_str()) {
+        (None, None, "sim") => match recorded_setup(specs)? {
+            Some((px, framing)) => {
+                println!("simulator: {px} px cameras, {framing} overhead framing (as the policies' demonstrations)");
+                (Some(px), Some(framing))
+            }
+            None => (None, None),
+        },
+        (px, framing, _) => (px, framing),
+    };
+    let env = crate::sim_check::env_config("--sensors", &args.sensors, camera_px, framing)?;
+    if args.robot == "sim" {
+        // A policy trained on simulated demonstrations names their camera setup: refuse another.
+        let here = sim::demos::robot_description(&env);
+        for (p, spec) in specs {
+            if let Some(r) = spec.recorded_on.as_ref().filter(|r| r.starts_with("sim-piper;")) {
+                anyhow::ensure!(
+                    *r == here,
+                    "{}: trained on demonstrations recorded as `{r}`, but this simulator is `{here}`: pass the --framing, --sensors or --camera-px its demonstrations had",
+                    p.display()
+                );
+            }
+        }
+    }
+    Ok(env)
+}
+
+/// The force rollouts of the learned world models on wiping and twirling (figures and
+/// `force_rollouts.json`), and their lines for the results header.
+fn force_rollouts(args: &Args, cfg: &EvalConfig, device: &burn::tensor::Device) -> anyhow::Result<String> {
+    let mut note = String::new();
+    let learned: Vec<(String, PathBuf)> = cfg
+        .methods
+        .iter()
+        .filter_map(|m| match &m.source {
+            // Force rollouts read a world model's predicted touch; RDP predicts none.
+            MethodSource::Checkpoint(p) if deploy::rdp::is_rdp(p) => None,
+            MethodSource::Checkpoint(p) => Some((m.name.clone(), p.clone())),
+            MethodSource::Scripted(_) => None,
+        })
+        .collect();
+    let mut summary = Vec::new();
+    for task in [TaskKind::Wiping, TaskKind::Twirling].into_iter().filter(|t| cfg.tasks.contains(t)) {
+        let seed = eval::conditions::condition_set(args.conditions, &[task], 1, args.seed)[0].seed;
+        let r = eval::rollout::force_rollout(task, seed, cfg.env, &learned, ROLLOUT_HORIZON, device)?;
+        r.save_figure(&args.out)?;
+        for c in &r.curves {
+            note.push_str(&format!("- {} on {}: MAE {:.3} N\n", c.method, task.name(), c.mae_n));
+        }
+        summary.push(r);
+    }
+    let json = serde_json::to_string_pretty(&summary)?;
+    std::fs::write(args.out.join("force_rollouts.json"), json)?;
+    Ok(note)
+}
+
+/// The results tables' header: the conditions, the loop's settings and the wall times.
+fn results_header(
+    args: &Args,
+    point: &eval::sweep::SweepPoint,
+    wall: f64,
+    trials_s: f64,
+    rollout_note: &str,
+) -> String {
     let mut sampling = String::new();
     if args.samples > 1 {
         sampling.push_str(&format!(", {} samples averaged per chunk", args.samples));
@@ -523,11 +566,11 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
             args.touch_min_steps
         ));
     }
-    sampling.push_str(&strategy_note(points[0].strategy));
-    if points[0].delay_ticks > 0 {
-        sampling.push_str(&format!(", an inference delay of {} ticks injected", points[0].delay_ticks));
+    sampling.push_str(&strategy_note(point.strategy));
+    if point.delay_ticks > 0 {
+        sampling.push_str(&format!(", an inference delay of {} ticks injected", point.delay_ticks));
     }
-    let header = format!(
+    format!(
         "Simulator, {} trials per task and method, condition seed {}{}, `n_action_steps` {}{}, virtual pacing{}. Wall time {:.0} s ({:.0} s of trials) on this machine.{}",
         args.trials,
         args.seed,
@@ -546,15 +589,7 @@ pub(crate) fn run(args: &Args) -> anyhow::Result<()> {
         } else {
             format!("\n\nForce-rollout MAE (decoded prediction vs measured grip force):\n{rollout_note}")
         }
-    );
-    eval::report::write_results(&args.out, &rows, &tasks, &header)?;
-    print!("{}", std::fs::read_to_string(args.out.join("tables.md"))?);
-    let lat: Vec<f64> = rows.iter().filter(|r| r.latency.calls > 0).map(|r| r.latency.p99_ms).collect();
-    if !lat.is_empty() {
-        println!("inference p99 per trial: up to {:.1} ms", lat.iter().copied().fold(0.0, f64::max));
-    }
-    println!("results in {} ({:.0} s)", args.out.display(), wall);
-    Ok(())
+    )
 }
 
 /// How a strategy reads in a results header.

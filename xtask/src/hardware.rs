@@ -34,6 +34,14 @@ pub(crate) struct HardwareArgs {
 }
 
 impl HardwareArgs {
+    /// The tactile sensors as episode metadata names them (left, right).
+    pub(crate) fn sensor_names(&self) -> anyhow::Result<[String; 2]> {
+        match self.xense.as_slice() {
+            [l, r] => Ok([l.display().to_string(), r.display().to_string()]),
+            _ => anyhow::bail!("--xense: two sockets (left, right)"),
+        }
+    }
+
     /// The cameras and tactile sensors, started.
     pub(crate) fn sensor_hub(&self) -> anyhow::Result<SensorHub> {
         anyhow::ensure!(self.cameras.len() == 2, "--cameras: two devices (overhead, wrist)");
@@ -167,7 +175,7 @@ fn operator_error(e: impl Into<anyhow::Error>) -> eval::EvalError {
 }
 
 impl eval::operated::Operator for TerminalOperator {
-    fn ready(&mut self, method: &str, task: sim::tasks::TaskKind, trial: u32) -> Result<bool, eval::EvalError> {
+    fn ready(&mut self, method: &str, task: tactile_io::tasks::TaskKind, trial: u32) -> Result<bool, eval::EvalError> {
         use std::io::BufRead;
         println!("{method} / {} / trial {trial}: reset the scene, then Enter (q Enter quits)", task.name());
         let mut line = String::new();

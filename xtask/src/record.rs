@@ -9,9 +9,9 @@ use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
-use sim::tasks::TaskKind;
 use tactile_io::payload::{EpisodeMeta, EpisodeOutcome};
 use tactile_io::recorder::{RecordingRig, Session};
+use tactile_io::tasks::TaskKind;
 
 use crate::hardware::OperatorKey;
 
@@ -54,7 +54,7 @@ fn hardware_rig(args: &Args) -> anyhow::Result<Box<dyn RecordingRig>> {
         }),
         seed: 0,
         robot: "agilex-piper".into(),
-        sensors: [hw.xense[0].display().to_string(), hw.xense[1].display().to_string()],
+        sensors: hw.sensor_names()?,
         fps: 30.0,
     };
     Ok(Box::new(tactile_io::recorder::HardwareRig::with_hub(hub, listener, meta)))

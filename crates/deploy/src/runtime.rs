@@ -146,6 +146,12 @@ pub struct PolicyRuntime {
     context: Option<Tensor<3>>,
 }
 
+/// A standard-normal action chunk `[1, horizon, 7]` drawn from `rng`.
+fn action_noise(rng: &mut ChaCha8Rng, horizon: usize, device: &Device) -> Tensor<3> {
+    Tensor::<1>::from_floats(standard_normals(rng, horizon * N_JOINTS).as_slice(), device)
+        .reshape([1, horizon, N_JOINTS])
+}
+
 /// The values of `t` on the host, or an error naming `what` (never an empty stand-in).
 fn host<const D: usize>(t: Tensor<D>, what: &'static str) -> Result<Vec<f32>, DeployError> {
     t.into_data().convert::<f32>().try_into_vec::<f32>().map_err(|source| DeployError::ReadBack { what, source })
@@ -155,6 +161,35 @@ fn host<const D: usize>(t: Tensor<D>, what: &'static str) -> Result<Vec<f32>, De
 fn output(what: impl Into<String>) -> impl FnOnce(Box<dyn std::error::Error + Send + Sync>) -> DeployError {
     let what = what.into();
     move |source| DeployError::Output { what, source }
+}
+
+/// The frozen Stage 1 weights of the policy at `dir`: the copy the checkpoint carries, or (in
+/// checkpoints written before they carried it) the Stage 1 checkpoint it names. Either must hash
+/// to what the policy was trained against.
+fn stage1_weights(dir: &Path, ck: &Checkpoint, spec: &PolicySpec) -> Result<PathBuf, DeployError> {
+    let s1_weights = match ck.file(STAGE1_WEIGHTS_FILE) {
+        Some(file) => file,
+        None => {
+            let s1_path = PathBuf::from(&spec.stage1_checkpoint);
+            Checkpoint::open(&s1_path).map_err(|source| DeployError::LegacyStage1 {
+                path: dir.to_path_buf(),
+                stage1: s1_path.clone(),
+                source: Box::new(source),
+            })?;
+            s1_path.join(checkpoint::WEIGHTS_FILE)
+        }
+    };
+    // One check for either source: the weights file's own hash.
+    let bytes = std::fs::read(&s1_weights).map_err(|source| DeployError::Read { path: s1_weights.clone(), source })?;
+    let hash = format!("{:016x}", checkpoint::fnv64(&bytes));
+    if hash != spec.stage1_weights_fnv64 {
+        let detail = format!(
+            "weights hash {hash} differs from {} that the policy was trained against",
+            spec.stage1_weights_fnv64
+        );
+        return Err(DeployError::Checkpoint { path: s1_weights, detail });
+    }
+    Ok(s1_weights)
 }
 
 impl PolicyRuntime {
@@ -192,34 +227,7 @@ impl PolicyRuntime {
             device,
         )
         .map_err(|e| bad(&appearance_name, e.to_string()))?;
-        // The frozen Stage 1 weights: the copy the checkpoint carries, or (in checkpoints written
-        // before they carried it) the Stage 1 checkpoint it names. Either must hash to what the
-        // policy was trained against.
-        let s1_weights = match ck.file(STAGE1_WEIGHTS_FILE) {
-            Some(file) => file,
-            None => {
-                let s1_path = PathBuf::from(&spec.stage1_checkpoint);
-                Checkpoint::open(&s1_path).map_err(|source| DeployError::LegacyStage1 {
-                    path: dir.clone(),
-                    stage1: s1_path.clone(),
-                    source: Box::new(source),
-                })?;
-                s1_path.join(checkpoint::WEIGHTS_FILE)
-            }
-        };
-        // One check for either source: the weights file's own hash.
-        let bytes =
-            std::fs::read(&s1_weights).map_err(|source| DeployError::Read { path: s1_weights.clone(), source })?;
-        let hash = format!("{:016x}", checkpoint::fnv64(&bytes));
-        if hash != spec.stage1_weights_fnv64 {
-            return Err(bad(
-                &s1_weights,
-                format!(
-                    "weights hash {hash} differs from {} that the policy was trained against",
-                    spec.stage1_weights_fnv64
-                ),
-            ));
-        }
+        let s1_weights = stage1_weights(&dir, &ck, &spec)?;
         let geometry = spec.geometry;
         spec.validate().map_err(spec_err)?;
         let norm = &spec.video_norm;
@@ -419,8 +427,7 @@ impl PolicyRuntime {
         let proprio = Tensor::<1>::from_floats(q.as_slice(), d).reshape([1, q.len()]);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let ha = g.action_horizon;
-        let noise = Tensor::<1>::from_floats(standard_normals(&mut rng, ha * N_JOINTS).as_slice(), d)
-            .reshape([1, ha, N_JOINTS]);
+        let noise = action_noise(&mut rng, ha, d);
         let extra = self.options.samples.max(1) - 1;
         let mixing = Mixing::new(self.variant.mask());
         let has_tactile = self.variant.has_tactile();
@@ -453,11 +460,7 @@ impl PolicyRuntime {
                 let k = 1 + extra;
                 let mut noises = vec![noise];
                 for j in 1..k as u64 {
-                    let mut rng = ChaCha8Rng::seed_from_u64(seed.wrapping_add(j));
-                    noises.push(
-                        Tensor::<1>::from_floats(standard_normals(&mut rng, ha * N_JOINTS).as_slice(), d)
-                            .reshape([1, ha, N_JOINTS]),
-                    );
+                    noises.push(action_noise(&mut ChaCha8Rng::seed_from_u64(seed.wrapping_add(j)), ha, d));
                 }
                 let query = ActionQuery {
                     video0: repeat_batch(video0, k),
@@ -480,16 +483,7 @@ impl PolicyRuntime {
                             .reshape([1, g.tactile_horizon, z_dim]);
                     Tensor::cat(vec![tactile0.clone(), n], 1)
                 });
-                let (c_tac, contact_prob) = match (&self.model.history, needs_history) {
-                    (Some(enc), true) => {
-                        let window = self.history_window()?;
-                        let out =
-                            enc.forward(Tensor::<1>::from_floats(window.as_slice(), d).reshape([1, g.history, z_dim]));
-                        let p = host(burn::tensor::activation::sigmoid(out.contact_logits), "the contact probability")?;
-                        (Some(out.c_tac), p.first().copied())
-                    }
-                    _ => (None, None),
-                };
+                let (c_tac, contact_prob) = if needs_history { self.history_condition()? } else { (None, None) };
                 let start = JointInput {
                     video: Tensor::cat(vec![video0, video_noise], 2),
                     video_t: vec![0.0],
@@ -512,6 +506,30 @@ impl PolicyRuntime {
         if let Some(e) = steer_failed {
             return Err(e);
         }
+        let actions = self.physical_actions(action, obs, guide)?;
+        Ok(Chunk { actions, prediction, sampler, compute_s: started.elapsed().as_secs_f64(), fast: None })
+    }
+
+    /// The history encoder's conditioning `c_tac` over the newest window and its contact
+    /// probability (none for a variant without the encoder).
+    fn history_condition(&self) -> Result<(Option<Tensor<2>>, Option<f32>), DeployError> {
+        let Some(enc) = &self.model.history else { return Ok((None, None)) };
+        let window = self.history_window()?;
+        let z_dim = self.spec.saf.latent_dim;
+        let x = Tensor::<1>::from_floats(window.as_slice(), &self.device).reshape([1, self.geometry.history, z_dim]);
+        let out = enc.forward(x);
+        let p = host(burn::tensor::activation::sigmoid(out.contact_logits), "the contact probability")?;
+        Ok((Some(out.c_tac), p.first().copied()))
+    }
+
+    /// The sampled chunk `[1, H, 7]` as physical actions (decoded relative to `obs`'s joints
+    /// where the encoding is), its first `guide.frozen` replaced by the running chunk's own.
+    fn physical_actions(
+        &self,
+        action: Tensor<3>,
+        obs: &Observation,
+        guide: Option<&ChunkGuide>,
+    ) -> Result<Vec<Action>, DeployError> {
         let mut values = host(action, "the action chunk")?;
         self.spec
             .actions
@@ -526,7 +544,7 @@ impl PolicyRuntime {
             let n = g.frozen.min(g.prefix.len()).min(actions.len());
             actions[..n].copy_from_slice(&g.prefix[..n]);
         }
-        Ok(Chunk { actions, prediction, sampler, compute_s: started.elapsed().as_secs_f64(), fast: None })
+        Ok(actions)
     }
 
     /// RTC's target for a chunk of `horizon` actions: the guide's prefix encoded as the

@@ -10,16 +10,12 @@ use sim::env::{Env, EnvConfig};
 use sim::expert::{Policy, Scripted};
 use sim::tasks::TaskKind;
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let args: Vec<String> = std::env::args().collect();
-    let usage = "usage: vision_probe <policy> <task> <seeds> [framing]";
-    let policy = args.get(1).ok_or(usage)?;
-    let task: TaskKind = args.get(2).ok_or(usage)?.parse()?;
-    let k: u64 = args.get(3).map_or(Ok(8), |s| s.parse())?;
-    let framing: sim::rig::Framing = args.get(4).map_or(Ok(Default::default()), |s| s.parse())?;
-    let device = backend::cpu();
-    let mut rt = PolicyRuntime::load(std::path::Path::new(policy), &device, RuntimeOptions::default())?;
-    let config = EnvConfig { framing, ..EnvConfig::tiny() };
+/// First observations and the expert's targets from each.
+type Starts = (Vec<tactile_io::payload::Observation>, Vec<Vec<[f32; 7]>>);
+
+/// The first observation of seeds `0..k` of `task`, and the expert's targets over its first 64
+/// frames from each.
+fn expert_starts(task: TaskKind, config: EnvConfig, k: u64) -> Result<Starts, Box<dyn std::error::Error>> {
     let mut observations = Vec::new();
     let mut experts = Vec::new();
     for seed in 0..k {
@@ -36,6 +32,49 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         }
         experts.push(targets);
     }
+    Ok((observations, experts))
+}
+
+/// Per joint J1-J3 over the seeds, from the policy's and the expert's targets at the end of
+/// each first chunk.
+fn print_explained(chunks: &[Vec<[f32; 7]>], experts: &[Vec<[f32; 7]>], deg: f32) {
+    // Over the seeds, per joint: the spread of the expert's targets, the policy's, and the share
+    // of the expert's variance the policy's targets explain (1 - MSE / variance: 1 follows every
+    // placement, 0 or less ignores them).
+    // (policy, expert) target pairs at the chunk's end.
+    type Ends = ([f32; 7], [f32; 7]);
+    let ends: Vec<Ends> =
+        chunks.iter().zip(experts).filter_map(|(c, e)| Some((*c.last()?, *e.get(c.len() - 1).or(e.last())?))).collect();
+    let n = ends.len() as f32;
+    for j in 0..3 {
+        let mean = |f: &dyn Fn(&Ends) -> f32| ends.iter().map(f).sum::<f32>() / n;
+        let (mp, mx) = (mean(&|e| e.0[j]), mean(&|e| e.1[j]));
+        let var_x = mean(&|e| (e.1[j] - mx).powi(2));
+        let var_p = mean(&|e| (e.0[j] - mp).powi(2));
+        let mse = mean(&|e| (e.0[j] - e.1[j]).powi(2));
+        let cov = mean(&|e| (e.0[j] - mp) * (e.1[j] - mx));
+        println!(
+            "J{}: expert std {:.3} deg, policy std {:.3} deg, correlation {:.3}, explained {:.3}",
+            j + 1,
+            var_x.sqrt() * deg,
+            var_p.sqrt() * deg,
+            cov / (var_x * var_p).sqrt().max(1e-12),
+            1.0 - mse / var_x.max(1e-12)
+        );
+    }
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let args: Vec<String> = std::env::args().collect();
+    let usage = "usage: vision_probe <policy> <task> <seeds> [framing]";
+    let policy = args.get(1).ok_or(usage)?;
+    let task: TaskKind = args.get(2).ok_or(usage)?.parse()?;
+    let k: u64 = args.get(3).map_or(Ok(8), |s| s.parse())?;
+    let framing: sim::rig::Framing = args.get(4).map_or(Ok(Default::default()), |s| s.parse())?;
+    let device = backend::cpu();
+    let mut rt = PolicyRuntime::load(std::path::Path::new(policy), &device, RuntimeOptions::default())?;
+    let config = EnvConfig { framing, ..EnvConfig::tiny() };
+    let (observations, experts) = expert_starts(task, config, k)?;
     // `VISION_PROBE_DUMP=FILE`: one CSV row per seed, the expert's target at the chunk's end
     // (J1-J3, rad) then the video anchor's values, for a linear probe of what the latent holds.
     if let Ok(path) = std::env::var("VISION_PROBE_DUMP") {
@@ -86,33 +125,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             x[6] * 1000.0
         );
     }
-    // Over the seeds, per joint: the spread of the expert's targets, the policy's, and the share
-    // of the expert's variance the policy's targets explain (1 - MSE / variance: 1 follows every
-    // placement, 0 or less ignores them).
-    // (policy, expert) target pairs at the chunk's end.
-    type Ends = ([f32; 7], [f32; 7]);
-    let ends: Vec<Ends> = chunks
-        .iter()
-        .zip(&experts)
-        .filter_map(|(c, e)| Some((*c.last()?, *e.get(c.len() - 1).or(e.last())?)))
-        .collect();
-    let n = ends.len() as f32;
-    for j in 0..3 {
-        let mean = |f: &dyn Fn(&Ends) -> f32| ends.iter().map(f).sum::<f32>() / n;
-        let (mp, mx) = (mean(&|e| e.0[j]), mean(&|e| e.1[j]));
-        let var_x = mean(&|e| (e.1[j] - mx).powi(2));
-        let var_p = mean(&|e| (e.0[j] - mp).powi(2));
-        let mse = mean(&|e| (e.0[j] - e.1[j]).powi(2));
-        let cov = mean(&|e| (e.0[j] - mp) * (e.1[j] - mx));
-        println!(
-            "J{}: expert std {:.3} deg, policy std {:.3} deg, correlation {:.3}, explained {:.3}",
-            j + 1,
-            var_x.sqrt() * deg,
-            var_p.sqrt() * deg,
-            cov / (var_x * var_p).sqrt().max(1e-12),
-            1.0 - mse / var_x.max(1e-12)
-        );
-    }
+    print_explained(&chunks, &experts, deg);
     // The route's sensitivity: seed 0 with black cameras, and with uniform noise in place of
     // both images.
     let base = &chunks[0];

@@ -12,9 +12,9 @@
 use std::sync::{Arc, Mutex};
 
 use deploy::ChunkPolicy;
-use sim::tasks::TaskKind;
-use tactile_io::payload::{EpisodeMeta, EpisodeOutcome};
+use tactile_io::payload::EpisodeOutcome;
 use tactile_io::robot::Robot;
+use tactile_io::tasks::TaskKind;
 
 use crate::EvalError;
 use crate::run::{EvalConfig, TrialRow, robot_trial};
@@ -51,6 +51,9 @@ pub struct OperatedRobot<'a> {
     pub verdict: Verdict,
     /// Its name in the trial records (`agilex-piper@can0`).
     pub name: String,
+    /// The tactile sensors in the trial records, left then right (the Xense serials or
+    /// sidecar paths).
+    pub sensors: [String; 2],
 }
 
 /// Runs `trials` trials of every method on every task, in that order, loading method `m`'s
@@ -74,7 +77,7 @@ pub fn operated_trials<P: ChunkPolicy + 'static>(
                     return Ok(rows);
                 }
                 *rig.verdict.lock().unwrap_or_else(|p| p.into_inner()) = None;
-                let meta = EpisodeMeta { seed: 0, robot: rig.name.clone(), ..sim::demos::episode_meta(task, 0) };
+                let meta = task.episode_meta(&rig.name, rig.sensors.clone(), 0);
                 let mut trial_cfg = cfg.clone();
                 let cap = u64::from(task.episode_frames());
                 trial_cfg.loop_config.max_ticks = trial_cfg.loop_config.max_ticks.min(cap);

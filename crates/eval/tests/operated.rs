@@ -11,9 +11,9 @@ use eval::operated::{OperatedRobot, Operator, Verdict, Watch, operated_trials};
 use eval::run::{EvalConfig, RecordMode, TrialRow};
 use sim::env::EnvConfig;
 use sim::robot::SimRobot;
-use sim::tasks::TaskKind;
 use tactile_io::payload::{Action, EpisodeOutcome};
 use tactile_io::robot::{JointLimits, Robot, RobotError, RobotObservation};
+use tactile_io::tasks::TaskKind;
 
 /// The simulated arm, its outcome the operator's verdict (as the Piper's is).
 struct Judged {
@@ -97,7 +97,10 @@ impl Operator for Scripted {
     }
 }
 
-fn session(steps: Vec<Step>) -> (Vec<TrialRow>, Vec<String>, Vec<usize>) {
+fn session_recorded(
+    steps: Vec<Step>,
+    record: RecordMode,
+) -> (Vec<TrialRow>, Vec<String>, Vec<usize>, tempfile::TempDir) {
     let dir = tempfile::tempdir().unwrap();
     let cfg = EvalConfig {
         methods: Vec::new(),
@@ -106,7 +109,7 @@ fn session(steps: Vec<Step>) -> (Vec<TrialRow>, Vec<String>, Vec<usize>) {
         seed: 0,
         conditions: Default::default(),
         out_dir: dir.path().to_path_buf(),
-        record: RecordMode::None,
+        record,
         threads: 1,
         loop_config: LoopConfig { max_ticks: 6, ..LoopConfig::default() },
         runtime: Default::default(),
@@ -115,7 +118,8 @@ fn session(steps: Vec<Step>) -> (Vec<TrialRow>, Vec<String>, Vec<usize>) {
     let verdict: Verdict = Arc::new(Mutex::new(None));
     let mut robot = Judged { sim: SimRobot::new(TaskKind::Chip, 1, EnvConfig::tiny()), verdict: verdict.clone() };
     let home = Action::new(&robot.observe().unwrap().obs.joints.position()).unwrap();
-    let mut rig = OperatedRobot { robot: &mut robot, verdict, name: "test-rig".into() };
+    let sensors = ["xense-left-0001".to_string(), "xense-right-0002".to_string()];
+    let mut rig = OperatedRobot { robot: &mut robot, verdict, name: "test-rig".into(), sensors };
     let mut operator = Scripted { steps, calls: Vec::new(), now: Step::Quit };
     let mut loaded = Vec::new();
     let methods = ["a".to_string(), "b".to_string()];
@@ -125,7 +129,24 @@ fn session(steps: Vec<Step>) -> (Vec<TrialRow>, Vec<String>, Vec<usize>) {
     };
     let tasks = [TaskKind::Chip, TaskKind::Wiping];
     let rows = operated_trials(&mut rig, &methods, load, &tasks, 2, &cfg, &mut operator).unwrap();
-    (rows, operator.calls, loaded)
+    (rows, operator.calls, loaded, dir)
+}
+
+fn session(steps: Vec<Step>) -> (Vec<TrialRow>, Vec<String>, Vec<usize>) {
+    let (rows, calls, loaded, _) = session_recorded(steps, RecordMode::None);
+    (rows, calls, loaded)
+}
+
+#[test]
+fn every_trial_record_names_the_rig_its_sensors_and_the_task() {
+    let (rows, _, _, dir) = session_recorded(vec![Step::Judge(true), Step::Quit], RecordMode::All);
+    assert_eq!(rows.len(), 1);
+    let record = rows[0].record.as_deref().expect("a record of the trial");
+    let reader = tactile_io::episode::EpisodeReader::open(dir.path().join(record)).unwrap();
+    let meta = &reader.index().meta;
+    assert_eq!((meta.robot.as_str(), meta.task.as_str(), meta.seed), ("test-rig", "chip", 0));
+    assert_eq!(meta.prompt, TaskKind::Chip.prompt());
+    assert_eq!(meta.sensors, ["xense-left-0001", "xense-right-0002"]);
 }
 
 #[test]

@@ -185,27 +185,23 @@ enum FieldSource {
     FromForce,
 }
 
-/// Imports the LeRobot dataset at `root` into TacWAM episodes plus `stats.json` in `out`, which
-/// must be new or empty (the episodes are written under `<out>.partial` and moved into place at
-/// the end, so a failed import leaves nothing that looks like a dataset).
-pub fn import_dataset(root: &Path, out: &Path, mapping: &Mapping) -> Result<ImportReport, LeRobotError> {
-    let ds = Dataset::open(root)?;
-    let cam = expect(&ds, &mapping.overhead, "overhead camera", true, None)?;
-    expect(&ds, &mapping.wrist, "wrist camera", true, Some(&cam.shape))?;
-    expect(&ds, &mapping.state, "state", false, Some(&[7]))?;
-    expect(&ds, &mapping.action, "action", false, Some(&[7]))?;
-    let tac = expect(&ds, &mapping.left.image, "left tactile image", true, None)?;
-    expect(&ds, &mapping.right.image, "right tactile image", true, Some(&tac.shape))?;
+/// Per pad and kind (`force`, `flow`, `wrench`), where the values come from.
+type FieldSources = BTreeMap<(Side, &'static str), FieldSource>;
+
+/// Where each pad's force field, flow field and wrench come from: the dataset's feature (its
+/// shape checked), else the force field's resultant (a wrench), else zeros; and a line for each
+/// one synthesized.
+fn field_sources(ds: &Dataset, mapping: &Mapping) -> Result<(FieldSources, Vec<String>), LeRobotError> {
     let grid = [GRID_ROWS, GRID_COLS, 3];
     let mut synthesized = Vec::new();
-    let mut sources: BTreeMap<(Side, &str), FieldSource> = BTreeMap::new();
+    let mut sources = FieldSources::new();
     for side in Side::BOTH {
         let m = mapping.side(side);
         for (kind, key, shape) in
             [("force", &m.force, &grid[..]), ("flow", &m.flow, &grid[..]), ("wrench", &m.wrench, &[WRENCH_LEN][..])]
         {
             let src = if ds.info().features.get(key).is_some() {
-                expect(&ds, key, &format!("{} {kind}", side.name()), false, Some(shape))?;
+                expect(ds, key, &format!("{} {kind}", side.name()), false, Some(shape))?;
                 FieldSource::Feature(key.clone())
             } else if kind == "wrench" && matches!(sources.get(&(side, "force")), Some(FieldSource::Feature(_))) {
                 synthesized.push(format!("{} wrench: resultant of {} (no feature `{key}`)", side.name(), m.force));
@@ -217,6 +213,44 @@ pub fn import_dataset(root: &Path, out: &Path, mapping: &Mapping) -> Result<Impo
             sources.insert((side, kind), src);
         }
     }
+    Ok((sources, synthesized))
+}
+
+/// `import.json` in `dir`: where the episodes came from, the mapping and the report.
+fn write_manifest(
+    dir: &Path,
+    root: &Path,
+    ds: &Dataset,
+    mapping: &Mapping,
+    report: &ImportReport,
+) -> Result<(), LeRobotError> {
+    let manifest = json!({
+        "source": root.display().to_string(),
+        "codebase_version": ds.info().codebase_version,
+        "robot_type": ds.info().robot_type,
+        "fps": ds.info().fps,
+        "mapping": mapping,
+        "report": report,
+        "outcome": "unknown (LeRobot datasets carry no success flag)",
+        "time": "episode-relative (LeRobot timestamps)",
+    });
+    let text = serde_json::to_string_pretty(&manifest)
+        .map_err(|source| LeRobotError::Json { path: dir.join("import.json"), source })?;
+    crate::write_file(&dir.join("import.json"), text.as_bytes())
+}
+
+/// Imports the LeRobot dataset at `root` into TacWAM episodes plus `stats.json` in `out`, which
+/// must be new or empty (the episodes are written under `<out>.partial` and moved into place at
+/// the end, so a failed import leaves nothing that looks like a dataset).
+pub fn import_dataset(root: &Path, out: &Path, mapping: &Mapping) -> Result<ImportReport, LeRobotError> {
+    let ds = Dataset::open(root)?;
+    let cam = expect(&ds, &mapping.overhead, "overhead camera", true, None)?;
+    expect(&ds, &mapping.wrist, "wrist camera", true, Some(&cam.shape))?;
+    expect(&ds, &mapping.state, "state", false, Some(&[7]))?;
+    expect(&ds, &mapping.action, "action", false, Some(&[7]))?;
+    let tac = expect(&ds, &mapping.left.image, "left tactile image", true, None)?;
+    expect(&ds, &mapping.right.image, "right tactile image", true, Some(&tac.shape))?;
+    let (sources, synthesized) = field_sources(&ds, mapping)?;
     if out.exists() && std::fs::read_dir(out).map_err(LeRobotError::io(out, "listing"))?.next().is_some() {
         return Err(LeRobotError::invalid(
             out,
@@ -313,19 +347,7 @@ pub fn import_dataset(root: &Path, out: &Path, mapping: &Mapping) -> Result<Impo
     let st = stats.finish(DatasetStats::DEFAULT_CLIP_SIGMA)?;
     st.save(DatasetStats::path_for(&partial))?;
     let report = ImportReport { episodes: files.len() as u64, frames: frames_total, files, synthesized };
-    let manifest = json!({
-        "source": root.display().to_string(),
-        "codebase_version": ds.info().codebase_version,
-        "robot_type": ds.info().robot_type,
-        "fps": fps,
-        "mapping": mapping,
-        "report": report,
-        "outcome": "unknown (LeRobot datasets carry no success flag)",
-        "time": "episode-relative (LeRobot timestamps)",
-    });
-    let text = serde_json::to_string_pretty(&manifest)
-        .map_err(|source| LeRobotError::Json { path: partial.join("import.json"), source })?;
-    crate::write_file(&partial.join("import.json"), text.as_bytes())?;
+    write_manifest(&partial, root, &ds, mapping, &report)?;
     if out.exists() {
         std::fs::remove_dir(out).map_err(LeRobotError::io(out, "replacing the empty output folder"))?;
     }

@@ -122,6 +122,81 @@ pub const OUTPUT_TOLERANCE: f64 = 1e-4;
 /// Tolerance of inputs, schedules and weights.
 pub const EXACT_TOLERANCE: f64 = 1e-6;
 
+/// The comparison of output `name` of the case with `ours`.
+fn compared(c: &Case, name: &str, ours: Vec<f32>, tol: f64) -> Result<Comparison, ParityError> {
+    Ok(compare(name, &ours, &c.get(name)?.1, tol))
+}
+
+/// The attention mask and the RoPE tables of a `[frames, height, width]` token grid and `ha`
+/// actions (`ra`, the action table).
+fn mask_and_rope(
+    model: &MotModel,
+    c: &Case,
+    [f, gh, gw]: [usize; 3],
+    ha: usize,
+    ra: &RopeTables,
+) -> Result<Vec<Comparison>, ParityError> {
+    let g = Geometry { video_frames: f, tokens_per_frame: gh * gw, tactile_horizon: 0, action_horizon: ha };
+    let layout = Variant::FastWam.layout(g)?;
+    let vis = Variant::FastWam.visibility_with(&layout, VideoMode::FirstFrameCausal);
+    let half = |t: &RopeTables, cos: bool| -> Result<Vec<f32>, ParityError> {
+        let v = values(if cos { t.cos.clone() } else { t.sin.clone() }, "a RoPE table")?;
+        Ok(v.chunks(2).map(|p| if cos { p[0] } else { p[1] }).collect())
+    };
+    let rv = RopeTables::video_3d([f, gh, gw], model.config().video_rope_split(), &ra.cos.device());
+    Ok(vec![
+        compared(c, "attn_mask", vis.as_slice().iter().map(|&m| f32::from(u8::from(m))).collect(), 0.0)?,
+        compared(c, "rope_video_cos", half(&rv, true)?, EXACT_TOLERANCE)?,
+        compared(c, "rope_video_sin", half(&rv, false)?, EXACT_TOLERANCE)?,
+        compared(c, "rope_action_cos", half(ra, true)?, EXACT_TOLERANCE)?,
+        compared(c, "rope_action_sin", half(ra, false)?, EXACT_TOLERANCE)?,
+    ])
+}
+
+/// The Euler sampler from `query`, with the case's step count: its schedule, every state and
+/// velocity, and the sample.
+fn sampler(
+    model: &MotModel,
+    c: &Case,
+    fm: &FlowMatching,
+    query: ActionQuery,
+    mixing: Mixing,
+) -> Result<Vec<Comparison>, ParityError> {
+    let mut out = Vec::new();
+    let mut push = |name: &str, ours: Vec<f32>, tol: f64| -> Result<(), ParityError> {
+        out.push(compared(c, name, ours, tol)?);
+        Ok(())
+    };
+    let n_steps = c.get("sample_timesteps")?.1.len();
+    let schedule = fm.inference_schedule(n_steps);
+    push("sample_timesteps", schedule.timesteps.clone(), EXACT_TOLERANCE)?;
+    push("sample_deltas", schedule.deltas.clone(), EXACT_TOLERANCE)?;
+    let (mut states, mut vels) = (values(query.noise.clone(), "sample_noise")?, Vec::new());
+    // The callback cannot return an error: the first read-back failure is kept and reported.
+    let mut failed = None;
+    let sample = sample_actions_with(model, query, &schedule, mixing, |k, x, v| {
+        let mut read = |t: &Tensor<3>, what, into: &mut Vec<f32>| match values(t.clone(), what) {
+            Ok(v) => into.extend(v),
+            Err(e) => {
+                failed.get_or_insert(e);
+            }
+        };
+        if k > 0 {
+            read(x, "a sampler state", &mut states);
+        }
+        read(v, "a sampler velocity", &mut vels);
+    })?;
+    if let Some(e) = failed {
+        return Err(e);
+    }
+    states.extend(values(sample.clone(), "sample_out")?);
+    push("sample_states", states, OUTPUT_TOLERANCE)?;
+    push("sample_velocities", vels, OUTPUT_TOLERANCE)?;
+    push("sample_out", values(sample, "sample_out")?, OUTPUT_TOLERANCE)?;
+
+    Ok(out)
+}
+
 /// Runs the whole case and returns one comparison per checked output.
 pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Comparison>, ParityError> {
     let cfg = config_from_reference(weights, "weights")?;
@@ -129,10 +204,6 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
     let c = Case::parse(case)?;
     let fm = FlowMatching::default();
     let mut out = Vec::new();
-    let mut push = |name: &str, ours: Vec<f32>, tol: f64| -> Result<(), ParityError> {
-        out.push(compare(name, &ours, &c.get(name)?.1, tol));
-        Ok(())
-    };
 
     let x0_v: Tensor<5> = c.tensor("x0_video", device)?;
     let eps_v: Tensor<5> = c.tensor("noise_video", device)?;
@@ -153,32 +224,21 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
         x0_v.clone()
     };
     let x_t_a = add_noise(x0_a.clone(), eps_a.clone(), Tensor::<1>::from_floats([t_a / scale], device));
-    push("x_t_video", values(x_t_v.clone(), "x_t_video")?, EXACT_TOLERANCE)?;
-    push("x_t_action", values(x_t_a.clone(), "x_t_action")?, EXACT_TOLERANCE)?;
-    push(
+    out.push(compared(&c, "x_t_video", values(x_t_v.clone(), "x_t_video")?, EXACT_TOLERANCE)?);
+    out.push(compared(&c, "x_t_action", values(x_t_a.clone(), "x_t_action")?, EXACT_TOLERANCE)?);
+    out.push(compared(
+        &c,
         "context_with_proprio",
         values(model.context_with_proprio(context.clone(), proprio.clone()), "context_with_proprio")?,
         EXACT_TOLERANCE,
-    )?;
+    )?);
 
     // The mask and RoPE tables this geometry implies.
     let [_, ph, pw] = model.config().patch;
     let (gh, gw) = (h / ph, w / pw);
     let ha = x0_a.dims()[1];
-    let g = Geometry { video_frames: f, tokens_per_frame: gh * gw, tactile_horizon: 0, action_horizon: ha };
-    let layout = Variant::FastWam.layout(g)?;
-    let vis = Variant::FastWam.visibility_with(&layout, VideoMode::FirstFrameCausal);
-    push("attn_mask", vis.as_slice().iter().map(|&m| f32::from(u8::from(m))).collect(), 0.0)?;
-    let half = |t: &RopeTables, cos: bool| -> Result<Vec<f32>, ParityError> {
-        let v = values(if cos { t.cos.clone() } else { t.sin.clone() }, "a RoPE table")?;
-        Ok(v.chunks(2).map(|p| if cos { p[0] } else { p[1] }).collect())
-    };
-    let rv = RopeTables::video_3d([f, gh, gw], model.config().video_rope_split(), device);
     let ra = model.action_rope(ha);
-    push("rope_video_cos", half(&rv, true)?, EXACT_TOLERANCE)?;
-    push("rope_video_sin", half(&rv, false)?, EXACT_TOLERANCE)?;
-    push("rope_action_cos", half(&ra, true)?, EXACT_TOLERANCE)?;
-    push("rope_action_sin", half(&ra, false)?, EXACT_TOLERANCE)?;
+    out.extend(mask_and_rope(&model, &c, [f, gh, gw], ha, &ra)?);
 
     // Joint forward.
     let mixing = Mixing { variant: Variant::FastWam, video_mode: VideoMode::FirstFrameCausal };
@@ -194,8 +254,8 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
         history: None,
     };
     let joint = model.forward(input, mixing)?;
-    push("pred_video", values(joint.video.clone(), "pred_video")?, OUTPUT_TOLERANCE)?;
-    push("pred_action", values(joint.action.clone(), "pred_action")?, OUTPUT_TOLERANCE)?;
+    out.push(compared(&c, "pred_video", values(joint.video.clone(), "pred_video")?, OUTPUT_TOLERANCE)?);
+    out.push(compared(&c, "pred_action", values(joint.action.clone(), "pred_action")?, OUTPUT_TOLERANCE)?);
 
     // Cached action path (video prefill of the clean frame 0).
     let video0 = x0_v.clone().narrow(2, 0, 1);
@@ -207,7 +267,7 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
         &values(joint.action.clone(), "pred_action")?,
         EXACT_TOLERANCE,
     );
-    push("pred_action_cached", values(cached, "pred_action_cached")?, OUTPUT_TOLERANCE)?;
+    out.push(compared(&c, "pred_action_cached", values(cached, "pred_action_cached")?, OUTPUT_TOLERANCE)?);
     let k0 = values(
         cache.k[0].clone().swap_dims(1, 2).reshape([b, gh * gw, model.config().attention_width()]),
         "dbg_cache_k_layer0",
@@ -216,64 +276,38 @@ pub fn check(weights: &[u8], case: &[u8], device: &Device) -> Result<Vec<Compari
         cache.v[0].clone().swap_dims(1, 2).reshape([b, gh * gw, model.config().attention_width()]),
         "dbg_cache_v_layer0",
     )?;
-    push("dbg_cache_k_layer0", k0, OUTPUT_TOLERANCE)?;
-    push("dbg_cache_v_layer0", v0, OUTPUT_TOLERANCE)?;
+    out.push(compared(&c, "dbg_cache_k_layer0", k0, OUTPUT_TOLERANCE)?);
+    out.push(compared(&c, "dbg_cache_v_layer0", v0, OUTPUT_TOLERANCE)?);
 
     // The Euler sampler, with the case's step count.
-    let n_steps = c.get("sample_timesteps")?.1.len();
-    let schedule = fm.inference_schedule(n_steps);
-    push("sample_timesteps", schedule.timesteps.clone(), EXACT_TOLERANCE)?;
-    push("sample_deltas", schedule.deltas.clone(), EXACT_TOLERANCE)?;
-    let noise: Tensor<3> = c.tensor("sample_noise", device)?;
-    let (mut states, mut vels) = (values(noise.clone(), "sample_noise")?, Vec::new());
-    let query = ActionQuery { video0, tactile0: None, noise, context, proprio };
-    // The callback cannot return an error: the first read-back failure is kept and reported.
-    let mut failed = None;
-    let sample = sample_actions_with(&model, query, &schedule, mixing, |k, x, v| {
-        let mut read = |t: &Tensor<3>, what, into: &mut Vec<f32>| match values(t.clone(), what) {
-            Ok(v) => into.extend(v),
-            Err(e) => {
-                failed.get_or_insert(e);
-            }
-        };
-        if k > 0 {
-            read(x, "a sampler state", &mut states);
-        }
-        read(v, "a sampler velocity", &mut vels);
-    })?;
-    if let Some(e) = failed {
-        return Err(e);
-    }
-    states.extend(values(sample.clone(), "sample_out")?);
-    push("sample_states", states, OUTPUT_TOLERANCE)?;
-    push("sample_velocities", vels, OUTPUT_TOLERANCE)?;
-    push("sample_out", values(sample, "sample_out")?, OUTPUT_TOLERANCE)?;
+    let query = ActionQuery { video0, tactile0: None, noise: c.tensor("sample_noise", device)?, context, proprio };
+    out.extend(sampler(&model, &c, &fm, query, mixing)?);
 
     // Schedules and weights.
     let s20 = fm.inference_schedule(20);
-    push("schedule_sigmas_20", s20.sigmas.clone(), EXACT_TOLERANCE)?;
-    push("schedule_timesteps_20", s20.timesteps.clone(), EXACT_TOLERANCE)?;
-    push("schedule_deltas_20", s20.deltas.clone(), EXACT_TOLERANCE)?;
+    out.push(compared(&c, "schedule_sigmas_20", s20.sigmas.clone(), EXACT_TOLERANCE)?);
+    out.push(compared(&c, "schedule_timesteps_20", s20.timesteps.clone(), EXACT_TOLERANCE)?);
+    out.push(compared(&c, "schedule_deltas_20", s20.deltas.clone(), EXACT_TOLERANCE)?);
     let u = c.get("shift_u")?.1.clone();
-    push("shift_phi", u.iter().map(|&u| fm.phi(f64::from(u)) as f32).collect(), EXACT_TOLERANCE)?;
-    push("weight_values", fm.weights(&c.get("weight_t")?.1), EXACT_TOLERANCE)?;
+    out.push(compared(&c, "shift_phi", u.iter().map(|&u| fm.phi(f64::from(u)) as f32).collect(), EXACT_TOLERANCE)?);
+    out.push(compared(&c, "weight_values", fm.weights(&c.get("weight_t")?.1), EXACT_TOLERANCE)?);
 
     // Training losses.
     let wv = fm.weights(&[t_v]);
     let wa = fm.weights(&[t_a]);
-    push("loss_weight_video", wv.clone(), EXACT_TOLERANCE)?;
-    push("loss_weight_action", wa.clone(), EXACT_TOLERANCE)?;
+    out.push(compared(&c, "loss_weight_video", wv.clone(), EXACT_TOLERANCE)?);
+    out.push(compared(&c, "loss_weight_action", wa.clone(), EXACT_TOLERANCE)?);
     let target_v = velocity_target(x0_v, eps_v);
     let target_a = velocity_target(x0_a, eps_a);
-    push("target_video", values(target_v.clone(), "target_video")?, EXACT_TOLERANCE)?;
-    push("target_action", values(target_a.clone(), "target_action")?, EXACT_TOLERANCE)?;
+    out.push(compared(&c, "target_video", values(target_v.clone(), "target_video")?, EXACT_TOLERANCE)?);
+    out.push(compared(&c, "target_action", values(target_a.clone(), "target_action")?, EXACT_TOLERANCE)?);
     let lv = video_flow_loss(joint.video, target_v, Tensor::from_floats(wv.as_slice(), device));
     let la = action_flow_loss(joint.action, target_a, Tensor::from_floats(wa.as_slice(), device), None);
     let (lv, la) = (values(lv, "loss_video")?, values(la, "loss_action")?);
     let total: Vec<f32> = vec![lv[0] + la[0]];
-    push("loss_video", lv, OUTPUT_TOLERANCE)?;
-    push("loss_action", la, OUTPUT_TOLERANCE)?;
-    push("loss_total", total, OUTPUT_TOLERANCE)?;
+    out.push(compared(&c, "loss_video", lv, OUTPUT_TOLERANCE)?);
+    out.push(compared(&c, "loss_action", la, OUTPUT_TOLERANCE)?);
+    out.push(compared(&c, "loss_total", total, OUTPUT_TOLERANCE)?);
     let _ = ch;
     out.push(joint_vs_cached);
     Ok(out)

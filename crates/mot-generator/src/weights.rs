@@ -1,21 +1,26 @@
 //! Weights under FastWAM / Wan2.2 state-dict names: the one mapping between this crate's
 //! module paths and the reference keys, loading (strict: a missing, unknown or mis-shaped key is
-//! an error naming it) and saving.
+//! an error naming it) and saving, through burn-store: the names by its key remapping (`RULES`),
+//! the layouts by its PyTorch adapters, the values by `ModuleSnapshot::{collect, apply}`.
+//! Shapes alone ([`reference_shapes`]) are read without burn-store, whose collection draws
+//! every lazily initialized parameter (22 GB at the `paper` preset).
 //!
 //! | this crate | reference |
 //! |---|---|
 //! | `video.*`, `action.*`, `tactile.*` | `mixtures.video.*`, `mixtures.action.*`, `mixtures.tactile.*` |
 //! | `*.fc0`, `*.fc2` (two-layer MLPs) | `*.0`, `*.2` (`nn.Sequential` indices) |
 //! | `*.time_projection` | `*.time_projection.1` |
-//! | `action.encoder` / `tactile.encoder` | `action_encoder` / `tactile_encoder` |
+//! | `action.encoder` / `tactile.encoder` | `mixtures.action.action_encoder` / `mixtures.tactile.tactile_encoder` |
 //! | Linear `weight` `[in, out]` | `weight` `[out, in]` (transposed) |
 //!
 //! `proprio_encoder.*` and `history_modulation.*` (this project's, `c_tac -> 6D`) stay top level.
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::path::Path;
+use std::sync::LazyLock;
 
-use burn::module::{Module, ModuleMapper, ModuleVisitor, Param};
+use burn::module::{Module, ModuleVisitor, Param};
+use burn::store::{BurnToPyTorchAdapter, KeyRemapper, ModuleSnapshot, PyTorchToBurnAdapter, bridge};
 use burn::tensor::{Tensor, TensorData};
 use safetensors::{Dtype, SafeTensors};
 
@@ -54,6 +59,15 @@ pub enum WeightsError {
         #[source]
         source: safetensors::SafeTensorError,
     },
+    /// burn-store could not hand over a parameter's values.
+    #[error("collecting {key}: {source}")]
+    Collect {
+        /// The parameter's reference key.
+        key: String,
+        /// burn-store's error.
+        #[source]
+        source: burn::store::burn_pack::Error,
+    },
     /// A parameter's values could not be read back from the device.
     #[error("reading back {key}: {source}")]
     ReadBack {
@@ -65,27 +79,26 @@ pub enum WeightsError {
     },
 }
 
+/// This crate's parameter paths to the reference keys, rule by rule in this order (burn-store's
+/// key remapping; the table in the module docs).
+const RULES: &[(&str, &str)] = &[
+    (r"^(video|action|tactile)\.encoder\.", "mixtures.${1}.${1}_encoder."),
+    (r"^(video|action|tactile)\.", "mixtures.${1}."),
+    (r"(^|\.)fc0\.", "${1}0."),
+    (r"(^|\.)fc2\.", "${1}2."),
+    (r"(^|\.)time_projection\.", "${1}time_projection.1."),
+];
+
+static REMAPPER: LazyLock<KeyRemapper> = LazyLock::new(|| {
+    KeyRemapper::from_patterns(RULES.to_vec()).unwrap_or_else(|e| unreachable!("the key rules are valid regexes: {e}"))
+});
+
 /// The reference key of a parameter path of [`MotModel`].
 pub fn reference_key(path: &str) -> String {
-    let parts: Vec<&str> = path.split('.').collect();
-    let mut out: Vec<String> = Vec::with_capacity(parts.len() + 1);
-    let expert = matches!(parts.first(), Some(&("video" | "action" | "tactile")));
-    if expert {
-        out.push("mixtures".into());
-    }
-    for (i, p) in parts.iter().enumerate() {
-        match *p {
-            "fc0" => out.push("0".into()),
-            "fc2" => out.push("2".into()),
-            "encoder" if i == 1 && expert => out.push(format!("{}_encoder", parts[0])),
-            "time_projection" => {
-                out.push("time_projection".into());
-                out.push("1".into());
-            }
-            other => out.push(other.into()),
-        }
-    }
-    out.join(".")
+    REMAPPER
+        .to_regex_pairs()
+        .iter()
+        .fold(path.to_string(), |s, (re, rep)| re.replace_all(&s, rep.as_str()).into_owned())
 }
 
 struct Tensors {
@@ -115,59 +128,6 @@ fn read(bytes: &[u8], source: &str) -> Result<Tensors, WeightsError> {
     Ok(Tensors { map })
 }
 
-struct Loader<'a> {
-    tensors: &'a Tensors,
-    fresh: &'a BTreeSet<String>,
-    path: Vec<String>,
-    containers: Vec<String>,
-    used: Vec<String>,
-    problems: Vec<String>,
-}
-
-impl Loader<'_> {
-    fn is_linear_weight(&self) -> bool {
-        self.path.last().is_some_and(|n| n == "weight") && self.containers.last().is_some_and(|c| c == "Struct:Linear")
-    }
-}
-
-impl ModuleMapper for Loader<'_> {
-    fn enter_module(&mut self, name: &str, container_type: &str) {
-        self.path.push(name.to_string());
-        self.containers.push(container_type.to_string());
-    }
-
-    fn exit_module(&mut self, _name: &str, _container_type: &str) {
-        self.path.pop();
-        self.containers.pop();
-    }
-
-    fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-        let (id, tensor, mapper) = param.consume();
-        let key = reference_key(&self.path.join("."));
-        let ours = tensor.dims();
-        let Some((shape, data)) = self.tensors.map.get(&key) else {
-            if !self.fresh.contains(&key) {
-                self.problems.push(format!("missing {key} (shape {ours:?})"));
-            }
-            return Param::from_mapped_value(id, tensor, mapper);
-        };
-        self.used.push(key.clone());
-        let linear = self.is_linear_weight();
-        let expected: Vec<usize> = if linear { ours.iter().rev().copied().collect() } else { ours.to_vec() };
-        if *shape != expected {
-            self.problems.push(format!("{key}: file has shape {shape:?}, the model needs {expected:?}"));
-            return Param::from_mapped_value(id, tensor, mapper);
-        }
-        let values = if linear { tensor_values::transposed(data, shape[0], shape[1]) } else { data.clone() };
-        let grad = tensor.is_require_grad();
-        let mut fresh = Tensor::<D>::from_data(TensorData::new(values, ours), &tensor.device());
-        if grad {
-            fresh = fresh.require_grad();
-        }
-        Param::from_mapped_value(id, fresh, mapper)
-    }
-}
-
 /// Loads reference-named weights into `model` (strict). Any float dtype is read as f32.
 pub fn load_reference(model: MotModel, bytes: &[u8], source: &str) -> Result<MotModel, WeightsError> {
     let tensors = read(bytes, source)?;
@@ -189,39 +149,73 @@ pub fn load_reference_tensors(
 }
 
 fn load_tensors(
-    model: MotModel,
-    tensors: Tensors,
+    mut model: MotModel,
+    mut tensors: Tensors,
     fresh: &BTreeSet<String>,
     source: &str,
 ) -> Result<MotModel, WeightsError> {
-    let mut loader = Loader {
-        tensors: &tensors,
-        fresh,
-        path: Vec::new(),
-        containers: Vec::new(),
-        used: Vec::new(),
-        problems: Vec::new(),
-    };
-    let model = model.map(&mut loader);
-    let mut problems = loader.problems;
-    let used: BTreeSet<&String> = loader.used.iter().collect();
-    let mut unknown: Vec<&String> = tensors.map.keys().filter(|k| !used.contains(k)).collect();
+    let mut problems = Vec::new();
+    let mut pack = Vec::new();
+    for p in parameters(&model) {
+        let key = reference_key(&p.path);
+        let Some((shape, data)) = tensors.map.remove(&key) else {
+            if !fresh.contains(&key) {
+                problems.push(format!("missing {key} (shape {:?})", p.dims));
+            }
+            continue;
+        };
+        let expected = p.reference_dims();
+        if shape != expected {
+            problems.push(format!("{key}: file has shape {shape:?}, the model needs {expected:?}"));
+            continue;
+        }
+        pack.push(bridge::from_data(TensorData::new(data, shape), p.path, None));
+    }
+    let mut unknown: Vec<String> = tensors.map.into_keys().collect();
     unknown.sort();
     problems.extend(unknown.into_iter().map(|k| format!("unknown key {k}")));
+    if !problems.is_empty() {
+        return Err(WeightsError::Mismatch { source_name: source.into(), problems });
+    }
+    // Every tensor has its place and its shape: what burn-store still refuses is named too.
+    let applied = model.apply(pack, None, Some(Box::new(PyTorchToBurnAdapter)), false);
+    let problems: Vec<String> = applied
+        .errors
+        .iter()
+        .map(ToString::to_string)
+        .chain(applied.unused.iter().map(|k| format!("unknown key {}", reference_key(k))))
+        .collect();
     if problems.is_empty() { Ok(model) } else { Err(WeightsError::Mismatch { source_name: source.into(), problems }) }
 }
 
-struct Collector {
-    path: Vec<String>,
-    containers: Vec<String>,
-    out: ReferenceTensors,
-    /// The first parameter that could not be read back.
-    failed: Option<WeightsError>,
-    /// Whether to read values (else only shapes, without initializing lazy parameters).
-    values: bool,
+/// One parameter of the model, read without drawing its values.
+struct Parameter {
+    /// This crate's path.
+    path: String,
+    /// Whether it is a Linear weight (`[in, out]` here, `[out, in]` in the reference).
+    linear: bool,
+    /// Its shape here.
+    dims: Vec<usize>,
 }
 
-impl ModuleVisitor for Collector {
+impl Parameter {
+    fn reference_dims(&self) -> Vec<usize> {
+        let mut d = self.dims.clone();
+        if self.linear {
+            d.reverse();
+        }
+        d
+    }
+}
+
+#[derive(Default)]
+struct Parameters {
+    path: Vec<String>,
+    containers: Vec<String>,
+    out: Vec<Parameter>,
+}
+
+impl ModuleVisitor for Parameters {
     fn enter_module(&mut self, name: &str, container_type: &str) {
         self.path.push(name.to_string());
         self.containers.push(container_type.to_string());
@@ -233,42 +227,25 @@ impl ModuleVisitor for Collector {
     }
 
     fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-        let key = reference_key(&self.path.join("."));
         let linear = self.path.last().is_some_and(|n| n == "weight")
             && self.containers.last().is_some_and(|c| c == "Struct:Linear");
-        if !self.values {
-            let mut dims: Vec<usize> = param.lazy_shape().iter().copied().collect();
-            if linear {
-                dims.reverse();
-            }
-            self.out.insert(key, (dims, Vec::new()));
-            return;
-        }
-        let t = param.val();
-        let dims = t.dims().to_vec();
-        let data: Vec<f32> = match t.into_data().convert::<f32>().try_into_vec::<f32>() {
-            Ok(v) => v,
-            Err(source) => {
-                self.failed.get_or_insert(WeightsError::ReadBack { key, source });
-                return;
-            }
-        };
-        if linear {
-            self.out.insert(key, (vec![dims[1], dims[0]], tensor_values::transposed(&data, dims[0], dims[1])));
-        } else {
-            self.out.insert(key, (dims, data));
-        }
+        let dims = param.lazy_shape().iter().copied().collect();
+        self.out.push(Parameter { path: self.path.join("."), linear, dims });
     }
+}
+
+/// Every float parameter in module order, without drawing any values.
+fn parameters(model: &MotModel) -> Vec<Parameter> {
+    let mut v = Parameters::default();
+    model.visit(&mut v);
+    v.out
 }
 
 /// Every parameter's reference key and reference shape, without drawing any values (burn
 /// initializes parameters lazily): what an importer checks a foreign checkpoint against,
 /// cheap even at the `paper` preset's 5 billion parameters.
 pub fn reference_shapes(model: &MotModel) -> BTreeMap<String, Vec<usize>> {
-    let mut c =
-        Collector { path: Vec::new(), containers: Vec::new(), out: BTreeMap::new(), failed: None, values: false };
-    model.visit(&mut c);
-    c.out.into_iter().map(|(k, (shape, _))| (k, shape)).collect()
+    parameters(model).into_iter().map(|p| (reference_key(&p.path), p.reference_dims())).collect()
 }
 
 /// Tensors by reference key: `(shape, values)`, sorted by key.
@@ -279,13 +256,20 @@ pub type ReferenceTensors = BTreeMap<String, (Vec<usize>, Vec<f32>)>;
 /// # Errors
 /// [`WeightsError::ReadBack`] naming the first parameter burn could not hand back.
 pub fn reference_tensors(model: &MotModel) -> Result<ReferenceTensors, WeightsError> {
-    let mut c =
-        Collector { path: Vec::new(), containers: Vec::new(), out: BTreeMap::new(), failed: None, values: true };
-    model.visit(&mut c);
-    match c.failed {
-        None => Ok(c.out),
-        Some(e) => Err(e),
-    }
+    let (tensors, _) = REMAPPER.remap(model.collect(None, Some(Box::new(BurnToPyTorchAdapter)), false));
+    tensors
+        .into_iter()
+        .map(|t| {
+            let key = t.name.clone();
+            let data = bridge::into_data(t).map_err(|e| WeightsError::Collect { key: key.clone(), source: e })?;
+            let shape: Vec<usize> = data.shape().iter().copied().collect();
+            let values = data
+                .convert::<f32>()
+                .try_into_vec::<f32>()
+                .map_err(|source| WeightsError::ReadBack { key: key.clone(), source })?;
+            Ok((key, (shape, values)))
+        })
+        .collect()
 }
 
 /// Writes `model` as reference-named safetensors.

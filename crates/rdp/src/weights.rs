@@ -245,8 +245,9 @@ impl LatentDiffusionPolicy {
     /// The weights as safetensors bytes under RDP's keys ([`Self::reference_names`]) in
     /// PyTorch's layouts (linear weights `[out, in]`).
     pub fn reference_safetensors(&self) -> Result<Vec<u8>, RdpError> {
-        let mut store =
-            SafetensorsStore::from_bytes(None).with_to_adapter(BurnToPyTorchAdapter).remap(self.remapper(false)?);
+        let mut store = SafetensorsStore::from_bytes(None)
+            .with_to_adapter(BurnToPyTorchAdapter)
+            .remap(remapper(&self.reference_names()?, false)?);
         self.save_into(&mut store).map_err(store_error("saving the reference weights"))?;
         store.get_bytes().map_err(store_error("the reference weights"))
     }
@@ -254,11 +255,11 @@ impl LatentDiffusionPolicy {
     /// This policy with the weights of `bytes` (safetensors under RDP's keys, PyTorch's
     /// layouts): every key must be present with its shape, and no other.
     pub fn load_reference_safetensors(mut self, bytes: &[u8]) -> Result<Self, RdpError> {
+        let names = self.reference_names()?;
         let mut store = SafetensorsStore::from_bytes(Some(bytes.to_vec()))
             .with_from_adapter(PyTorchToBurnAdapter)
-            .remap(self.remapper(true)?)
+            .remap(remapper(&names, true)?)
             .validate(false);
-        let names = self.reference_names()?;
         let theirs = |ours: &str| {
             let torch = ours.replace(".gamma", ".weight").replace(".beta", ".bias");
             names.iter().find(|(o, _)| *o == torch).map_or(ours.to_string(), |(_, t)| t.clone())
@@ -286,15 +287,15 @@ impl LatentDiffusionPolicy {
         }
         Ok(self)
     }
+}
 
-    /// Exact renames between the two name sets: ours to RDP's (`inverse`: RDP's to ours).
-    fn remapper(&self, inverse: bool) -> Result<KeyRemapper, RdpError> {
-        let escape = |s: &str| format!("^{}$", s.replace('.', r"\."));
-        let pairs: Vec<(String, String)> = self
-            .reference_names()?
-            .into_iter()
-            .map(|(ours, theirs)| if inverse { (escape(&theirs), ours) } else { (escape(&ours), theirs) })
-            .collect();
-        KeyRemapper::from_patterns(pairs).map_err(|e| RdpError::Shape(format!("the reference-name rules: {e}")))
-    }
+/// Exact renames between the two name sets of `names` (`(ours, RDP's)`): ours to RDP's
+/// (`inverse`: RDP's to ours).
+fn remapper(names: &[(String, String)], inverse: bool) -> Result<KeyRemapper, RdpError> {
+    let escape = |s: &str| format!("^{}$", s.replace('.', r"\."));
+    let pairs: Vec<(String, String)> = names
+        .iter()
+        .map(|(ours, theirs)| if inverse { (escape(theirs), ours.clone()) } else { (escape(ours), theirs.clone()) })
+        .collect();
+    KeyRemapper::from_patterns(pairs).map_err(|e| RdpError::Shape(format!("the reference-name rules: {e}")))
 }

@@ -24,14 +24,7 @@ pub enum DemoError {
 
 /// Metadata of a simulated episode.
 pub fn episode_meta(task: TaskKind, seed: u64) -> EpisodeMeta {
-    EpisodeMeta {
-        task: task.name().into(),
-        prompt: task.prompt().into(),
-        seed,
-        robot: "sim-piper".into(),
-        sensors: ["synthetic-left".into(), "synthetic-right".into()],
-        fps: 30.0,
-    }
+    task.episode_meta("sim-piper", ["synthetic-left".into(), "synthetic-right".into()], seed)
 }
 
 /// The robot description simulated demonstrations record: `sim-piper` with the cameras'

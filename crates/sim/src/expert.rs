@@ -254,6 +254,50 @@ impl Scripted {
         }
     }
 
+    /// One frame of the feedback experts' closing while the force is below its target: the
+    /// expert closes fast to 1 mm outside the object, slower to 0.2 mm, then finely; the
+    /// observable expert switches on what the sensors show.
+    fn close_step(&mut self, env: &Env, obj: Point3<f64>, width: f64) {
+        let f = env.trial().state.grip.force_n;
+        // The finest closing rate, used while watching the force.
+        let fine = if self.task == TaskKind::Chip { 0.004 } else { 0.06 };
+        let o = self.opening_mm;
+        self.opening_mm = if self.policy == Policy::Expert {
+            // Fast to 1 mm outside the object, slower to 0.2 mm, then finely.
+            if o > width + 1.0 {
+                (o - 1.5).max(width + 1.0)
+            } else if o > width + 0.2 {
+                (o - 0.05).max(width + 0.2)
+            } else {
+                (o - fine).max(0.0)
+            }
+        } else {
+            // Fast to 1 mm outside the largest object vision allows (the chip's thickest; the
+            // cherry's size estimate plus two of its errors), then at a steady rate until the pads
+            // touch, then finely: every switch is on something the sensors show.
+            let (outside, steady) = if self.task == TaskKind::Chip {
+                (tasks::CHIP_THICKNESS_RANGE_MM[1] + 1.0, 0.03)
+            } else {
+                (self.vision_size_mm + 2.0 * CHERRY_SIZE_ERROR_MM + 1.0, 0.3)
+            };
+            self.touched |= f > TOUCH_N;
+            // Where the pads are: the wrist camera shows whether the object is between them. Off
+            // it (the perturbed arm wandering), closing waits, so the pads never close below the
+            // object beside it.
+            let tcp = tcp_pose(&env.rig().arm.arm()).translation.vector;
+            let off_mm = ((tcp.x - obj.x).powi(2) + (tcp.y - obj.y).powi(2)).sqrt();
+            if self.touched {
+                (o - fine).max(0.0)
+            } else if off_mm > OFF_OBJECT_MM {
+                o
+            } else if o > outside {
+                (o - 1.5).max(outside)
+            } else {
+                (o - steady).max(0.0)
+            }
+        };
+    }
+
     fn pick_place(&mut self, env: &Env) -> Action {
         let frame = env.frame();
         let t = f64::from(frame - self.phase_start);
@@ -286,44 +330,7 @@ impl Scripted {
                         if f >= self.force_target {
                             self.next_phase(Phase::Lift, frame);
                         } else {
-                            // The finest closing rate, used while watching the force.
-                            let fine = if self.task == TaskKind::Chip { 0.004 } else { 0.06 };
-                            let o = self.opening_mm;
-                            self.opening_mm = if self.policy == Policy::Expert {
-                                // Fast to 1 mm outside the object, slower to 0.2 mm, then finely.
-                                if o > width + 1.0 {
-                                    (o - 1.5).max(width + 1.0)
-                                } else if o > width + 0.2 {
-                                    (o - 0.05).max(width + 0.2)
-                                } else {
-                                    (o - fine).max(0.0)
-                                }
-                            } else {
-                                // Fast to 1 mm outside the largest object vision allows (the
-                                // chip's thickest; the cherry's size estimate plus two of its
-                                // errors), then at a steady rate until the pads touch, then
-                                // finely: every switch is on something the sensors show.
-                                let (outside, steady) = if self.task == TaskKind::Chip {
-                                    (tasks::CHIP_THICKNESS_RANGE_MM[1] + 1.0, 0.03)
-                                } else {
-                                    (self.vision_size_mm + 2.0 * CHERRY_SIZE_ERROR_MM + 1.0, 0.3)
-                                };
-                                self.touched |= f > TOUCH_N;
-                                // Where the pads are: the wrist camera shows whether the object
-                                // is between them. Off it (the perturbed arm wandering), closing
-                                // waits, so the pads never close below the object beside it.
-                                let tcp = tcp_pose(&env.rig().arm.arm()).translation.vector;
-                                let off_mm = ((tcp.x - obj.x).powi(2) + (tcp.y - obj.y).powi(2)).sqrt();
-                                if self.touched {
-                                    (o - fine).max(0.0)
-                                } else if off_mm > OFF_OBJECT_MM {
-                                    o
-                                } else if o > outside {
-                                    (o - 1.5).max(outside)
-                                } else {
-                                    (o - steady).max(0.0)
-                                }
-                            };
+                            self.close_step(env, obj, width);
                         }
                     }
                     Policy::OpenLoop => {

@@ -3,7 +3,6 @@
 //! Numbers and their sources: `docs/sim.md`.
 
 use std::fmt;
-use std::str::FromStr;
 
 use nalgebra::{Isometry3, Point3, Vector3};
 use rand::{Rng, SeedableRng};
@@ -16,71 +15,7 @@ use crate::render::{Object, Shape};
 /// Standard gravity, m/s^2.
 pub const G: f64 = 9.81;
 
-/// The four tasks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum TaskKind {
-    /// Potato-chip grasp and place.
-    Chip,
-    /// Cherry grasp and place.
-    Cherry,
-    /// Whiteboard wiping with a held eraser.
-    Wiping,
-    /// Two-pen twirling.
-    Twirling,
-}
-
-impl TaskKind {
-    /// All tasks, in the paper's table order.
-    pub const ALL: [TaskKind; 4] = [TaskKind::Chip, TaskKind::Cherry, TaskKind::Wiping, TaskKind::Twirling];
-
-    /// Command-line / metadata name.
-    pub fn name(self) -> &'static str {
-        match self {
-            TaskKind::Chip => "chip",
-            TaskKind::Cherry => "cherry",
-            TaskKind::Wiping => "wiping",
-            TaskKind::Twirling => "twirling",
-        }
-    }
-
-    /// The language prompt.
-    pub fn prompt(self) -> &'static str {
-        match self {
-            TaskKind::Chip => "pick up the potato chip and place it on the plate without breaking it",
-            TaskKind::Cherry => "pick up the cherry and place it on the plate without crushing it",
-            TaskKind::Wiping => "wipe the marked region of the whiteboard with the eraser",
-            TaskKind::Twirling => "twirl the two pens half a turn without dropping them",
-        }
-    }
-
-    /// Default episode length in 30 Hz frames.
-    pub fn episode_frames(self) -> u32 {
-        match self {
-            TaskKind::Chip | TaskKind::Cherry => 450,
-            TaskKind::Wiping => 420,
-            TaskKind::Twirling => 300,
-        }
-    }
-}
-
-impl fmt::Display for TaskKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// An unknown task name.
-#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
-#[error("unknown task `{0}`: expected chip, cherry, wiping or twirling")]
-pub struct UnknownTask(pub String);
-
-impl FromStr for TaskKind {
-    type Err = UnknownTask;
-
-    fn from_str(s: &str) -> Result<Self, Self::Err> {
-        TaskKind::ALL.into_iter().find(|t| t.name() == s.trim()).ok_or_else(|| UnknownTask(s.into()))
-    }
-}
+pub use tactile_io::tasks::{TaskKind, UnknownTask};
 
 /// Why a trial failed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]

@@ -1,7 +1,7 @@
 //! `tactile-io`: the bottom layer of TacWAM. Payload types every other crate uses, MCAP episode
 //! files (writer, a validating reader that holds the file in memory, 30 Hz synchronization,
 //! index), and dataset statistics, the `TactileSource` trait and the synthetic visuotactile
-//! sensor, the `Robot` trait, and the hardware layer: the Piper over CAN ([`piper`]: protocol,
+//! sensor, the `Robot` trait, the task vocabulary ([`tasks`]), and the hardware layer: the Piper over CAN ([`piper`]: protocol,
 //! SocketCAN, driver, simulated firmware, leader/follower listener, `PiperRobot`), the Xense SDK
 //! bridge ([`xense`]), V4L2 cameras ([`camera`]) and the demonstration recorder ([`recorder`]).
 //!
@@ -50,6 +50,7 @@ pub mod schema;
 pub mod source;
 pub mod stats;
 pub mod synthetic;
+pub mod tasks;
 #[cfg(unix)]
 pub mod xense;
 

@@ -32,16 +32,22 @@ use trainer::stage2::objective::{Stage2Model, draw_noise};
 use trainer::stage2::{Stage2Config, Stage2Variant};
 use trainer::stage2::{action_gradients, batch_gradients};
 
-fn bench(c: &mut Criterion) {
-    let tmp = tempfile::tempdir().expect("temp dir");
+/// An 80-frame synthetic demonstration in `dir`, and its statistics.
+fn demo_episode(dir: &std::path::Path) -> (std::path::PathBuf, DatasetStats) {
     let demo = DemoConfig { n_frames: 80, ..DemoConfig::tiny() };
-    let path = tmp.path().join("demo.mcap");
+    let path = dir.join("demo.mcap");
     let mut w = EpisodeWriter::create(&path, demo.meta(), &WriterConfig::default()).expect("writer");
     for f in demo.frames() {
         w.write_frame(&f).expect("frame");
     }
     w.finish(&EpisodeOutcome { success: None, failure_reason: None }).expect("finish");
     let stats = DatasetStats::compute(&[&path], SyncConfig::default(), 5.0).expect("stats");
+    (path, stats)
+}
+
+fn bench(c: &mut Criterion) {
+    let tmp = tempfile::tempdir().expect("temp dir");
+    let (path, stats) = demo_episode(tmp.path());
     let plain = backend::cpu();
     let ad = plain.clone().autodiff();
     let saf = saf::network::SafConfig::paper();

@@ -70,6 +70,8 @@ pub struct RdpDataset {
     tactile_dim: usize,
     /// Per episode, the task one-hot of its prompt (set with the tactile signal).
     task: Vec<Vec<f32>>,
+    /// The slow policy's low-dimensional width (`RdpSpec::low_dim_width`, set with the tasks).
+    low_dim_width: usize,
     /// Per episode, the physical joints and actions `[n * 7]` (the relative encodings read them).
     physical: Vec<(Vec<f32>, Vec<f32>)>,
     stats: DatasetStats,
@@ -112,6 +114,7 @@ impl RdpDataset {
             tactile: Vec::new(),
             tactile_dim: 0,
             task: Vec::new(),
+            low_dim_width: 0,
             physical,
             stats: stats.clone(),
             actions: ActionEncoding::Absolute,
@@ -154,6 +157,7 @@ impl RdpDataset {
     pub fn set_tasks(&mut self, spec: &RdpSpec) -> Result<(), TrainError> {
         let bad = |e: policy::rdp::RdpFeatureError| TrainError::Data { what: "rdp task".into(), detail: e.to_string() };
         self.task = self.episodes.iter().map(|ep| spec.task(&ep.prompt).map_err(bad)).collect::<Result<_, _>>()?;
+        self.low_dim_width = spec.low_dim_width();
         Ok(())
     }
 
@@ -231,7 +235,13 @@ impl RdpDataset {
             }
             false => Vec::new(),
         };
-        let l = if observations { 7 + d + self.task.first().map_or(0, Vec::len) } else { 0 };
+        let l = if observations { self.low_dim_width } else { 0 };
+        if low_dim.len() != b * l * if observations { to } else { 0 } {
+            return Err(TrainError::Data {
+                what: "rdp data".into(),
+                detail: "observations asked for before the inputs were set (RdpDataset::with_inputs)".into(),
+            });
+        }
         Ok(RdpBatch {
             actions: Tensor::from_data(TensorData::new(actions, [b, h, 7]), device),
             tactile: Tensor::from_data(TensorData::new(tactile, [b, h, d]), device),

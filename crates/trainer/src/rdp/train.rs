@@ -113,8 +113,9 @@ fn fit_spec(
         detail: "no episodes to size the camera input from".into(),
     })?;
     let tokenizer = rdp::TokenizerConfig::new(7, tactile_dim);
+    let (prompts, ldp) = ldp_inputs(cfg, data, &tokenizer)?;
     let mut spec = RdpSpec {
-        ldp: ldp_config(cfg, &tokenizer, tactile_dim, 0)?,
+        ldp,
         tokenizer,
         tactile_input,
         pca,
@@ -127,9 +128,8 @@ fn fit_spec(
         obs_lags: vec![2, 0],
         latency_steps: cfg.model.latency_steps,
         action_steps: cfg.model.action_steps,
-        prompts: Vec::new(),
+        prompts,
     };
-    fit_ldp_inputs(cfg, data, &mut spec)?;
     let raw = data.raw_tactile_rows(&spec, train_eps)?;
     spec.tactile_range = RangeNormalizer::fit(&raw)
         .map_err(|e| TrainError::Data { what: "rdp tactile range".into(), detail: e.to_string() })?;
@@ -158,8 +158,12 @@ fn ldp_config(
 /// The latent policy's inputs as `cfg` says, over the spec's tokenizer: its task conditioning
 /// (the sorted prompts of every episode, or none) and its sizes. A latent policy trained fresh
 /// over a finished tokenizer takes them from the config, not from the tokenizer's checkpoint.
-fn fit_ldp_inputs(cfg: &RdpConfig, data: &RdpDataset, spec: &mut RdpSpec) -> Result<(), TrainError> {
-    spec.prompts = match cfg.model.task_conditioning {
+fn ldp_inputs(
+    cfg: &RdpConfig,
+    data: &RdpDataset,
+    tokenizer: &rdp::TokenizerConfig,
+) -> Result<(Vec<String>, rdp::LdpConfig), TrainError> {
+    let prompts: Vec<String> = match cfg.model.task_conditioning {
         true => data
             .episodes()
             .iter()
@@ -169,8 +173,8 @@ fn fit_ldp_inputs(cfg: &RdpConfig, data: &RdpDataset, spec: &mut RdpSpec) -> Res
             .collect(),
         false => Vec::new(),
     };
-    spec.ldp = ldp_config(cfg, &spec.tokenizer, spec.tokenizer.tactile_dim, spec.prompts.len())?;
-    Ok(())
+    let ldp = ldp_config(cfg, tokenizer, tokenizer.tactile_dim, prompts.len())?;
+    Ok((prompts, ldp))
 }
 
 fn model_error(what: &'static str) -> impl FnOnce(rdp::RdpError) -> TrainError {
@@ -582,7 +586,7 @@ fn train_inner(cfg: &RdpConfig, opts: &RunOptions) -> Result<RdpReport, TrainErr
             let at = spec_of(&Checkpoint::open(dir)?)?;
             (spec.latent_range, spec.prompts, spec.ldp) = (at.latent_range, at.prompts, at.ldp);
         }
-        None => fit_ldp_inputs(cfg, &common.data, &mut spec)?,
+        None => (spec.prompts, spec.ldp) = ldp_inputs(cfg, &common.data, &spec.tokenizer)?,
     }
     common.data.set_tasks(&spec)?;
     let ldp = train_ldp(&common, &ldp_folder, &spec, trained, tokenizer_bytes, opts)?;

@@ -754,6 +754,49 @@ fn stage1_weights(s1: &FrozenStage1) -> Result<Vec<u8>, TrainError> {
     Ok(bytes)
 }
 
+/// The checkpoint a run fine-tunes (its folder and spec), or the import folder it starts from.
+type InitSources = (Option<(PathBuf, PolicySpec)>, Option<pretrained::folder::ImportedGenerator>);
+
+/// Where the generator starts, from `train.init_from`, checked before any data is read: the
+/// checkpoint this run fine-tunes (trained on this run's video encoder), or an import folder
+/// (`cargo xtask import-weights`: published weights, made for this run's generator), or neither.
+fn init_sources(
+    cfg: &Stage2Config,
+    mot_cfg: &MotConfig,
+    variant: Stage2Variant,
+    stage1_fnv64: &str,
+) -> Result<InitSources, TrainError> {
+    let init = match cfg.train.init_from.as_str() {
+        "" => return Ok((None, None)),
+        p if pretrained::folder::is_import(Path::new(p)) => {
+            return Ok((None, Some(imported_generator(Path::new(p), mot_cfg)?)));
+        }
+        p => init_checkpoint(Path::new(p), variant.name(), stage1_fnv64)?,
+    };
+    if init.1.video_encoder != cfg.model.video_encoder {
+        return Err(config::ConfigError::Invalid(format!(
+            "train.init_from {}: trained on the {} video encoder, this run's model.video_encoder is {}",
+            init.0.display(),
+            init.1.video_encoder,
+            cfg.model.video_encoder
+        ))
+        .into());
+    }
+    Ok((Some(init), None))
+}
+
+/// The columns of `train.jsonl` and `eval.jsonl`.
+fn log_columns(cfg: &Stage2Config) -> (Vec<&'static str>, Vec<&'static str>) {
+    let mut train_cols = vec!["step", "lr", "grad_norm", "samples_per_s"];
+    train_cols.extend(TERMS);
+    if cfg.train.action_steps > 0 {
+        train_cols.push("action_only");
+    }
+    let mut eval_cols = vec!["step"];
+    eval_cols.extend(TERMS);
+    (train_cols, eval_cols)
+}
+
 fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, TrainError> {
     let started = Instant::now();
     let (variant, mut mot_cfg, fit_video_norm) = checked(cfg)?;
@@ -766,26 +809,8 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     // cheaper (`SafDecoder::fold`).
     let decoder_eval = s1.saf.decoder.fold();
     let decoder_train = s1.ck.load_weights(s1.cfg.saf().init_autoencoder(&ad))?.decoder.freeze().fold();
-    // `train.init_from`: the checkpoint this run fine-tunes, checked before any data is read.
-    // An import folder (`cargo xtask import-weights`) starts the generator from published
-    // weights instead; it must have been made for this run's generator.
-    let (init, imported) = match cfg.train.init_from.as_str() {
-        "" => (None, None),
-        p if pretrained::folder::is_import(Path::new(p)) => (None, Some(imported_generator(Path::new(p), &mot_cfg)?)),
-        p => (Some(init_checkpoint(Path::new(p), variant.name(), &s1.ck.info.weights_fnv64)?), None),
-    };
+    let (init, imported) = init_sources(cfg, &mot_cfg, variant, &s1.ck.info.weights_fnv64)?;
     let episodes = episode_files(Path::new(&cfg.data.dir))?;
-    if let Some((dir, spec)) = &init
-        && spec.video_encoder != cfg.model.video_encoder
-    {
-        return Err(config::ConfigError::Invalid(format!(
-            "train.init_from {}: trained on the {} video encoder, this run's model.video_encoder is {}",
-            dir.display(),
-            spec.video_encoder,
-            cfg.model.video_encoder
-        ))
-        .into());
-    }
     let (video_encoder, video_bytes) = video_encoder(cfg, folder.resume_from.as_deref(), &plain)?;
     let geometry = ChunkGeometry::paper();
     // A causal encoder's latents depend on each chunk's start: the cache holds one clip per
@@ -804,16 +829,8 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let (data, enc) = fit_encodings(cfg, data, &train_eps, &stats, init.as_ref().map(|i| &i.1), fit_video_norm)?;
     // A fine-tuned run's proprio encoding comes from its checkpoint.
     mot_cfg.proprio_dim = enc.proprio.dim();
-    let train_samples = data.samples_of(&train_eps);
-    let held_out = data.samples_of(&held_eps);
-    // With nothing held out the evaluation runs on training chunks, and says so.
-    let (held_all, evaluated_on) =
-        if held_out.is_empty() { (train_samples.clone(), "training") } else { (held_out.clone(), "held-out") };
-    let k = (cfg.data.eval_samples as usize).clamp(1, held_all.len().max(1));
-    let eval_samples: Vec<usize> = (0..k).map(|i| held_all[i * held_all.len() / k]).collect();
-    if train_samples.is_empty() {
-        return Err(TrainError::Data { what: cfg.data.dir.clone(), detail: "no training chunks".into() });
-    }
+    let SampleSplit { train: train_samples, held_out, eval: eval_samples, evaluated_on } =
+        sample_split(cfg, &data, &train_eps, &held_eps)?;
     let workers = Workers::new(cfg.train.workers, cfg.train.threads)?;
     let precision = Precision::resolve(&cfg.train.precision, &ad)?;
     // The inputs are read and valid: only now is an earlier run in the folder moved aside.
@@ -823,22 +840,8 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
     let init_dir = init.as_ref().map(|i| i.0.as_path());
     let (model, optim, step, ema) =
         start_model(cfg, fresh, init_dir, imported.as_ref(), folder.resume_from.as_deref())?;
-    let sched = Schedule {
-        samples: train_samples.len(),
-        per_step: cfg.train.batch_size * cfg.train.grad_accumulation,
-        epochs: cfg.train.epochs,
-        max_steps: cfg.train.max_steps,
-        seed: cfg.train.seed,
-        eval_every: cfg.train.eval_every,
-        checkpoint_every: cfg.train.checkpoint_every,
-    };
-    let mut train_cols = vec!["step", "lr", "grad_norm", "samples_per_s"];
-    train_cols.extend(TERMS);
-    if cfg.train.action_steps > 0 {
-        train_cols.push("action_only");
-    }
-    let mut eval_cols = vec!["step"];
-    eval_cols.extend(TERMS);
+    let sched = schedule_of(cfg, train_samples.len());
+    let (train_cols, eval_cols) = log_columns(cfg);
     let logs = folder.logs(&train_cols, &eval_cols, step)?;
     let policy_spec = PolicySpec {
         variant: variant.name().into(),
@@ -898,23 +901,82 @@ fn train_inner(cfg: &Stage2Config, opts: &RunOptions) -> Result<Stage2Report, Tr
         config_toml,
     };
     let out = stage_loop::run(&mut run, &folder, sched, step, logs, opts, variant.name())?;
-    folder.report(|| {
-        let eval_rows = read_rows(&folder.dir.join("eval.jsonl"))?;
-        let to_terms = |r: &Row| -> Terms { r.iter().filter(|(k, _)| k != "step").cloned().collect() };
-        write_figures(&folder.dir, variant)?;
-        Ok(Stage2Report {
-            variant: variant.name().into(),
-            run_dir: folder.dir.clone(),
-            checkpoint: out.checkpoint.clone(),
-            steps: out.steps,
-            samples: [run.train_samples.len(), held_out.len()],
-            evaluated_on: evaluated_on.into(),
-            cache,
-            initial: eval_rows.first().map(to_terms).unwrap_or_default(),
-            last: eval_rows.last().map(to_terms).unwrap_or_default(),
-            wall_s: started.elapsed().as_secs_f64(),
-            samples_per_s: out.samples_per_s,
-        })
+    let samples = [run.train_samples.len(), held_out];
+    folder.report(|| stage2_report(&folder, variant, &out, samples, evaluated_on, cache, started))
+}
+
+/// A run's chunks by use.
+struct SampleSplit {
+    /// The training chunks.
+    train: Vec<usize>,
+    /// How many are held out.
+    held_out: usize,
+    /// The chunks every evaluation runs on.
+    eval: Vec<usize>,
+    /// Which they are: `held-out`, or `training` when none are held out.
+    evaluated_on: &'static str,
+}
+
+/// The training chunks, the number held out, the evaluation's chunks (`data.eval_samples`
+/// spread evenly over the held-out ones, or over the training ones when none are held out) and
+/// which of the two they are.
+fn sample_split(
+    cfg: &Stage2Config,
+    data: &Stage2Dataset,
+    train_eps: &[usize],
+    held_eps: &[usize],
+) -> Result<SampleSplit, TrainError> {
+    let train_samples = data.samples_of(train_eps);
+    let held_out = data.samples_of(held_eps);
+    // With nothing held out the evaluation runs on training chunks, and says so.
+    let (held_all, evaluated_on) =
+        if held_out.is_empty() { (train_samples.clone(), "training") } else { (held_out.clone(), "held-out") };
+    let k = (cfg.data.eval_samples as usize).clamp(1, held_all.len().max(1));
+    let eval_samples: Vec<usize> = (0..k).map(|i| held_all[i * held_all.len() / k]).collect();
+    if train_samples.is_empty() {
+        return Err(TrainError::Data { what: cfg.data.dir.clone(), detail: "no training chunks".into() });
+    }
+    Ok(SampleSplit { train: train_samples, held_out: held_out.len(), eval: eval_samples, evaluated_on })
+}
+
+/// The step schedule over `samples` training chunks.
+fn schedule_of(cfg: &Stage2Config, samples: usize) -> Schedule {
+    Schedule {
+        samples,
+        per_step: cfg.train.batch_size * cfg.train.grad_accumulation,
+        epochs: cfg.train.epochs,
+        max_steps: cfg.train.max_steps,
+        seed: cfg.train.seed,
+        eval_every: cfg.train.eval_every,
+        checkpoint_every: cfg.train.checkpoint_every,
+    }
+}
+
+/// The run's report (and its figures) once the loop has ended with `out`.
+fn stage2_report(
+    folder: &RunFolder,
+    variant: Stage2Variant,
+    out: &stage_loop::Outcome,
+    samples: [usize; 2],
+    evaluated_on: &str,
+    cache: [usize; 2],
+    started: Instant,
+) -> Result<Stage2Report, TrainError> {
+    let eval_rows = read_rows(&folder.dir.join("eval.jsonl"))?;
+    let to_terms = |r: &Row| -> Terms { r.iter().filter(|(k, _)| k != "step").cloned().collect() };
+    write_figures(&folder.dir, variant)?;
+    Ok(Stage2Report {
+        variant: variant.name().into(),
+        run_dir: folder.dir.clone(),
+        checkpoint: out.checkpoint.clone(),
+        steps: out.steps,
+        samples,
+        evaluated_on: evaluated_on.into(),
+        cache,
+        initial: eval_rows.first().map(to_terms).unwrap_or_default(),
+        last: eval_rows.last().map(to_terms).unwrap_or_default(),
+        wall_s: started.elapsed().as_secs_f64(),
+        samples_per_s: out.samples_per_s,
     })
 }
 
