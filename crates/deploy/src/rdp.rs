@@ -186,8 +186,7 @@ impl RdpPolicy {
         let cond = self.ldp.condition(&images, low).map_err(model_error)?;
         let (ls, lc) = (self.spec.ldp.latent_steps, self.spec.ldp.latent_channels);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
-        let noise = losses::flow::standard_normals(&mut rng, ls * lc);
-        let noise = Tensor::<3>::from_data(TensorData::new(noise, [1, ls, lc]), &self.device);
+        let noise = losses::flow::standard_normal_tensor(&mut rng, [1, ls, lc], &self.device);
         let z = self.spec.latent_range.invert_tensor(self.ldp.sample(noise, cond)).swap_dims(1, 2);
         Ok(self.tokenizer.code(z))
     }

@@ -10,7 +10,7 @@ use std::time::Instant;
 
 use burn::tensor::{Device, Tensor, TensorData};
 use checkpoint::Checkpoint;
-use losses::flow::{FlowMatching, Schedule, standard_normals};
+use losses::flow::{FlowMatching, Schedule, standard_normal_tensor};
 use mot_generator::model::{JointInput, Mixing};
 use mot_generator::sampler::{ActionQuery, sample_actions_steered, sample_joint_steered};
 use mot_generator::text::TextEncoder;
@@ -144,12 +144,6 @@ pub struct PolicyRuntime {
     options: RuntimeOptions,
     history: VecDeque<HistoryEntry>,
     context: Option<Tensor<3>>,
-}
-
-/// A standard-normal action chunk `[1, horizon, 7]` drawn from `rng`.
-fn action_noise(rng: &mut ChaCha8Rng, horizon: usize, device: &Device) -> Tensor<3> {
-    Tensor::<1>::from_floats(standard_normals(rng, horizon * N_JOINTS).as_slice(), device)
-        .reshape([1, horizon, N_JOINTS])
 }
 
 /// The values of `t` on the host, or an error naming `what` (never an empty stand-in).
@@ -427,7 +421,7 @@ impl PolicyRuntime {
         let proprio = Tensor::<1>::from_floats(q.as_slice(), d).reshape([1, q.len()]);
         let mut rng = ChaCha8Rng::seed_from_u64(seed);
         let ha = g.action_horizon;
-        let noise = action_noise(&mut rng, ha, d);
+        let noise = standard_normal_tensor(&mut rng, [1, ha, N_JOINTS], d);
         let extra = self.options.samples.max(1) - 1;
         let mixing = Mixing::new(self.variant.mask());
         let has_tactile = self.variant.has_tactile();
@@ -460,7 +454,11 @@ impl PolicyRuntime {
                 let k = 1 + extra;
                 let mut noises = vec![noise];
                 for j in 1..k as u64 {
-                    noises.push(action_noise(&mut ChaCha8Rng::seed_from_u64(seed.wrapping_add(j)), ha, d));
+                    noises.push(standard_normal_tensor(
+                        &mut ChaCha8Rng::seed_from_u64(seed.wrapping_add(j)),
+                        [1, ha, N_JOINTS],
+                        d,
+                    ));
                 }
                 let query = ActionQuery {
                     video0: repeat_batch(video0, k),
@@ -475,12 +473,9 @@ impl PolicyRuntime {
             // `PolicyRuntime::sampler` picks the fast path or this; `Rdp` is another policy's.
             Sampler::Joint | Sampler::Rdp => {
                 let vf = g.video_frames - 1;
-                let video_noise = Tensor::<1>::from_floats(standard_normals(&mut rng, c * vf * lh * lw).as_slice(), d)
-                    .reshape([1, c, vf, lh, lw]);
+                let video_noise = standard_normal_tensor(&mut rng, [1, c, vf, lh, lw], d);
                 let tactile = has_tactile.then(|| {
-                    let n =
-                        Tensor::<1>::from_floats(standard_normals(&mut rng, g.tactile_horizon * z_dim).as_slice(), d)
-                            .reshape([1, g.tactile_horizon, z_dim]);
+                    let n = standard_normal_tensor(&mut rng, [1, g.tactile_horizon, z_dim], d);
                     Tensor::cat(vec![tactile0.clone(), n], 1)
                 });
                 let (c_tac, contact_prob) = if needs_history { self.history_condition()? } else { (None, None) };

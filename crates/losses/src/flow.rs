@@ -1,7 +1,7 @@
 //! Flow matching: the shift map, per-stream training timesteps, noising, velocity targets,
 //! the bell-curve scheduler weight and the N-step Euler inference schedule (FastWAM's).
 
-use burn::tensor::Tensor;
+use burn::tensor::{Device, Tensor, TensorData};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -143,6 +143,12 @@ impl TimestepSampler {
             t: sigma.iter().map(|&s| self.fm.timestep(s) as f32).collect(),
         }
     }
+}
+
+/// A tensor of shape `dims` holding [`standard_normals`] from `rng` in row-major order.
+pub fn standard_normal_tensor<const D: usize>(rng: &mut impl Rng, dims: [usize; D], device: &Device) -> Tensor<D> {
+    let v = standard_normals(rng, dims.iter().product());
+    Tensor::from_data(TensorData::new(v, dims), device)
 }
 
 /// `n` standard normal draws from `rng` (Box-Muller in f64): the same values on every backend

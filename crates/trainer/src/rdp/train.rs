@@ -9,8 +9,9 @@ use std::time::Instant;
 
 use burn::module::Module;
 use burn::optim::{GradientsParams, ModuleOptimizer};
-use burn::tensor::{Device, Tensor, TensorData};
+use burn::tensor::{Device, Tensor};
 use checkpoint::{Checkpoint, CheckpointInfo};
+use losses::flow::standard_normal_tensor;
 use policy::rdp::{EXTRA_KEY, RdpSpec, TOKENIZER_FILE};
 use rand::Rng;
 use rdp::{LatentDiffusionPolicy, PcaEmbedding, RangeNormalizer, TactileInput, Tokenizer};
@@ -68,11 +69,6 @@ pub struct RdpReport {
 /// A seeded generator for draw `what` of step `counter`.
 fn rng(seed: u64, counter: u64, what: &[u8]) -> rand_chacha::ChaCha8Rng {
     seeding::rng(&[&seed.to_le_bytes(), &counter.to_le_bytes(), what])
-}
-
-fn normals(rng: &mut impl Rng, shape: [usize; 3], device: &Device) -> Tensor<3> {
-    let v = losses::flow::standard_normals(rng, shape.iter().product());
-    Tensor::from_data(TensorData::new(v, shape), device)
 }
 
 /// The sizes and fitted parts of both levels, from the data (`latent_range` left empty: the
@@ -299,8 +295,11 @@ impl Stage for TokenizerRun<'_> {
         let ad = self.c.device.clone().autodiff();
         let b = self.c.data.batch(&idx, false, &ad)?;
         let t = &self.spec.tokenizer;
-        let eps =
-            normals(&mut rng(self.c.cfg.seed, step, b"rdp-at"), [idx.len(), t.embed_channels, t.latent_steps()], &ad);
+        let eps = standard_normal_tensor(
+            &mut rng(self.c.cfg.seed, step, b"rdp-at"),
+            [idx.len(), t.embed_channels, t.latent_steps()],
+            &ad,
+        );
         let l = &self.c.cfg.tokenizer;
         let lr = l.optim.lr_at(step, self.sched.total());
         let (terms, grad_norm) = optimizer_step(
@@ -386,9 +385,9 @@ impl Frozen<'_> {
         let (n, device) = (b.len(), b.actions.device());
         let t = &self.spec.tokenizer;
         let mut r = rng(self.c.cfg.seed, counter, b"rdp-ldp");
-        let eps = normals(&mut r, [n, t.embed_channels, t.latent_steps()], &self.c.device);
+        let eps = standard_normal_tensor(&mut r, [n, t.embed_channels, t.latent_steps()], &self.c.device);
         let latents = self.latents(b, eps);
-        let noise = normals(&mut r, latents.dims(), &device);
+        let noise = standard_normal_tensor(&mut r, latents.dims(), &device);
         let steps: Vec<usize> = (0..n).map(|_| r.random_range(0..self.spec.ldp.train_steps)).collect();
         let cond = model.condition(&b.images, b.low_dim.clone()).map_err(model_error("rdp condition"))?;
         Ok(model.loss(latents, noise, &steps, cond))
@@ -399,7 +398,7 @@ impl Frozen<'_> {
     fn generate(&self, model: &LatentDiffusionPolicy, b: &RdpBatch, counter: u64) -> Result<Tensor<3>, TrainError> {
         let device = b.actions.device();
         let (ls, lc) = (self.spec.ldp.latent_steps, self.spec.ldp.latent_channels);
-        let noise = normals(&mut rng(self.c.cfg.seed, counter, b"rdp-gen"), [b.len(), ls, lc], &device);
+        let noise = standard_normal_tensor(&mut rng(self.c.cfg.seed, counter, b"rdp-gen"), [b.len(), ls, lc], &device);
         let cond = model.condition(&b.images, b.low_dim.clone()).map_err(model_error("rdp condition"))?;
         let z = self.spec.latent_range.invert_tensor(model.sample(noise, cond)).swap_dims(1, 2);
         Ok(self.tokenizer.decode(self.tokenizer.code(z), b.tactile.clone()))
@@ -610,7 +609,7 @@ fn fit_latent_range(c: &Common, tokenizer: &Tokenizer, spec: &RdpSpec) -> Result
     for (k, chunk) in c.train.chunks(256).enumerate() {
         let b = c.data.batch(chunk, false, &c.device)?;
         let post = tokenizer.encode(b.actions);
-        let eps = normals(&mut rng(c.cfg.seed, k as u64, b"rdp-range"), post.mean.dims(), &c.device);
+        let eps = standard_normal_tensor(&mut rng(c.cfg.seed, k as u64, b"rdp-range"), post.mean.dims(), &c.device);
         let z = post.sample_with(eps).swap_dims(1, 2); // [B, T', C]
         let v = crate::host_values(z, "rdp latents")?;
         rows.extend(v.chunks(ch).map(<[f32]>::to_vec));
